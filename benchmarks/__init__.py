@@ -1,0 +1,1 @@
+"""Benchmarks that print tables and write plots; run through ``gauge bench``."""

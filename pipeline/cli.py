@@ -1,0 +1,310 @@
+"""The ``gauge`` command.
+
+``gauge read`` — its JSON output is a public contract: fields may be added,
+never renamed or dropped.  One JSON object per line per gauge::
+
+    image, id, gauge_index, status, reason, message, value, normalized, position,
+    unit, confidence, quality, method, requested_method, keypoints {name: [x, y]},
+    rectified_keypoints, homography, needle_angle_deg, needle_source, flags,
+    image_size [w, h], box_xyxy, class_name, spec, aruco (with --aruco)
+
+Exit status: 0 when every input was read (some readings may be unavailable);
+1 when at least one input could not be read (reason ``bad_image`` or
+``bad_input``); 2 for a usage error (bad option, missing model, bad spec file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from .errors import GaugeError, ImageFileError, ModelFileError
+from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
+from .schema import DialLayout, Direction, GaugeSpec, Method, Reading, Reason, Skeleton, unavailable
+
+STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
+DEFAULT_MODEL = STATIC_DIR / "models" / "gauge-pose.onnx"
+
+
+class UsageError(GaugeError):
+    """A command-line mistake: printed and exit status 2."""
+
+
+def _finite_or_none(v: float | None) -> float | None:
+    return None if v is None or not math.isfinite(v) else float(v)
+
+
+def reading_to_json(reading: Reading, **extra: Any) -> dict[str, Any]:
+    """The public JSON object for one reading (see the module docstring)."""
+    rect = reading.rectified_skeleton
+    out: dict[str, Any] = {
+        "image": None,
+        "id": None,
+        "gauge_index": None,
+        "status": reading.status.value,
+        "reason": None if reading.reason is None else reading.reason.value,
+        "message": reading.message,
+        "value": _finite_or_none(reading.value),
+        "normalized": _finite_or_none(reading.normalized),
+        "position": _finite_or_none(reading.position),
+        "unit": reading.unit,
+        "confidence": reading.confidence,
+        "quality": reading.quality,
+        "method": None if reading.method is None else reading.method.value,
+        "requested_method": reading.requested_method.value,
+        "keypoints": None,
+        "rectified_keypoints": None if rect is None else rect.as_dict(),
+        "homography": None if reading.homography is None else [list(r) for r in reading.homography],
+        "needle_angle_deg": reading.needle_angle_deg,
+        "needle_source": reading.needle_source,
+        "flags": list(reading.flags),
+        "spec": reading.spec_id,
+    }
+    if reading.skeleton is not None:
+        out["keypoints"] = {
+            k: [_finite_or_none(x), _finite_or_none(y)] for k, (x, y) in reading.skeleton.as_dict().items()
+        }
+    out.update(extra)
+    return out
+
+
+def _spec_from_args(args: argparse.Namespace) -> list[GaugeSpec]:
+    if args.spec and (args.min is not None or args.max is not None or args.sweep is not None):
+        raise UsageError("give either --spec FILE or --min/--max/--sweep, not both")
+    if args.spec:
+        path = Path(args.spec)
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise UsageError(f"cannot read spec file {str(path)!r}: {e}") from e
+        items = data if isinstance(data, list) else [data]
+        try:
+            return [GaugeSpec.model_validate(item) for item in items]
+        except ValidationError as e:
+            raise UsageError(f"invalid spec in {str(path)!r}: {e}") from e
+    if (args.min is None) != (args.max is None):
+        raise UsageError("--min and --max go together")
+    direction = Direction(args.direction)
+    try:
+        layout = None if args.sweep is None else DialLayout.symmetric(args.sweep, direction)
+        return [
+            GaugeSpec(
+                id=args.name,
+                name=args.name or "gauge",
+                unit=args.unit or "",
+                min_value=0.0 if args.min is None else args.min,
+                max_value=1.0 if args.max is None else args.max,
+                direction=direction,
+                layout=layout,
+            )
+        ]
+    except (ValidationError, ValueError) as e:
+        raise UsageError(f"invalid scale options: {e}") from e
+
+
+def _pick_spec(specs: list[GaugeSpec], class_name: str | None) -> GaugeSpec:
+    if class_name is not None and len(specs) > 1:
+        for s in specs:
+            if class_name in (s.name, s.id):
+                return s
+    return specs[0]
+
+
+def _params(args: argparse.Namespace) -> ValidityParams:
+    if args.no_refine:
+        return DEFAULT_PARAMS.model_copy(update={"refine_needle": False})
+    return DEFAULT_PARAMS
+
+
+def _emit(obj: dict[str, Any], args: argparse.Namespace) -> None:
+    if args.json:
+        print(json.dumps(obj, allow_nan=False), flush=True)
+        return
+    where = obj.get("image") or obj.get("id") or "-"
+    idx = "" if obj.get("gauge_index") is None else f" #{obj['gauge_index']}"
+    if obj["status"] == "ok":
+        unit = f" {obj['unit']}" if obj["unit"] else ""
+        conf = "" if obj["confidence"] is None else f", confidence {obj['confidence']:.2f}"
+        flags = f", flags {','.join(obj['flags'])}" if obj["flags"] else ""
+        print(f"{where}{idx}: {obj['value']:.4g}{unit} ({obj['method']}{conf}{flags})", flush=True)
+    else:
+        print(f"{where}{idx}: reading unavailable: {obj['reason']}: {obj['message']}", flush=True)
+    if obj.get("aruco"):
+        a = obj["aruco"]
+        if a["status"] == "ok":
+            diff = "" if a["normalized_difference"] is None else f", differs by {a['normalized_difference']:.3f}"
+            print(f"    aruco marker {a['marker_id']}: {a['value']:.4g}{diff}", flush=True)
+        else:
+            print(f"    aruco: {a['reason']}", flush=True)
+
+
+def _read_keypoints_file(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
+    path = Path(args.keypoints)
+    params = _params(args)
+    bad = 0
+    try:
+        fh = path.open()
+    except OSError as e:
+        raise UsageError(f"cannot open keypoints file {str(path)!r}: {e}") from e
+    with fh:
+        for lineno, line in enumerate(fh, 1):
+            if not line.strip():
+                continue
+            ident: Any = None
+            try:
+                rec = json.loads(line)
+                if not isinstance(rec, dict):
+                    raise ValueError(f"expected a JSON object, got {type(rec).__name__}")
+                ident = rec.get("id")
+                skel = Skeleton.from_dict(rec["keypoints"])
+                size = rec.get("image_size")
+                image_wh = None if size is None else (int(size[0]), int(size[1]))
+                spec = GaugeSpec.model_validate(rec["spec"]) if rec.get("spec") else specs[0]
+            except (KeyError, ValueError, TypeError, IndexError, ValidationError) as e:
+                bad += 1
+                msg = f"{path}:{lineno}: {type(e).__name__}: {e}".replace("\n", " ")
+                _emit(reading_to_json(unavailable(Reason.BAD_INPUT, msg), id=ident), args)
+                continue
+            reading = read_skeleton(skel, spec, image_wh=image_wh, method=args.method, params=params)
+            _emit(reading_to_json(reading, id=ident, image_size=None if image_wh is None else list(image_wh)), args)
+    return 1 if bad else 0
+
+
+def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
+    from .detector import PoseModel
+    from .images import iter_image_paths, load_image
+
+    model_path = Path(args.model) if args.model else DEFAULT_MODEL
+    if not args.model and not model_path.is_file():
+        raise UsageError(
+            "no bundled model is installed yet: pass --model FILE.onnx (a YOLO-pose export with "
+            "5 keypoints), or read given skeletons with --keypoints FILE.jsonl"
+        )
+    try:
+        model = PoseModel(model_path)
+    except ModelFileError as e:
+        raise UsageError(str(e)) from e
+    params = _params(args)
+    paths = iter_image_paths(args.paths)
+    if not paths:
+        raise UsageError(f"no images found in {args.paths}")
+    bad = 0
+    for n, path in enumerate(paths, 1):
+        if not args.json and len(paths) > 1:
+            print(f"[{n}/{len(paths)}] {path}", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        try:
+            image = load_image(path)
+        except ImageFileError as e:
+            bad += 1
+            _emit(reading_to_json(unavailable(Reason.BAD_IMAGE, str(e)), image=str(path)), args)
+            continue
+        h, w = image.shape[:2]
+        detections = model.predict(image, conf=args.conf)
+        if not detections:
+            r = unavailable(Reason.NO_GAUGE, f"no gauge found above confidence {args.conf}", unit=specs[0].unit)
+            _emit(reading_to_json(r, image=str(path), image_size=[w, h]), args)
+            continue
+        markers = None
+        if args.aruco:
+            from .aruco import detect_markers
+
+            markers = detect_markers(image, dictionary=args.aruco_dict)
+        for i, det in enumerate(detections):
+            spec = _pick_spec(specs, det.class_name)
+            reading = read_skeleton(
+                det.skeleton(), spec, image_wh=(w, h), method=args.method, params=params,
+                detection_confidence=det.score, image=image,
+            )
+            extra: dict[str, Any] = {
+                "image": str(path), "gauge_index": i, "image_size": [w, h],
+                "box_xyxy": [float(v) for v in det.box_xyxy], "class_name": det.class_name,
+                "time_ms": round((time.perf_counter() - t0) * 1000.0, 2),
+            }
+            if args.aruco:
+                from .aruco import read_with_marker
+
+                res = read_with_marker(
+                    image, det.skeleton(), spec, markers=markers, keypoint_reading=reading,
+                    gauge_center=(det.box_xyxy[:2] + det.box_xyxy[2:]) / 2, side_mm=args.marker_mm,
+                    params=params,
+                )
+                extra["aruco"] = res.to_json()
+            _emit(reading_to_json(reading, **extra), args)
+    return 1 if bad else 0
+
+
+def _cmd_read(args: argparse.Namespace) -> int:
+    specs = _spec_from_args(args)
+    if args.keypoints:
+        if args.paths:
+            raise UsageError("give image PATHs or --keypoints FILE, not both")
+        return _read_keypoints_file(args, specs)
+    if not args.paths:
+        raise UsageError("nothing to read: give image files or folders, or --keypoints FILE.jsonl")
+    return _read_images(args, specs)
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.what == "geometry":
+        from benchmarks.geometry import main as bench_geometry
+
+        return bench_geometry(out_dir=Path(args.out), n=args.n, seed=args.seed)
+    raise UsageError(f"unknown benchmark {args.what!r}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gauge", description="Read analog gauges from photos.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    rd = sub.add_parser("read", help="read gauges in images, or given keypoint skeletons")
+    rd.add_argument("paths", nargs="*", help="image files or folders")
+    rd.add_argument("--keypoints", metavar="FILE.jsonl", help="read skeletons from JSON lines, no model or image")
+    rd.add_argument("--model", metavar="FILE.onnx", help="YOLO-pose ONNX export (default: the bundled model)")
+    rd.add_argument("--spec", metavar="FILE.json", help="gauge spec JSON (one object, or a list per class)")
+    rd.add_argument("--min", type=float, help="scale minimum (default 0)")
+    rd.add_argument("--max", type=float, help="scale maximum (default 1)")
+    rd.add_argument("--unit", help="unit of the scale, e.g. bar")
+    rd.add_argument("--name", help="gauge type name for the spec given by options")
+    rd.add_argument("--sweep", type=float, metavar="DEG",
+                    help="register a symmetric layout: start and end DEG apart, mid halfway")
+    rd.add_argument("--direction", choices=[d.value for d in Direction], default=Direction.CLOCKWISE.value)
+    rd.add_argument("--method", choices=[m.value for m in Method if m != Method.ARUCO], default="auto")
+    rd.add_argument("--aruco", action="store_true", help="also read through the nearest ArUco marker")
+    rd.add_argument("--aruco-dict", default="DICT_ARUCO_ORIGINAL")
+    rd.add_argument("--marker-mm", type=float, default=30.0, help="ArUco marker side (mm)")
+    rd.add_argument("--conf", type=float, default=0.25, help="detection confidence threshold")
+    rd.add_argument("--no-refine", action="store_true", help="skip needle refinement in the image")
+    rd.add_argument("--json", action="store_true", help="one JSON object per line per gauge")
+    rd.set_defaults(func=_cmd_read)
+
+    bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")
+    bn.add_argument("what", choices=["geometry"])
+    bn.add_argument("--out", default="bench-out", help="folder for the plot and CSV")
+    bn.add_argument("--n", type=int, default=200, help="random readings per table row")
+    bn.add_argument("--seed", type=int, default=0)
+    bn.set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except UsageError as e:
+        print(f"gauge: error: {e}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # e.g. piped into head
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

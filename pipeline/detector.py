@@ -1,0 +1,259 @@
+"""Keypoint detector runtime: an Ultralytics YOLO-pose ONNX export run with onnxruntime.
+
+This is the only module that imports onnxruntime (and only when a model is
+loaded).  Pre- and post-processing reproduce Ultralytics' own predictor
+(``ultralytics/data/augment.py: LetterBox``, ``utils/nms.py``, ``utils/ops.py:
+scale_boxes / scale_coords``) so that boxes and keypoints agree with it:
+
+- letterbox: r = min(S_h/h, S_w/w); new size (round(w r), round(h r)); padding
+  split with ``round(d/2 ∓ 0.1)``; fill 114; BGR→RGB, /255, NCHW float32;
+- back-mapping with per-axis gains new_w / w and new_h / h, then clipping to the
+  image;
+- two output layouts: raw ``(1, 4 + nc + 3K, A)`` (xywh, class scores, then K ×
+  (x, y, visibility), all in letterboxed pixels, scores already sigmoid) with
+  class-aware NMS here; and end-to-end ``(1, N, 6 + 3K)`` (x1, y1, x2, y2,
+  score, class, keypoints) filtered by score only.
+"""
+
+from __future__ import annotations
+
+import ast
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import ModelFileError
+from .schema import KEYPOINT_NAMES, Skeleton, Visibility
+
+LETTERBOX_FILL = 114
+MAX_WH = 7680
+"""Ultralytics' per-class box offset for class-aware NMS."""
+
+
+@dataclass(frozen=True)
+class Letterbox:
+    """Parameters of one letterbox transform (source image -> model input)."""
+
+    input_hw: tuple[int, int]
+    new_wh: tuple[int, int]
+    pad_xy: tuple[int, int]
+    gain_xy: tuple[float, float]
+
+    def to_source(self, xy: np.ndarray, image_wh: tuple[int, int]) -> np.ndarray:
+        """Map (..., 2) letterboxed pixel coordinates back to the source image, clipped."""
+        out = np.array(xy, dtype=np.float64, copy=True)
+        out[..., 0] = (out[..., 0] - self.pad_xy[0]) / self.gain_xy[0]
+        out[..., 1] = (out[..., 1] - self.pad_xy[1]) / self.gain_xy[1]
+        out[..., 0] = out[..., 0].clip(0, image_wh[0])
+        out[..., 1] = out[..., 1].clip(0, image_wh[1])
+        return out
+
+
+def letterbox_params(image_hw: tuple[int, int], input_hw: tuple[int, int]) -> Letterbox:
+    h, w = image_hw
+    r = min(input_hw[0] / h, input_hw[1] / w)
+    new_w, new_h = max(round(w * r), 1), max(round(h * r), 1)
+    dw, dh = (input_hw[1] - new_w) / 2, (input_hw[0] - new_h) / 2
+    return Letterbox(
+        input_hw=input_hw,
+        new_wh=(new_w, new_h),
+        pad_xy=(round(dw - 0.1), round(dh - 0.1)),
+        gain_xy=(new_w / w, new_h / h),
+    )
+
+
+def letterbox_image(image: np.ndarray, input_hw: tuple[int, int]) -> tuple[np.ndarray, Letterbox]:
+    """Resize and pad a BGR image (H, W, 3) exactly as Ultralytics' LetterBox(auto=False)."""
+    lb = letterbox_params(image.shape[:2], input_hw)
+    img = image
+    if (img.shape[1], img.shape[0]) != lb.new_wh:
+        img = cv2.resize(img, lb.new_wh, interpolation=cv2.INTER_LINEAR)
+    dw, dh = (input_hw[1] - lb.new_wh[0]) / 2, (input_hw[0] - lb.new_wh[1]) / 2
+    top, bottom = round(dh - 0.1), round(dh + 0.1)
+    left, right = round(dw - 0.1), round(dw + 0.1)
+    img = cv2.copyMakeBorder(img, top, bottom, left, right, cv2.BORDER_CONSTANT, value=(LETTERBOX_FILL,) * 3)
+    return img, lb
+
+
+def to_blob(letterboxed_bgr: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 BGR -> (1, 3, H, W) float32 RGB in [0, 1]."""
+    rgb = letterboxed_bgr[:, :, ::-1].transpose(2, 0, 1)
+    return np.ascontiguousarray(rgb, dtype=np.float32)[None] / 255.0
+
+
+def nms_xyxy(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
+    """Greedy NMS as torchvision.ops.nms: indices kept, highest score first.
+    ``boxes`` (N, 4) xyxy, ``scores`` (N,)."""
+    order = np.argsort(-scores, kind="stable")
+    x1, y1, x2, y2 = boxes.T
+    areas = (x2 - x1) * (y2 - y1)
+    keep: list[int] = []
+    while order.size:
+        i = int(order[0])
+        keep.append(i)
+        rest = order[1:]
+        iw = np.clip(np.minimum(x2[i], x2[rest]) - np.maximum(x1[i], x1[rest]), 0, None)
+        ih = np.clip(np.minimum(y2[i], y2[rest]) - np.maximum(y1[i], y1[rest]), 0, None)
+        inter = iw * ih
+        iou = inter / (areas[i] + areas[rest] - inter + 1e-12)
+        order = rest[iou <= iou_threshold]
+    return np.asarray(keep, dtype=np.int64)
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One gauge found by the model, in source-image pixels."""
+
+    box_xyxy: np.ndarray
+    score: float
+    class_id: int
+    class_name: str
+    keypoints_xy: np.ndarray
+    """(5, 2) in :data:`~pipeline.schema.KEYPOINT_NAMES` order."""
+    keypoints_conf: np.ndarray
+    """(5,) keypoint confidences (the model's visibility output)."""
+
+    def skeleton(self) -> Skeleton:
+        return Skeleton.from_xy(
+            self.keypoints_xy,
+            visibility=[Visibility.VISIBLE] * 5,
+            confidence=self.keypoints_conf.tolist(),
+        )
+
+    def to_json(self) -> dict:
+        return {
+            "box_xyxy": [float(v) for v in self.box_xyxy],
+            "score": self.score,
+            "class_id": self.class_id,
+            "class_name": self.class_name,
+            "keypoints": {n: [float(x), float(y)] for n, (x, y) in zip(KEYPOINT_NAMES, self.keypoints_xy, strict=True)},
+            "keypoints_conf": [float(c) for c in self.keypoints_conf],
+        }
+
+
+def _literal(meta: dict[str, str], key: str, path: Path):
+    if key not in meta:
+        raise ModelFileError(
+            f"{path}: ONNX metadata has no {key!r} (keys: {sorted(meta)}); export it with Ultralytics "
+            f"`model.export(format='onnx')`"
+        )
+    try:
+        return ast.literal_eval(meta[key])
+    except (ValueError, SyntaxError) as e:
+        raise ModelFileError(f"{path}: metadata {key!r} is not a Python literal: {meta[key]!r}") from e
+
+
+class PoseModel:
+    """A YOLO-pose ONNX model with five keypoints.
+
+    >>> model = PoseModel("static/models/gauge-pose.onnx")        # doctest: +SKIP
+    >>> detections = model.predict(image_bgr)                       # doctest: +SKIP
+    """
+
+    def __init__(self, path: str | os.PathLike, *, threads: int | None = None) -> None:
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise ModelFileError(f"model file not found: {self.path}")
+        try:
+            import onnxruntime as ort
+        except ImportError as e:  # pragma: no cover - a runtime dependency
+            raise ModelFileError("onnxruntime is not installed") from e
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads if threads is not None else min(4, os.cpu_count() or 1)
+        opts.inter_op_num_threads = 1
+        opts.log_severity_level = 3
+        try:
+            self.session = ort.InferenceSession(str(self.path), opts, providers=["CPUExecutionProvider"])
+        except Exception as e:  # onnxruntime raises its own untyped errors for a bad file
+            raise ModelFileError(f"{self.path}: not a loadable ONNX model: {e}") from e
+        meta = dict(self.session.get_modelmeta().custom_metadata_map)
+        self.metadata = meta
+        kpt_shape = _literal(meta, "kpt_shape", self.path)
+        if list(kpt_shape) != [5, 3]:
+            raise ModelFileError(f"{self.path}: kpt_shape must be [5, 3], got {kpt_shape}")
+        names = _literal(meta, "names", self.path)
+        if not isinstance(names, dict) or not names:
+            raise ModelFileError(f"{self.path}: metadata 'names' must be a non-empty dict, got {names!r}")
+        self.names: dict[int, str] = {int(k): str(v) for k, v in names.items()}
+        imgsz = _literal(meta, "imgsz", self.path)
+        imgsz = [imgsz, imgsz] if isinstance(imgsz, int) else list(imgsz)
+        if len(imgsz) != 2:
+            raise ModelFileError(f"{self.path}: imgsz must be [h, w], got {imgsz}")
+        self.input_hw: tuple[int, int] = (int(imgsz[0]), int(imgsz[1]))
+        self.stride = int(_literal(meta, "stride", self.path)) if "stride" in meta else None
+        self.input_name = self.session.get_inputs()[0].name
+        out = self.session.get_outputs()[0].shape
+        self.nc = len(self.names)
+        self.end_to_end = len(out) == 3 and isinstance(out[2], int) and out[2] == 6 + 15
+        expected_raw = 4 + self.nc + 15
+        if not self.end_to_end and not (len(out) == 3 and out[1] == expected_raw):
+            raise ModelFileError(
+                f"{self.path}: output shape {out} is neither (1, {expected_raw}, A) nor (1, N, 21)"
+            )
+
+    def __repr__(self) -> str:
+        return f"PoseModel({str(self.path)!r}, input={self.input_hw}, classes={self.names})"
+
+    def infer(self, blob: np.ndarray) -> np.ndarray:
+        """Bare onnxruntime inference on a (1, 3, H, W) blob: the raw output array."""
+        return self.session.run(None, {self.input_name: blob})[0]
+
+    def predict(
+        self, image_bgr: np.ndarray, *, conf: float = 0.25, iou: float = 0.7, max_det: int = 300
+    ) -> list[Detection]:
+        """Detections in ``image_bgr`` (H, W, 3) uint8, highest score first."""
+        img, lb = letterbox_image(image_bgr, self.input_hw)
+        out = self.infer(to_blob(img))
+        return self.decode(out, lb, (image_bgr.shape[1], image_bgr.shape[0]), conf=conf, iou=iou, max_det=max_det)
+
+    def decode(
+        self,
+        out: np.ndarray,
+        lb: Letterbox,
+        image_wh: tuple[int, int],
+        *,
+        conf: float = 0.25,
+        iou: float = 0.7,
+        max_det: int = 300,
+    ) -> list[Detection]:
+        """Decode a raw model output for one image (both layouts)."""
+        if self.end_to_end:
+            pred = np.asarray(out[0], dtype=np.float64)
+            pred = pred[pred[:, 4] > conf][:max_det]
+            boxes, scores, cls, kpts = pred[:, :4], pred[:, 4], pred[:, 5].astype(int), pred[:, 6:]
+        else:
+            pred = np.asarray(out[0], dtype=np.float64).T  # (A, 4 + nc + 15)
+            cls_scores = pred[:, 4 : 4 + self.nc]
+            best = cls_scores.max(axis=1)
+            pred = pred[best > conf]
+            if not len(pred):
+                return []
+            cls_scores = pred[:, 4 : 4 + self.nc]
+            cls = cls_scores.argmax(axis=1)
+            scores = cls_scores[np.arange(len(pred)), cls]
+            xywh = pred[:, :4]
+            boxes = np.column_stack(
+                [xywh[:, 0] - xywh[:, 2] / 2, xywh[:, 1] - xywh[:, 3] / 2,
+                 xywh[:, 0] + xywh[:, 2] / 2, xywh[:, 1] + xywh[:, 3] / 2]
+            )
+            kpts = pred[:, 4 + self.nc :]
+            keep = nms_xyxy(boxes + (cls * MAX_WH)[:, None], scores, iou)[:max_det]
+            boxes, scores, cls, kpts = boxes[keep], scores[keep], cls[keep], kpts[keep]
+        detections = []
+        for b, s, c, k in zip(boxes, scores, cls, kpts, strict=True):
+            k = k.reshape(5, 3)
+            box = lb.to_source(b.reshape(2, 2), image_wh).reshape(4)
+            detections.append(
+                Detection(
+                    box_xyxy=box,
+                    score=float(s),
+                    class_id=int(c),
+                    class_name=self.names.get(int(c), str(int(c))),
+                    keypoints_xy=lb.to_source(k[:, :2], image_wh),
+                    keypoints_conf=k[:, 2].astype(np.float64),
+                )
+            )
+        return detections

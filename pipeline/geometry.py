@@ -1,0 +1,147 @@
+"""Plane geometry: homographies, point mapping and dial angles.  numpy only.
+
+Convention for degenerate input: functions that build a transform raise
+:class:`~pipeline.errors.GeometryError` (collinear or coincident points, points at
+infinity); functions that only map points return ``inf`` for a point mapped to the
+line at infinity (``|w| < 1e-12``), which callers check with ``np.isfinite``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import GeometryError
+
+_W_EPS = 1e-12
+
+
+def as_points(points: np.ndarray | list, *, name: str = "points") -> np.ndarray:
+    """Return ``points`` as a float64 (N, 2) array, or raise ValueError naming the shape."""
+    arr = np.asarray(points, dtype=np.float64)
+    if arr.ndim == 1 and arr.shape[0] == 2:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise ValueError(f"{name} must have shape (N, 2), got {arr.shape}")
+    return arr
+
+
+def warp_points(H: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Map (N, 2) points through the (3, 3) homography ``H``.
+
+    A point sent to infinity comes back as ``inf``.
+
+    >>> warp_points(np.eye(3), np.array([[1.0, 2.0]])).tolist()
+    [[1.0, 2.0]]
+    """
+    pts = as_points(points)
+    hom = np.hstack([pts, np.ones((len(pts), 1))]) @ np.asarray(H, dtype=np.float64).T
+    w = hom[:, 2:3]
+    out = np.full_like(pts, np.inf)
+    ok = np.abs(w[:, 0]) > _W_EPS
+    out[ok] = hom[ok, :2] / w[ok]
+    return out
+
+
+def _normalize(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    # From Hartley and Zisserman, 4.4.4: centroid at 0, mean distance sqrt(2).
+    mean = points.mean(axis=0)
+    dist = np.sqrt(((points - mean) ** 2).sum(axis=1)).mean()
+    if not np.isfinite(dist) or dist < 1e-12:
+        raise GeometryError("points coincide: cannot normalize for the DLT")
+    s = np.sqrt(2.0) / dist
+    T = np.array([[s, 0.0, -s * mean[0]], [0.0, s, -s * mean[1]], [0.0, 0.0, 1.0]])
+    return T, warp_points(T, points)
+
+
+def triangle_area_ratio(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
+    """Twice the triangle area over the squared longest side: 0 for collinear points,
+    ≈0.87 for an equilateral triangle.  Scale-free collinearity measure."""
+    cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+    longest = max(np.sum((b - a) ** 2), np.sum((c - b) ** 2), np.sum((a - c) ** 2))
+    if longest <= 0.0:
+        return 0.0
+    return float(abs(cross) / longest)
+
+
+def find_homography_dlt(src: np.ndarray, dst: np.ndarray, *, min_area_ratio: float = 1e-3) -> np.ndarray:
+    """Homography ``H`` (3, 3) with ``dst ~ H @ src`` from N ≥ 4 correspondences (N, 2).
+
+    Normalized DLT (Hartley and Zisserman, Algorithm 4.2).  With exactly four
+    points the result is exact.  Raises :class:`GeometryError` when any three of
+    four points are (nearly) collinear in either set, measured by
+    :func:`triangle_area_ratio` below ``min_area_ratio``, or when the system is
+    rank deficient.
+
+    >>> sq = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    >>> np.allclose(find_homography_dlt(sq, sq * 2 + 3), [[2, 0, 3], [0, 2, 3], [0, 0, 1]])
+    True
+    """
+    src = as_points(src, name="src")
+    dst = as_points(dst, name="dst")
+    if len(src) != len(dst) or len(src) < 4:
+        raise ValueError(f"need N >= 4 matching points, got {len(src)} and {len(dst)}")
+    if not (np.all(np.isfinite(src)) and np.all(np.isfinite(dst))):
+        raise GeometryError("non-finite point in homography input")
+    if len(src) == 4:
+        for pts, label in ((src, "source"), (dst, "target")):
+            for i, j, k in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)):
+                if triangle_area_ratio(pts[i], pts[j], pts[k]) < min_area_ratio:
+                    raise GeometryError(f"{label} points {i}, {j}, {k} are collinear")
+    T_src, s = _normalize(src)
+    T_dst, d = _normalize(dst)
+    rows = []
+    for (x, y), (u, v) in zip(s, d, strict=True):
+        rows.append([-x, -y, -1, 0, 0, 0, u * x, u * y, u])
+        rows.append([0, 0, 0, -x, -y, -1, v * x, v * y, v])
+    A = np.asarray(rows)
+    _, sv, vt = np.linalg.svd(A)
+    if sv[-2] < 1e-10 * sv[0]:
+        raise GeometryError("homography system is rank deficient")
+    Hn = vt[-1].reshape(3, 3)
+    H = np.linalg.inv(T_dst) @ Hn @ T_src
+    if abs(H[2, 2]) > 1e-15:
+        H = H / H[2, 2]
+    else:
+        H = H / np.linalg.norm(H)
+    return H
+
+
+def jacobian_det(H: np.ndarray, point: np.ndarray) -> float:
+    """Determinant of the Jacobian of ``H`` at ``point`` (2,): its sign tells whether the
+    map keeps (> 0) or mirrors (< 0) orientation there; inf near the horizon."""
+    x, y = float(point[0]), float(point[1])
+    w = H[2, 0] * x + H[2, 1] * y + H[2, 2]
+    if abs(w) < _W_EPS:
+        return float("inf")
+    # For a homography, det J = det(H) / w^3.
+    return float(np.linalg.det(H) / w**3)
+
+
+def dial_angle_deg(points: np.ndarray, center: np.ndarray) -> np.ndarray:
+    """Dial angle (degrees in [0, 360), 0 up, clockwise in the image) of each point
+    (N, 2) about ``center`` (2,).
+
+    >>> dial_angle_deg(np.array([[0.0, -1.0], [1.0, 0.0]]), np.zeros(2)).tolist()
+    [0.0, 90.0]
+    """
+    d = as_points(points) - np.asarray(center, dtype=np.float64)
+    return np.degrees(np.arctan2(d[:, 0], -d[:, 1])) % 360.0
+
+
+def dial_point(angle_deg: np.ndarray | float, radius: np.ndarray | float, center: np.ndarray) -> np.ndarray:
+    """Points (N, 2) at dial angles ``angle_deg`` and ``radius`` about ``center`` (2,)."""
+    a = np.radians(np.atleast_1d(np.asarray(angle_deg, dtype=np.float64)))
+    r = np.broadcast_to(np.asarray(radius, dtype=np.float64), a.shape)
+    c = np.asarray(center, dtype=np.float64)
+    return np.stack([c[0] + r * np.sin(a), c[1] - r * np.cos(a)], axis=1)
+
+
+def cw_delta_deg(from_deg: np.ndarray | float, to_deg: np.ndarray | float) -> np.ndarray:
+    """Clockwise angle (degrees in [0, 360)) from ``from_deg`` to ``to_deg``."""
+    return (np.asarray(to_deg, dtype=np.float64) - np.asarray(from_deg, dtype=np.float64)) % 360.0
+
+
+def circular_distance_deg(a_deg: np.ndarray | float, b_deg: np.ndarray | float) -> np.ndarray:
+    """Shortest angle (degrees in [0, 180]) between two directions."""
+    d = cw_delta_deg(a_deg, b_deg)
+    return np.minimum(d, 360.0 - d)

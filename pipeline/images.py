@@ -1,0 +1,127 @@
+"""Robust image loading: every odd file either becomes a plain BGR uint8 picture
+or raises :class:`~pipeline.errors.ImageFileError` naming the file and the problem.
+
+- EXIF orientation is applied (a phone photo taken sideways comes out upright);
+- 16-bit images are scaled to 8 bits (÷ 257), float images clipped from [0, 1];
+- grayscale and palette images become 3-channel, alpha is dropped;
+- a truncated JPEG or PNG is refused rather than read with a grey band;
+- images over ``max_pixels`` are refused before decoding (a 30 000 × 30 000
+  PNG would take gigabytes).
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import ImageFileError
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+MAX_IMAGE_PIXELS = 150_000_000
+
+
+def _png_size(data: bytes) -> tuple[int, int] | None:
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR":
+        w, h = struct.unpack(">II", data[16:24])
+        return w, h
+    return None
+
+
+def _jpeg_size(data: bytes) -> tuple[int, int] | None:
+    if data[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 9 < len(data):
+        if data[i] != 0xFF:
+            i += 1
+            continue
+        marker = data[i + 1]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7 or marker == 0xFF:
+            i += 1 if marker == 0xFF else 2
+            continue
+        seg_len = struct.unpack(">H", data[i + 2 : i + 4])[0]
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            h, w = struct.unpack(">HH", data[i + 5 : i + 9])
+            return w, h
+        i += 2 + seg_len
+    return None
+
+
+def probe_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PNG or JPEG header without decoding, else None."""
+    return _png_size(data) or _jpeg_size(data)
+
+
+def _check_complete(data: bytes, path: str) -> None:
+    if data[:2] == b"\xff\xd8":
+        # The last scan must be followed by an end-of-image marker.
+        if data.rfind(b"\xff\xd9") < data.rfind(b"\xff\xda"):
+            raise ImageFileError(f"{path}: truncated JPEG (no end-of-image marker after the last scan)")
+    elif data[:8] == b"\x89PNG\r\n\x1a\n" and b"IEND" not in data[-64:]:
+        raise ImageFileError(f"{path}: truncated PNG (no IEND chunk)")
+
+
+def to_bgr8(image: np.ndarray) -> np.ndarray:
+    """Any decoded image (H, W[, C]) of uint8/uint16/float -> (H, W, 3) uint8 BGR."""
+    img = image
+    if img.dtype == np.uint16:
+        img = (img.astype(np.float32) / 257.0).round().astype(np.uint8)
+    elif img.dtype.kind == "f":
+        img = (np.clip(np.nan_to_num(img), 0.0, 1.0) * 255.0).round().astype(np.uint8)
+    elif img.dtype != np.uint8:
+        raise ValueError(f"unsupported pixel type {img.dtype}")
+    if img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    elif img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+    elif img.shape[2] == 1:
+        img = cv2.cvtColor(img[:, :, 0], cv2.COLOR_GRAY2BGR)
+    return np.ascontiguousarray(img)
+
+
+def decode_image(data: bytes, *, name: str = "<bytes>", max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
+    """Decode image bytes to (H, W, 3) uint8 BGR with EXIF orientation applied."""
+    if not data:
+        raise ImageFileError(f"{name}: empty file")
+    size = probe_size(data)
+    if size is not None and size[0] * size[1] > max_pixels:
+        raise ImageFileError(
+            f"{name}: {size[0]}x{size[1]} is {size[0] * size[1] / 1e6:.0f} MP, over the "
+            f"{max_pixels / 1e6:.0f} MP limit"
+        )
+    _check_complete(data, name)
+    buf = np.frombuffer(data, np.uint8)
+    # IMREAD_COLOR | IMREAD_ANYDEPTH keeps 16 bits and applies EXIF orientation.
+    img = cv2.imdecode(buf, cv2.IMREAD_COLOR | cv2.IMREAD_ANYDEPTH)
+    if img is None:
+        raise ImageFileError(f"{name}: not a readable image (OpenCV could not decode {len(data)} bytes)")
+    if img.shape[0] * img.shape[1] > max_pixels:
+        raise ImageFileError(f"{name}: {img.shape[1]}x{img.shape[0]} is over the {max_pixels / 1e6:.0f} MP limit")
+    return to_bgr8(img)
+
+
+def load_image(path: str | os.PathLike, *, max_pixels: int = MAX_IMAGE_PIXELS) -> np.ndarray:
+    """Read an image file as (H, W, 3) uint8 BGR (see the module docstring)."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise ImageFileError(f"failed to read {str(p)!r}: {e}") from e
+    return decode_image(data, name=str(p), max_pixels=max_pixels)
+
+
+def iter_image_paths(paths: list[str | os.PathLike]) -> list[Path]:
+    """Expand files and folders (recursively, sorted) into image paths.  A named
+    file is kept whatever its suffix, so that a bad one is reported, not skipped."""
+    out: list[Path] = []
+    for raw in paths:
+        p = Path(raw)
+        if p.is_dir():
+            out.extend(sorted(q for q in p.rglob("*") if q.is_file() and q.suffix.lower() in IMAGE_SUFFIXES))
+        else:
+            out.append(p)
+    return out

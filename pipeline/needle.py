@@ -1,0 +1,118 @@
+"""Needle refinement in the rectified frame (beyond the paper).
+
+The keypoint model places the tip to within a pixel or two; on a dial of radius
+R px one pixel is 1/R rad.  The needle itself is a line of many pixels: this
+module measures its direction by a radial line search.  For each candidate angle
+near the keypoint direction it averages the image along the ray from the centre
+(inner 25–80 % of the tip radius, so neither the hub cap nor the tick marks nor
+the counterweight tail dominate) and takes the centroid of the strongest
+contrast peak.  The result is sub-degree.  When the search is not clear it says
+so and the caller keeps the keypoint angle:
+
+- ``low_contrast``: the peak is not well above the ray-to-ray noise;
+- ``ambiguous``: a second, separate peak almost as strong (two needles, a
+  shadow, a printed line);
+- ``off_keypoint``: the peak lies at the edge of the search window.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from .geometry import dial_point
+
+
+@dataclass(frozen=True)
+class NeedleParams:
+    search_deg: float = 6.0
+    """Half-width of the window searched around the keypoint direction."""
+    context_deg: float = 30.0
+    """Half-width of the window that sets the background level and noise."""
+    step_deg: float = 0.1
+    inner_frac: float = 0.25
+    outer_frac: float = 0.8
+    min_contrast: float = 6.0
+    """Peak height over the robust noise of the context window."""
+    max_second_peak: float = 0.6
+    """A separate second peak above this fraction of the first is ambiguous."""
+
+
+@dataclass(frozen=True)
+class NeedleRefinement:
+    status: Literal["refined", "low_contrast", "ambiguous", "off_keypoint"]
+    angle_deg: float | None
+    contrast: float
+
+
+def _ray_profile(gray: np.ndarray, center: np.ndarray, angles_deg: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    a = np.radians(angles_deg)[:, None]
+    map_x = (center[0] + radii[None, :] * np.sin(a)).astype(np.float32)
+    map_y = (center[1] - radii[None, :] * np.cos(a)).astype(np.float32)
+    samples = cv2.remap(gray, map_x, map_y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    return samples.mean(axis=1)
+
+
+def refine_needle_angle(
+    frame: np.ndarray,
+    *,
+    center_px: np.ndarray,
+    tip_px: np.ndarray,
+    params: NeedleParams | None = None,
+) -> NeedleRefinement:
+    """Refine the needle direction in a rectified image ``frame`` (H, W[, 3]) from the
+    keypoint centre ``center_px`` (2,) and tip ``tip_px`` (2,), both in frame pixels."""
+    p = params or NeedleParams()
+    gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+    gray = gray.astype(np.float32)
+    center = np.asarray(center_px, dtype=np.float64)
+    d = np.asarray(tip_px, dtype=np.float64) - center
+    r_tip = float(np.hypot(*d))
+    if r_tip < 8.0:
+        return NeedleRefinement("low_contrast", None, 0.0)
+    kp_deg = float(np.degrees(np.arctan2(d[0], -d[1])))
+    radii = np.linspace(p.inner_frac * r_tip, p.outer_frac * r_tip, max(8, int(r_tip * 0.5)))
+    offsets = np.arange(-p.context_deg, p.context_deg + 1e-9, p.step_deg)
+    profile = _ray_profile(gray, center, kp_deg + offsets, radii)
+    baseline = float(np.median(profile))
+    noise = 1.4826 * float(np.median(np.abs(np.diff(profile)))) / np.sqrt(2.0) + 0.5
+    inside = np.abs(offsets) <= p.search_deg
+    best: tuple[float, np.ndarray] | None = None
+    for polarity in (1.0, -1.0):
+        score = polarity * (profile - baseline)
+        peak = float(score[inside].max())
+        if best is None or peak > best[0]:
+            best = (peak, score)
+    assert best is not None
+    peak, score = best
+    contrast = peak / noise
+    if contrast < p.min_contrast:
+        return NeedleRefinement("low_contrast", None, contrast)
+    idx = int(np.flatnonzero(inside)[np.argmax(score[inside])])
+    half = peak / 2.0
+    lo = idx
+    while lo > 0 and score[lo - 1] > half:
+        lo -= 1
+    hi = idx
+    while hi < len(score) - 1 and score[hi + 1] > half:
+        hi += 1
+    if abs(offsets[lo]) > p.search_deg or abs(offsets[hi]) > p.search_deg:
+        return NeedleRefinement("off_keypoint", None, contrast)
+    # A separate peak: anything above max_second_peak * peak outside the main lobe
+    # (widened by its own width) inside the search window.
+    width = hi - lo + 1
+    mask = inside.copy()
+    mask[max(0, lo - width) : min(len(score), hi + width + 1)] = False
+    if mask.any() and float(score[mask].max()) > p.max_second_peak * peak:
+        return NeedleRefinement("ambiguous", None, contrast)
+    w = score[lo : hi + 1] - half
+    angle = kp_deg + float(np.sum(w * offsets[lo : hi + 1]) / np.sum(w))
+    return NeedleRefinement("refined", angle % 360.0, contrast)
+
+
+def needle_ray_points(center_px: np.ndarray, angle_deg: float, radius_px: float) -> np.ndarray:
+    """End point (1, 2) of a ray from ``center_px`` at ``angle_deg``, for drawing."""
+    return dial_point(angle_deg, radius_px, center_px)

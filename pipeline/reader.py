@@ -1,0 +1,379 @@
+"""From a five-keypoint skeleton to a validated, rectified reading.
+
+:func:`read_skeleton` never raises for bad geometry: every failed check gives a
+reading with ``status == "unavailable"`` and a :class:`~pipeline.schema.Reason`.
+The checks, in order (seed paper §3.3.1 and §3.3.3, plus our own):
+
+1. ``invalid_coordinates``: a NaN or inf coordinate.
+2. ``incomplete_skeleton``: a point not labelled (topological completeness).
+3. ``low_confidence``: detection or keypoint confidence under its threshold.
+4. ``point_outside_image``: a keypoint outside the image (when its size is known).
+5. ``zero_radius`` / ``tip_on_center``: a mark or the tip within
+   ``min_radius_px`` of the centre.
+6. ``layout_unknown``: method ``layout`` asked for without a registered layout.
+7. ``degenerate_layout`` / ``degenerate_geometry``: the homography cannot be
+   built (a 180° layout puts start, centre and end on a line; collinear points).
+8. ``virtual_point_outside``: with virtual points, S' or E' closer than
+   ``boundary_margin_px`` to the image border (paper's boundary constraint).
+   Aspect ratio over ``max_aspect_ratio``: the virtual points are not used;
+   ``auto`` keeps the raw geometry (flag ``aspect_ratio_fallback``).
+9. ``direction_mismatch``: the homography mirrors the image, or the mid mark
+   says the scale runs the other way than the spec's direction (start and end
+   swapped by the model, or a wrong spec: either way the number would be wrong).
+10. ``radius_ratio``: min / max of the start, mid and end radii below
+    ``min_radius_ratio``.  Measured in the rectified frame by default (for a
+    true dial the radii are equal there, so oblique views are not punished);
+    ``radius_ratio_frame="image"`` measures in the image as the paper does,
+    which rejects about 9 % of good 60° views.
+11. ``tip_radius``: tip radius over mark radius outside ``tip_radius_range``
+    in the rectified frame.
+12. ``out_of_scale``: the needle is off the scale arc by more than
+    ``end_stop_tolerance`` of the sweep.
+
+**Past the end stops.**  A needle up to ``end_stop_tolerance`` (default 3 %) of
+the sweep below the start mark or past the end mark is read as the scale's
+minimum or maximum, with flag ``below_start`` or ``beyond_end`` and the unclamped
+position in ``position``.  Further off the arc the reading is unavailable
+(``out_of_scale``): the needle is either pinned outside the printed scale or the
+skeleton is wrong, and neither gives a number worth trusting.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from .errors import GeometryError
+from .geometry import dial_angle_deg, dial_point, jacobian_det, triangle_area_ratio, warp_points
+from .needle import NeedleParams, refine_needle_angle
+from .rectify import (
+    Rectification,
+    homography_layout,
+    homography_raw,
+    homography_virtual_points,
+    paper_vp_angles,
+    virtual_points,
+    vp_stretch,
+    warp_to_frame,
+)
+from .schema import (
+    KEYPOINT_NAMES,
+    GaugeSpec,
+    Method,
+    Reading,
+    Reason,
+    Skeleton,
+    Status,
+    unavailable,
+)
+from .value import normalize_value, position_to_value, scale_position
+
+
+class ValidityParams(BaseModel):
+    """Thresholds of the validity checks (see the module docstring for each)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    min_detection_confidence: float = Field(0.25, ge=0, le=1)
+    min_keypoint_confidence: float = Field(0.5, ge=0, le=1)
+    min_radius_ratio: float = Field(0.4, ge=0, le=1)
+    """Paper §3.3.3: min(|S−C|, |M−C|, |E−C|) / max(…) ≥ 0.4."""
+    radius_ratio_frame: Literal["rectified", "image"] = "rectified"
+    boundary_margin_px: float = Field(10.0, ge=0)
+    """Paper §3.3.1: virtual points at least this far inside the image."""
+    max_aspect_ratio: float = Field(1.5, ge=1)
+    """Paper §3.3.1: rectify with virtual points only when the quad's AR ≤ 1.5."""
+    min_radius_px: float = Field(2.0, ge=0)
+    tip_radius_range: tuple[float, float] = (0.2, 1.6)
+    end_stop_tolerance: float = Field(0.03, ge=0)
+    refine_needle: bool = True
+    max_refine_shift_deg: float = Field(4.0, ge=0)
+    """A refined needle angle further than this from the keypoint is not trusted."""
+
+
+DEFAULT_PARAMS = ValidityParams()
+
+
+def _skeleton_from(xy: np.ndarray, like: Skeleton) -> Skeleton:
+    return Skeleton.from_xy(
+        xy,
+        visibility=[p.visibility for p in like.points()],
+        confidence=None if any(p.confidence is None for p in like.points())
+        else [p.confidence for p in like.points()],
+    )
+
+
+def _combined_confidence(skeleton: Skeleton, detection_confidence: float | None) -> float | None:
+    values = [p.confidence for p in skeleton.points() if p.confidence is not None]
+    if detection_confidence is not None:
+        values.append(detection_confidence)
+    return min(values) if values else None
+
+
+def _view_quality(H: np.ndarray, center: np.ndarray) -> float:
+    """σmin / σmax of the local affine part of H⁻¹ at the centre: ≈ cos(tilt)."""
+    Hinv = np.linalg.inv(H)
+    c = warp_points(H, center[None, :])[0]
+    x, y = c
+    w = Hinv[2, 0] * x + Hinv[2, 1] * y + Hinv[2, 2]
+    u = (Hinv[0, 0] * x + Hinv[0, 1] * y + Hinv[0, 2]) / w
+    v = (Hinv[1, 0] * x + Hinv[1, 1] * y + Hinv[1, 2]) / w
+    J = np.array(
+        [
+            [(Hinv[0, 0] - u * Hinv[2, 0]) / w, (Hinv[0, 1] - u * Hinv[2, 1]) / w],
+            [(Hinv[1, 0] - v * Hinv[2, 0]) / w, (Hinv[1, 1] - v * Hinv[2, 1]) / w],
+        ]
+    )
+    s = np.linalg.svd(J, compute_uv=False)
+    return float(s[-1] / s[0]) if s[0] > 0 else 0.0
+
+
+def _radius_ratio(xy: np.ndarray) -> float:
+    r = np.linalg.norm(xy[:3] - xy[3], axis=1)
+    return float(r.min() / r.max()) if r.max() > 0 else 0.0
+
+
+def read_skeleton(
+    skeleton: Skeleton,
+    spec: GaugeSpec,
+    *,
+    image_wh: tuple[int, int] | None = None,
+    method: Method | str = Method.AUTO,
+    params: ValidityParams = DEFAULT_PARAMS,
+    detection_confidence: float | None = None,
+    image: np.ndarray | None = None,
+    needle_params: NeedleParams | None = None,
+    reference_homography: np.ndarray | None = None,
+) -> Reading:
+    """Validate ``skeleton`` (source pixels), rectify it and read ``spec``'s value.
+
+    ``image_wh`` enables the in-image and boundary checks; ``image`` (BGR, the
+    source) enables needle refinement in the rectified frame.  Method ``aruco``
+    takes ``reference_homography`` (3, 3), source pixels to a frontal view of the
+    dial plane (from a marker on that plane, see :mod:`pipeline.aruco`).  Never
+    raises for bad geometry: see the module docstring for the reasons.
+    """
+    method = Method(method)
+    base = {"requested_method": method, "unit": spec.unit, "spec_id": spec.id, "skeleton": skeleton}
+    confidence = _combined_confidence(skeleton, detection_confidence)
+    base["confidence"] = confidence
+    xy = skeleton.xy()
+
+    if not np.all(np.isfinite(xy)):
+        bad = [n for n, row in zip(KEYPOINT_NAMES, xy, strict=True) if not np.all(np.isfinite(row))]
+        labelled = {n for n, p in zip(KEYPOINT_NAMES, skeleton.points(), strict=True) if p.labelled}
+        if set(bad) <= set(KEYPOINT_NAMES) - labelled:
+            missing = sorted(set(KEYPOINT_NAMES) - labelled, key=KEYPOINT_NAMES.index)
+            return unavailable(Reason.INCOMPLETE_SKELETON, f"not labelled: {', '.join(missing)}", **base)
+        return unavailable(Reason.INVALID_COORDINATES, f"non-finite coordinates for {', '.join(bad)}", **base)
+    missing = [n for n, p in zip(KEYPOINT_NAMES, skeleton.points(), strict=True) if not p.labelled]
+    if missing:
+        return unavailable(Reason.INCOMPLETE_SKELETON, f"not labelled: {', '.join(missing)}", **base)
+    if detection_confidence is not None and detection_confidence < params.min_detection_confidence:
+        return unavailable(
+            Reason.LOW_CONFIDENCE,
+            f"detection confidence {detection_confidence:.2f} < {params.min_detection_confidence}",
+            **base,
+        )
+    low = [
+        f"{n} {p.confidence:.2f}"
+        for n, p in zip(KEYPOINT_NAMES, skeleton.points(), strict=True)
+        if p.confidence is not None and p.confidence < params.min_keypoint_confidence
+    ]
+    if low:
+        return unavailable(
+            Reason.LOW_CONFIDENCE,
+            f"keypoint confidence < {params.min_keypoint_confidence}: {', '.join(low)}",
+            **base,
+        )
+    if image_wh is not None:
+        w, h = image_wh
+        outside = [
+            n for n, (x, y) in zip(KEYPOINT_NAMES, xy, strict=True) if not (0 <= x <= w and 0 <= y <= h)
+        ]
+        if outside:
+            return unavailable(
+                Reason.POINT_OUTSIDE_IMAGE, f"outside the {w}x{h} image: {', '.join(outside)}", **base
+            )
+    radii = np.linalg.norm(xy - xy[3], axis=1)
+    short = [KEYPOINT_NAMES[i] for i in (0, 1, 2) if radii[i] < params.min_radius_px]
+    if short:
+        return unavailable(
+            Reason.ZERO_RADIUS, f"{', '.join(short)} within {params.min_radius_px} px of the center", **base
+        )
+    if radii[4] < params.min_radius_px:
+        return unavailable(Reason.TIP_ON_CENTER, f"tip within {params.min_radius_px} px of the center", **base)
+
+    flags: list[str] = []
+    rect, used, failure = _rectify(
+        xy, spec, method=method, image_wh=image_wh, params=params, flags=flags,
+        reference_homography=reference_homography,
+    )
+    if failure is not None:
+        return failure.model_copy(update=base)
+    assert rect is not None and used is not None
+    H = rect.H
+    base |= {"method": used, "homography": tuple(tuple(float(v) for v in row) for row in H)}
+    frame_xy = warp_points(H, xy)
+    if not np.all(np.isfinite(frame_xy)) or np.abs(frame_xy).max() > 1e6:
+        return unavailable(
+            Reason.DEGENERATE_GEOMETRY, "a keypoint maps to infinity: the points fit no plane view", **base
+        )
+    base["rectified_skeleton"] = _skeleton_from(frame_xy, skeleton)
+    if not rect.orientation_preserved:
+        return unavailable(
+            Reason.DIRECTION_MISMATCH,
+            f"the skeleton is mirrored against the {used.value} geometry (start and end swapped?)",
+            flags=tuple(flags),
+            **base,
+        )
+
+    ratio_xy = xy if params.radius_ratio_frame == "image" else frame_xy
+    ratio = _radius_ratio(ratio_xy)
+    if ratio < params.min_radius_ratio:
+        return unavailable(
+            Reason.RADIUS_RATIO,
+            f"radius ratio {ratio:.2f} < {params.min_radius_ratio} ({params.radius_ratio_frame} frame)",
+            flags=tuple(flags),
+            **base,
+        )
+    frame_r = np.linalg.norm(frame_xy - frame_xy[3], axis=1)
+    tip_ratio = float(frame_r[4] / frame_r[:3].mean())
+    lo, hi = params.tip_radius_range
+    if not lo <= tip_ratio <= hi:
+        return unavailable(
+            Reason.TIP_RADIUS, f"tip radius is {tip_ratio:.2f} x the scale radius, outside [{lo}, {hi}]",
+            flags=tuple(flags), **base,
+        )
+
+    angles = dial_angle_deg(frame_xy, frame_xy[3])
+    needle_deg = float(angles[4])
+    needle_source: Literal["keypoint", "refined"] = "keypoint"
+    if image is not None and params.refine_needle:
+        frame_img = warp_to_frame(image, H)
+        ref = refine_needle_angle(
+            frame_img, center_px=frame_xy[3], tip_px=frame_xy[4], params=needle_params
+        )
+        if ref.status == "refined" and ref.angle_deg is not None:
+            shift = abs((ref.angle_deg - needle_deg + 180.0) % 360.0 - 180.0)
+            if shift <= params.max_refine_shift_deg:
+                needle_deg, needle_source = ref.angle_deg, "refined"
+            else:
+                flags.append("refinement_disagrees")
+        else:
+            flags.append(f"refinement_{ref.status}")
+    sp = scale_position(float(angles[0]), float(angles[1]), float(angles[2]), needle_deg)
+    base |= {"needle_angle_deg": needle_deg, "needle_source": needle_source}
+    if sp.direction != spec.direction:
+        return unavailable(
+            Reason.DIRECTION_MISMATCH,
+            f"the mid mark says the scale runs {sp.direction.value}, the spec says {spec.direction.value}",
+            flags=tuple(flags),
+            **base,
+        )
+    position = sp.position
+    tol = params.end_stop_tolerance
+    if not -tol <= position <= 1.0 + tol:
+        return unavailable(
+            Reason.OUT_OF_SCALE,
+            f"needle is off the scale arc (position {position:.3f} of the sweep)",
+            position=position,
+            flags=tuple(flags),
+            **base,
+        )
+    if position < 0.0:
+        flags.append("below_start")
+    elif position > 1.0:
+        flags.append("beyond_end")
+    value = float(position_to_value(min(max(position, 0.0), 1.0), spec))
+    quality = min(ratio, _view_quality(H, xy[3]) if used != Method.RAW else 1.0)
+    return Reading(
+        status=Status.OK,
+        value=value,
+        normalized=normalize_value(value, spec),
+        position=position,
+        quality=quality,
+        flags=tuple(flags),
+        **base,
+    )
+
+
+def _rectify(
+    xy: np.ndarray,
+    spec: GaugeSpec,
+    *,
+    method: Method,
+    image_wh: tuple[int, int] | None,
+    params: ValidityParams,
+    flags: list[str],
+    reference_homography: np.ndarray | None = None,
+) -> tuple[Rectification | None, Method | None, Reading | None]:
+    """Pick and build the homography; returns (rectification, method used, failure)."""
+    if method == Method.ARUCO:
+        if reference_homography is None:
+            return None, None, unavailable(
+                Reason.NO_MARKER, "method 'aruco' needs a marker homography: see pipeline.aruco"
+            )
+        H_ref = np.asarray(reference_homography, dtype=np.float64)
+        plane_xy = warp_points(H_ref, xy)
+        if not np.all(np.isfinite(plane_xy)):
+            return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, "a keypoint maps to infinity")
+        H = homography_raw(plane_xy).H @ H_ref
+        return Rectification(H=H, orientation_preserved=jacobian_det(H, xy[3]) > 0), Method.ARUCO, None
+    if method == Method.LAYOUT or (method == Method.AUTO and spec.layout is not None):
+        if spec.layout is None:
+            return None, None, unavailable(Reason.LAYOUT_UNKNOWN, "method 'layout' needs a registered dial layout")
+        try:
+            return homography_layout(xy, spec.layout), Method.LAYOUT, None
+        except GeometryError as e:
+            lay = spec.layout
+            frontal = np.vstack([dial_point([lay.start_deg, lay.mid_deg, lay.end_deg], 1.0, np.zeros(2)),
+                                 np.zeros((1, 2))])
+            layout_bad = any(
+                triangle_area_ratio(frontal[i], frontal[j], frontal[k]) < 1e-3
+                for i, j, k in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))
+            )
+            if layout_bad:
+                return None, None, unavailable(
+                    Reason.DEGENERATE_LAYOUT,
+                    f"the registered layout puts three of start, mid, end, center on a line "
+                    f"(sweep {lay.sweep_deg:.0f}°): four points cannot fix a homography",
+                )
+            return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, f"keypoints: {e}")
+    if method in (Method.AUTO, Method.VIRTUAL_POINTS, Method.VIRTUAL_POINTS_SWEEP):
+        if method == Method.VIRTUAL_POINTS_SWEEP:
+            if spec.layout is None:
+                return None, None, unavailable(
+                    Reason.LAYOUT_UNKNOWN, "method 'virtual_points_sweep' needs a registered sweep"
+                )
+            start_deg, end_deg = spec.layout.start_deg, spec.layout.end_deg
+        else:
+            start_deg, end_deg = paper_vp_angles(spec.direction)
+        s, e, c = xy[0], xy[2], xy[3]
+        stretch = vp_stretch(s, e, c, start_deg=start_deg, end_deg=end_deg)
+        if not np.isfinite(stretch):
+            return None, None, unavailable(
+                Reason.DEGENERATE_GEOMETRY, "start, center and end are collinear: no virtual-point quad"
+            )
+        if stretch > params.max_aspect_ratio:
+            # Paper §3.3.1: rectify only when AR <= 1.5, otherwise keep the raw geometry.
+            flags.append("aspect_ratio_fallback")
+            return homography_raw(xy), Method.RAW, None
+        if image_wh is not None:
+            w, h = image_wh
+            m = params.boundary_margin_px
+            vps = virtual_points(s, e, c)
+            if not np.all((vps >= m) & (vps <= np.array([w, h], float) - m)):
+                return None, None, unavailable(
+                    Reason.VIRTUAL_POINT_OUTSIDE,
+                    f"a virtual point lies within {m} px of the image border or outside it",
+                )
+        try:
+            used = Method.VIRTUAL_POINTS if method == Method.AUTO else method
+            return homography_virtual_points(s, e, c, start_deg=start_deg, end_deg=end_deg), used, None
+        except GeometryError as e:
+            return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, f"virtual points: {e}")
+    return homography_raw(xy), Method.RAW, None
+

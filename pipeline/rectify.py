@@ -1,0 +1,169 @@
+"""Rectification: homographies from the source image to a frontal dial frame.
+
+The **rectified frame** is a square image of :data:`FRAME_SIZE_PX` pixels with the
+centre at :data:`FRAME_CENTER_PX` and the tick arc (start, mid and end marks) at
+radius :data:`FRAME_RADIUS_PX`, twelve o'clock up.
+
+Methods (see ``../shared/notes/geometry.md`` for their measured limits):
+
+- ``virtual_points`` (seed paper, §3.3.2): virtual points S' = 2C − S and
+  E' = 2C − E; the quad {S, E, S', E'} goes to the frontal points at the start
+  and end angles and their opposites.  The paper maps it to a square, i.e. it
+  assumes start and end are 90° apart about the centre (a 270° sweep); that is
+  the default here.  Point symmetry holds only for an affine camera.
+- ``virtual_points_sweep``: the same with the registered start and end angles,
+  so a 240° or 90° dial is not stretched into a square.
+- ``layout``: the registered dial layout is known, so the four *real* points S, M,
+  E, C go to their exact frontal positions: an exact homography under full
+  perspective, no symmetry assumption.
+- ``raw``: no rectification; a similarity puts the centre in the middle of the
+  frame and the mean mark radius at the frame radius.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .geometry import as_points, dial_point, find_homography_dlt, jacobian_det, warp_points
+from .schema import DialLayout, Direction
+
+FRAME_SIZE_PX = 512
+FRAME_RADIUS_PX = 200.0
+FRAME_CENTER_PX = np.array([FRAME_SIZE_PX / 2.0, FRAME_SIZE_PX / 2.0])
+
+PAPER_HALF_SWEEP_DEG = 135.0
+"""The paper's square target puts start and end 135° either side of twelve o'clock."""
+
+
+def virtual_points(start: np.ndarray, end: np.ndarray, center: np.ndarray) -> np.ndarray:
+    """S' = 2C − S and E' = 2C − E (paper, eq. 3), as a (2, 2) array [S', E']."""
+    c = np.asarray(center, dtype=np.float64)
+    return np.stack([2.0 * c - np.asarray(start, float), 2.0 * c - np.asarray(end, float)])
+
+
+def vp_quad(start: np.ndarray, end: np.ndarray, center: np.ndarray) -> np.ndarray:
+    """The virtual-point quad (4, 2) in the order S, E, S', E'."""
+    s_v, e_v = virtual_points(start, end, center)
+    return np.stack([np.asarray(start, float), np.asarray(end, float), s_v, e_v])
+
+
+def vp_side_ratio(start: np.ndarray, end: np.ndarray, center: np.ndarray) -> float:
+    """|S − E| / |E − S'| of the virtual-point parallelogram; 0 or ``inf`` when
+    degenerate (S = E, or S, C, E collinear)."""
+    q = vp_quad(start, end, center)
+    a = float(np.linalg.norm(q[1] - q[0]))
+    b = float(np.linalg.norm(q[2] - q[1]))
+    return float("inf") if b <= 1e-9 else a / b
+
+
+def vp_aspect_ratio(start: np.ndarray, end: np.ndarray, center: np.ndarray) -> float:
+    """Aspect ratio (≥ 1) of the virtual-point parallelogram: longer over shorter side
+    (paper §3.3.1).  ``inf`` when degenerate."""
+    r = vp_side_ratio(start, end, center)
+    return float("inf") if r <= 1e-9 or not np.isfinite(r) else max(r, 1.0 / r)
+
+
+def vp_stretch(
+    start: np.ndarray, end: np.ndarray, center: np.ndarray, *, start_deg: float, end_deg: float
+) -> float:
+    """How much the virtual-point homography must stretch the quad (≥ 1): the image
+    quad's side ratio against the frontal target's, in either direction.  For the
+    paper's square target this is the paper's aspect ratio."""
+    img = vp_side_ratio(start, end, center)
+    s, e = dial_point([start_deg, end_deg], 1.0, np.zeros(2))
+    target = vp_side_ratio(s, e, np.zeros(2))
+    if not (np.isfinite(img) and np.isfinite(target)) or img <= 1e-9 or target <= 1e-9:
+        return float("inf")
+    r = img / target
+    return max(r, 1.0 / r)
+
+
+def frame_points(angles_deg: np.ndarray | list[float]) -> np.ndarray:
+    """Points (N, 2) on the frame's tick arc at the given dial angles."""
+    return dial_point(np.asarray(angles_deg, float), FRAME_RADIUS_PX, FRAME_CENTER_PX)
+
+
+@dataclass(frozen=True)
+class Rectification:
+    H: np.ndarray
+    """(3, 3) homography, source pixels -> rectified frame pixels."""
+    orientation_preserved: bool
+    """False when the map mirrors the image at the centre: the skeleton's handedness
+    contradicts the assumed direction or layout."""
+
+
+def _finish(H: np.ndarray, center: np.ndarray) -> Rectification:
+    return Rectification(H=H, orientation_preserved=jacobian_det(H, center) > 0)
+
+
+def homography_virtual_points(
+    start: np.ndarray,
+    end: np.ndarray,
+    center: np.ndarray,
+    *,
+    start_deg: float,
+    end_deg: float,
+) -> Rectification:
+    """Virtual-point homography mapping S, E, S', E' to the frame points at
+    ``start_deg``, ``end_deg`` and their opposites.  Raises GeometryError when S, C,
+    E are collinear (a 180° sweep: S' = E)."""
+    src = vp_quad(start, end, center)
+    dst = frame_points([start_deg, end_deg, start_deg + 180.0, end_deg + 180.0])
+    return _finish(find_homography_dlt(src, dst), np.asarray(center, float))
+
+
+def paper_vp_angles(direction: Direction) -> tuple[float, float]:
+    """Start and end dial angles of the paper's square target for the given direction."""
+    h = PAPER_HALF_SWEEP_DEG
+    return (-h, h) if direction == Direction.CLOCKWISE else (h, -h)
+
+
+def homography_layout(skeleton_xy: np.ndarray, layout: DialLayout) -> Rectification:
+    """Exact homography from the real start, mid, end and centre (rows 0–3 of the
+    (5, 2) ``skeleton_xy``) to their frontal positions under ``layout``.  Raises
+    GeometryError when three of the four are collinear (e.g. a 180° sweep)."""
+    xy = as_points(skeleton_xy)
+    src = xy[:4]
+    dst = np.vstack(
+        [frame_points([layout.start_deg, layout.mid_deg, layout.end_deg]), FRAME_CENTER_PX[None, :]]
+    )
+    return _finish(find_homography_dlt(src, dst), xy[3])
+
+
+def homography_raw(skeleton_xy: np.ndarray) -> Rectification:
+    """Similarity: centre to the frame centre, mean start/mid/end radius to the frame radius."""
+    xy = as_points(skeleton_xy)
+    c = xy[3]
+    r = float(np.mean(np.linalg.norm(xy[:3] - c, axis=1)))
+    s = FRAME_RADIUS_PX / r if r > 0 else 1.0
+    H = np.array(
+        [[s, 0.0, FRAME_CENTER_PX[0] - s * c[0]], [0.0, s, FRAME_CENTER_PX[1] - s * c[1]], [0, 0, 1.0]]
+    )
+    return Rectification(H=H, orientation_preserved=True)
+
+
+def warp_to_frame(image: np.ndarray, H: np.ndarray, *, size_px: int = FRAME_SIZE_PX) -> np.ndarray:
+    """Warp ``image`` (H, W[, C]) into the rectified frame (size_px, size_px[, C]).
+
+    ``H`` maps source pixels to frame pixels of a :data:`FRAME_SIZE_PX` frame; other
+    ``size_px`` values scale the frame uniformly.
+    """
+    S = np.diag([size_px / FRAME_SIZE_PX, size_px / FRAME_SIZE_PX, 1.0])
+    return cv2.warpPerspective(
+        image, S @ H, (size_px, size_px), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+    )
+
+
+def unwarp_from_frame(frame: np.ndarray, H: np.ndarray, image_wh: tuple[int, int]) -> np.ndarray:
+    """Inverse of :func:`warp_to_frame` (default frame size): frame pixels back to the source image."""
+    return cv2.warpPerspective(
+        frame, H, image_wh, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT
+    )
+
+
+def frame_to_source(H: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Map frame points (N, 2) back to source pixels."""
+    return warp_points(np.linalg.inv(H), points)
