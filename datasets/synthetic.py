@@ -56,6 +56,9 @@ class Face:
     """(5, 2) face pixels: start, mid, end, center, tip."""
     radius_px: float
     """Tick-arc radius in face pixels."""
+    marker_id: int | None = None
+    marker_corners: np.ndarray | None = None
+    """(4, 2) face pixels of an ArUco marker on the same plane: TL, TR, BR, BL."""
 
 
 def render_face(
@@ -106,7 +109,9 @@ def render_face(
             (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
             pt = dial_point(angle_at(p), R * 0.7, c)[0]
             org = (int(pt[0] - tw / 2), int(pt[1] + th / 2))
-            cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, st.ink_bgr, max(1, thick), cv2.LINE_AA)
+            cv2.putText(
+                img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, st.ink_bgr, max(1, thick), cv2.LINE_AA
+            )
 
     a_needle = angle_at(position)
     tip = dial_point(a_needle, R * st.tip_radius_frac, c)[0]
@@ -122,6 +127,49 @@ def render_face(
     return Face(image=img, alpha=alpha.astype(np.float32) / 255.0, keypoints=kpts, radius_px=R)
 
 
+def add_marker_beside(
+    face: Face, *, marker_id: int = 7, side_frac: float = 0.5, dictionary: str = "DICT_ARUCO_ORIGINAL"
+) -> Face:
+    """Widen the face's canvas with a white panel holding an ArUco marker to the
+    right of the dial, on the same plane.  ``side_frac``: marker side over dial size."""
+    s = face.image.shape[0]
+    side = int(round(side_frac * s))
+    quiet = max(4, side // 6)
+    w = s + side + 3 * quiet
+    img = np.full((s, w, 3), 255, np.uint8)
+    a = face.alpha[..., None]
+    img[:, :s] = (face.image * a + img[:, :s] * (1 - a)).astype(np.uint8)
+    dic = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    marker = cv2.aruco.generateImageMarker(dic, marker_id, side)
+    x0, y0 = s + quiet * 2, (s - side) // 2
+    img[y0 : y0 + side, x0 : x0 + side] = marker[..., None]
+    alpha = np.ones((s, w), np.float32)
+    # Corners at pixel edges: pixel (i, j) covers [j - 0.5, j + 0.5] in OpenCV's convention.
+    corners = np.array(
+        [
+            [x0 - 0.5, y0 - 0.5],
+            [x0 + side - 0.5, y0 - 0.5],
+            [x0 + side - 0.5, y0 + side - 0.5],
+            [x0 - 0.5, y0 + side - 0.5],
+        ]
+    )
+    return Face(
+        image=img,
+        alpha=alpha,
+        keypoints=face.keypoints,
+        radius_px=face.radius_px,
+        marker_id=marker_id,
+        marker_corners=corners,
+    )
+
+
+def face_px_to_units(face: Face) -> np.ndarray:
+    """(3, 3) map from face pixels to face units (tick-arc radius 1, dial centre at 0)."""
+    cx, cy = face.keypoints[3]
+    r = face.radius_px
+    return np.array([[1 / r, 0, -cx / r], [0, 1 / r, -cy / r], [0, 0, 1.0]])
+
+
 def face_to_image_homography(
     face: Face,
     *,
@@ -135,21 +183,21 @@ def face_to_image_homography(
 ) -> np.ndarray:
     """Homography (3, 3) from face pixels to image pixels for a camera whose view of
     the frontal dial would show the tick arc at ``radius_px``."""
-    s = face.image.shape[0]
-    # Face pixels -> face units (tick-arc radius 1, centre at the origin).
-    A = np.array([[1 / face.radius_px, 0, -s / 2 / face.radius_px], [0, 1 / face.radius_px, -s / 2 / face.radius_px],
-                  [0, 0, 1.0]])
+    A = face_px_to_units(face)
     distance = focal_px / radius_px
     H = look_at_homography(
-        image_wh=image_wh, focal_px=focal_px, distance=distance, roll_deg=roll_deg,
-        pitch_deg=pitch_deg, yaw_deg=yaw_deg, offset_px=offset_px,
+        image_wh=image_wh,
+        focal_px=focal_px,
+        distance=distance,
+        roll_deg=roll_deg,
+        pitch_deg=pitch_deg,
+        yaw_deg=yaw_deg,
+        offset_px=offset_px,
     )
     return H @ A
 
 
-def place_face(
-    face: Face, H: np.ndarray, background: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def place_face(face: Face, H: np.ndarray, background: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Warp ``face`` into ``background`` (H, W, 3) with homography ``H`` (face px -> image
     px); returns the composed image and the projected keypoints (5, 2)."""
     h, w = background.shape[:2]
@@ -168,7 +216,12 @@ def random_style(rng: np.random.Generator) -> DialStyle:
     if needle == face or (dark and needle == (15, 15, 15)):
         needle = (20, 20, 190)
     return DialStyle(
-        face_bgr=face, ink_bgr=ink, needle_bgr=needle, bezel_bgr=tuple(int(v) for v in rng.integers(40, 160, 3)),
-        needle_width_frac=float(rng.uniform(0.02, 0.05)), tip_radius_frac=float(rng.uniform(0.75, 0.95)),
-        major_ticks=int(rng.integers(4, 11)), minor_per_major=int(rng.integers(2, 6)),
+        face_bgr=face,
+        ink_bgr=ink,
+        needle_bgr=needle,
+        bezel_bgr=tuple(int(v) for v in rng.integers(40, 160, 3)),
+        needle_width_frac=float(rng.uniform(0.02, 0.05)),
+        tip_radius_frac=float(rng.uniform(0.75, 0.95)),
+        major_ticks=int(rng.integers(4, 11)),
+        minor_per_major=int(rng.integers(2, 6)),
     )

@@ -74,8 +74,20 @@ def get_dictionary(name: str = DEFAULT_DICTIONARY) -> cv2.aruco.Dictionary:
     return cv2.aruco.getPredefinedDictionary(code)
 
 
+MIN_MARKER_SIDE_PX = 8.0
+MAX_MARKER_SIDE_RATIO = 4.0
+
+
+def _plausible(corners: np.ndarray) -> bool:
+    # DICT_ARUCO_ORIGINAL decodes slivers of dial print as markers; a real marker seen
+    # at up to ~75° tilt keeps its sides within a factor of 4 of each other.
+    sides = np.linalg.norm(corners - np.roll(corners, -1, axis=0), axis=1)
+    return bool(sides.min() >= MIN_MARKER_SIDE_PX and sides.max() <= MAX_MARKER_SIDE_RATIO * sides.min())
+
+
 def detect_markers(image: np.ndarray, *, dictionary: str = DEFAULT_DICTIONARY) -> list[Marker]:
-    """All markers of ``dictionary`` in a BGR or grayscale image, sorted by id."""
+    """All markers of ``dictionary`` in a BGR or grayscale image, sorted by id.
+    Detections with a side under 8 px or sides more than 4× apart are dropped."""
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
@@ -86,6 +98,7 @@ def detect_markers(image: np.ndarray, *, dictionary: str = DEFAULT_DICTIONARY) -
     markers = [
         Marker(id=int(i), corners=tuple((float(x), float(y)) for x, y in c.reshape(4, 2)))
         for c, i in zip(corners, ids.ravel(), strict=True)
+        if _plausible(c.reshape(4, 2).astype(np.float64))
     ]
     return sorted(markers, key=lambda m: m.id)
 
@@ -127,14 +140,16 @@ def marker_pose(
             raise ValueError("marker_pose needs K or image_wh")
         K = default_intrinsics(image_wh)
     h = side_mm / 2.0
-    obj = np.array([[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]], dtype=np.float64)
+    # SOLVEPNP_IPPE_SQUARE wants this corner order with y up: TL, TR, BR, BL.
+    obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], dtype=np.float64)
     ok, rvec, tvec = cv2.solvePnP(
         obj, marker.corners_array(), np.asarray(K, np.float64), None, flags=cv2.SOLVEPNP_IPPE_SQUARE
     )
     if not ok:
         raise ValueError("solvePnP failed for the marker corners")
-    R, _ = cv2.Rodrigues(rvec)
-    return R, tvec.ravel()
+    R_cv, _ = cv2.Rodrigues(rvec)
+    # Our face frame has y down (and so z into the face): flip y and z of the object frame.
+    return R_cv @ np.diag([1.0, -1.0, -1.0]), tvec.ravel()
 
 
 def read_with_marker(
@@ -167,8 +182,13 @@ def read_with_marker(
     if marker is None:
         return ArucoResult(
             marker=None,
-            reading=unavailable(Reason.NO_MARKER, "no ArUco marker found", requested_method=Method.ARUCO,
-                                unit=spec.unit, skeleton=skeleton),
+            reading=unavailable(
+                Reason.NO_MARKER,
+                "no ArUco marker found",
+                requested_method=Method.ARUCO,
+                unit=spec.unit,
+                skeleton=skeleton,
+            ),
         )
     rpy = None
     if K is not None or image_wh is not None:

@@ -139,7 +139,9 @@ def _emit(obj: dict[str, Any], args: argparse.Namespace) -> None:
     if obj.get("aruco"):
         a = obj["aruco"]
         if a["status"] == "ok":
-            diff = "" if a["normalized_difference"] is None else f", differs by {a['normalized_difference']:.3f}"
+            diff = (
+                "" if a["normalized_difference"] is None else f", differs by {a['normalized_difference']:.3f}"
+            )
             print(f"    aruco marker {a['marker_id']}: {a['value']:.4g}{diff}", flush=True)
         else:
             print(f"    aruco: {a['reason']}", flush=True)
@@ -173,7 +175,10 @@ def _read_keypoints_file(args: argparse.Namespace, specs: list[GaugeSpec]) -> in
                 _emit(reading_to_json(unavailable(Reason.BAD_INPUT, msg), id=ident), args)
                 continue
             reading = read_skeleton(skel, spec, image_wh=image_wh, method=args.method, params=params)
-            _emit(reading_to_json(reading, id=ident, image_size=None if image_wh is None else list(image_wh)), args)
+            _emit(
+                reading_to_json(reading, id=ident, image_size=None if image_wh is None else list(image_wh)),
+                args,
+            )
     return 1 if bad else 0
 
 
@@ -209,7 +214,9 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
         h, w = image.shape[:2]
         detections = model.predict(image, conf=args.conf)
         if not detections:
-            r = unavailable(Reason.NO_GAUGE, f"no gauge found above confidence {args.conf}", unit=specs[0].unit)
+            r = unavailable(
+                Reason.NO_GAUGE, f"no gauge found above confidence {args.conf}", unit=specs[0].unit
+            )
             _emit(reading_to_json(r, image=str(path), image_size=[w, h]), args)
             continue
         markers = None
@@ -220,20 +227,33 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
         for i, det in enumerate(detections):
             spec = _pick_spec(specs, det.class_name)
             reading = read_skeleton(
-                det.skeleton(), spec, image_wh=(w, h), method=args.method, params=params,
-                detection_confidence=det.score, image=image,
+                det.skeleton(),
+                spec,
+                image_wh=(w, h),
+                method=args.method,
+                params=params,
+                detection_confidence=det.score,
+                image=image,
             )
             extra: dict[str, Any] = {
-                "image": str(path), "gauge_index": i, "image_size": [w, h],
-                "box_xyxy": [float(v) for v in det.box_xyxy], "class_name": det.class_name,
+                "image": str(path),
+                "gauge_index": i,
+                "image_size": [w, h],
+                "box_xyxy": [float(v) for v in det.box_xyxy],
+                "class_name": det.class_name,
                 "time_ms": round((time.perf_counter() - t0) * 1000.0, 2),
             }
             if args.aruco:
                 from .aruco import read_with_marker
 
                 res = read_with_marker(
-                    image, det.skeleton(), spec, markers=markers, keypoint_reading=reading,
-                    gauge_center=(det.box_xyxy[:2] + det.box_xyxy[2:]) / 2, side_mm=args.marker_mm,
+                    image,
+                    det.skeleton(),
+                    spec,
+                    markers=markers,
+                    keypoint_reading=reading,
+                    gauge_center=(det.box_xyxy[:2] + det.box_xyxy[2:]) / 2,
+                    side_mm=args.marker_mm,
                     params=params,
                 )
                 extra["aruco"] = res.to_json()
@@ -266,15 +286,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     rd = sub.add_parser("read", help="read gauges in images, or given keypoint skeletons")
     rd.add_argument("paths", nargs="*", help="image files or folders")
-    rd.add_argument("--keypoints", metavar="FILE.jsonl", help="read skeletons from JSON lines, no model or image")
+    rd.add_argument(
+        "--keypoints", metavar="FILE.jsonl", help="read skeletons from JSON lines, no model or image"
+    )
     rd.add_argument("--model", metavar="FILE.onnx", help="YOLO-pose ONNX export (default: the bundled model)")
     rd.add_argument("--spec", metavar="FILE.json", help="gauge spec JSON (one object, or a list per class)")
     rd.add_argument("--min", type=float, help="scale minimum (default 0)")
     rd.add_argument("--max", type=float, help="scale maximum (default 1)")
     rd.add_argument("--unit", help="unit of the scale, e.g. bar")
     rd.add_argument("--name", help="gauge type name for the spec given by options")
-    rd.add_argument("--sweep", type=float, metavar="DEG",
-                    help="register a symmetric layout: start and end DEG apart, mid halfway")
+    rd.add_argument(
+        "--sweep",
+        type=float,
+        metavar="DEG",
+        help="register a symmetric layout: start and end DEG apart, mid halfway",
+    )
     rd.add_argument("--direction", choices=[d.value for d in Direction], default=Direction.CLOCKWISE.value)
     rd.add_argument("--method", choices=[m.value for m in Method if m != Method.ARUCO], default="auto")
     rd.add_argument("--aruco", action="store_true", help="also read through the nearest ArUco marker")

@@ -129,7 +129,9 @@ class Detection:
             "score": self.score,
             "class_id": self.class_id,
             "class_name": self.class_name,
-            "keypoints": {n: [float(x), float(y)] for n, (x, y) in zip(KEYPOINT_NAMES, self.keypoints_xy, strict=True)},
+            "keypoints": {
+                n: [float(x), float(y)] for n, (x, y) in zip(KEYPOINT_NAMES, self.keypoints_xy, strict=True)
+            },
             "keypoints_conf": [float(c) for c in self.keypoints_conf],
         }
 
@@ -207,7 +209,9 @@ class PoseModel:
         """Detections in ``image_bgr`` (H, W, 3) uint8, highest score first."""
         img, lb = letterbox_image(image_bgr, self.input_hw)
         out = self.infer(to_blob(img))
-        return self.decode(out, lb, (image_bgr.shape[1], image_bgr.shape[0]), conf=conf, iou=iou, max_det=max_det)
+        return self.decode(
+            out, lb, (image_bgr.shape[1], image_bgr.shape[0]), conf=conf, iou=iou, max_det=max_det
+        )
 
     def decode(
         self,
@@ -236,8 +240,12 @@ class PoseModel:
             scores = cls_scores[np.arange(len(pred)), cls]
             xywh = pred[:, :4]
             boxes = np.column_stack(
-                [xywh[:, 0] - xywh[:, 2] / 2, xywh[:, 1] - xywh[:, 3] / 2,
-                 xywh[:, 0] + xywh[:, 2] / 2, xywh[:, 1] + xywh[:, 3] / 2]
+                [
+                    xywh[:, 0] - xywh[:, 2] / 2,
+                    xywh[:, 1] - xywh[:, 3] / 2,
+                    xywh[:, 0] + xywh[:, 2] / 2,
+                    xywh[:, 1] + xywh[:, 3] / 2,
+                ]
             )
             kpts = pred[:, 4 + self.nc :]
             keep = nms_xyxy(boxes + (cls * MAX_WH)[:, None], scores, iou)[:max_det]

@@ -100,7 +100,9 @@ def decode_image(data: bytes, *, name: str = "<bytes>", max_pixels: int = MAX_IM
     if img is None:
         raise ImageFileError(f"{name}: not a readable image (OpenCV could not decode {len(data)} bytes)")
     if img.shape[0] * img.shape[1] > max_pixels:
-        raise ImageFileError(f"{name}: {img.shape[1]}x{img.shape[0]} is over the {max_pixels / 1e6:.0f} MP limit")
+        raise ImageFileError(
+            f"{name}: {img.shape[1]}x{img.shape[0]} is over the {max_pixels / 1e6:.0f} MP limit"
+        )
     return to_bgr8(img)
 
 

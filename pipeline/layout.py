@@ -125,8 +125,9 @@ def estimate_layout(
     arr = np.array(kept)
     med = np.median(arr, axis=0)
     mad = np.median(np.abs(arr - med), axis=0)
-    layout = DialLayout(start_deg=round(float(med[0]), 4), mid_deg=round(float(med[1]), 4),
-                        end_deg=round(float(med[2]), 4))
+    layout = DialLayout(
+        start_deg=round(float(med[0]), 4), mid_deg=round(float(med[1]), 4), end_deg=round(float(med[2]), 4)
+    )
     return LayoutEstimate(
         layout=layout,
         spread_deg=(float(mad[0]), float(mad[1]), float(mad[2])),

@@ -48,7 +48,9 @@ class NeedleRefinement:
     contrast: float
 
 
-def _ray_profile(gray: np.ndarray, center: np.ndarray, angles_deg: np.ndarray, radii: np.ndarray) -> np.ndarray:
+def _ray_profile(
+    gray: np.ndarray, center: np.ndarray, angles_deg: np.ndarray, radii: np.ndarray
+) -> np.ndarray:
     a = np.radians(angles_deg)[:, None]
     map_x = (center[0] + radii[None, :] * np.sin(a)).astype(np.float32)
     map_y = (center[1] - radii[None, :] * np.cos(a)).astype(np.float32)
@@ -110,7 +112,79 @@ def refine_needle_angle(
         return NeedleRefinement("ambiguous", None, contrast)
     w = score[lo : hi + 1] - half
     angle = kp_deg + float(np.sum(w * offsets[lo : hi + 1]) / np.sum(w))
+    width_px = max(1.0, (hi - lo + 1) * p.step_deg * np.pi / 180.0 * float(radii.mean()))
+    polarity = 1.0 if np.array_equal(score, profile - baseline) else -1.0
+    line = _needle_line_angle(
+        gray, center, angle, radii, width_px, r_tip=r_tip, polarity=polarity, baseline=baseline
+    )
+    if line is not None and abs((line - angle + 180.0) % 360.0 - 180.0) < 2.0:
+        angle = line
     return NeedleRefinement("refined", angle % 360.0, contrast)
+
+
+def _needle_line_angle(
+    gray: np.ndarray,
+    center: np.ndarray,
+    angle_deg: float,
+    radii: np.ndarray,
+    width_px: float,
+    *,
+    r_tip: float,
+    polarity: float,
+    baseline: float,
+) -> float | None:
+    """Angle, seen from ``center``, of the needle's centre line where it reaches the
+    tip radius ``r_tip``.  The line is fitted through cross-sections of the needle at
+    each radius, so the result is what an exact tip keypoint would give: a ray
+    average over inner radii would instead multiply any centre error by r_tip / r."""
+    a = np.radians(angle_deg)
+    u = np.array([np.sin(a), -np.cos(a)])  # along the ray
+    n = np.array([np.cos(a), np.sin(a)])  # perpendicular (towards larger angles)
+    half_w = max(4.0, 1.5 * width_px + 2.0)
+    lateral = np.linspace(-half_w, half_w, int(4 * half_w) + 1)
+    pts = center[None, None, :] + radii[:, None, None] * u + lateral[None, :, None] * n
+    samples = cv2.remap(
+        gray,
+        pts[..., 0].astype(np.float32),
+        pts[..., 1].astype(np.float32),
+        interpolation=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REFLECT,
+    )
+    score = polarity * (samples - baseline)
+    rs, ss, ws = [], [], []
+    central = np.flatnonzero(np.abs(lateral) <= max(2.0, width_px))
+    for k in range(len(radii)):
+        row = score[k]
+        # The needle's own lobe: the peak near the expected line, grown to half height.
+        # A lobe running into the window edge has merged with print beside the needle.
+        i = int(central[np.argmax(row[central])])
+        peak = row[i]
+        if peak <= 0:
+            continue
+        lo, hi = i, i
+        while lo > 0 and row[lo - 1] > peak / 2.0:
+            lo -= 1
+        while hi < len(row) - 1 and row[hi + 1] > peak / 2.0:
+            hi += 1
+        if lo == 0 or hi == len(row) - 1:
+            continue
+        wgt = row[lo : hi + 1] - peak / 2.0
+        rs.append(radii[k])
+        ss.append(float(np.sum(wgt * lateral[lo : hi + 1]) / wgt.sum()))
+        ws.append(float(peak))
+    if len(rs) < 5:
+        return None
+    r_arr, s_arr, w_arr = np.array(rs), np.array(ss), np.array(ws)
+    keep = np.ones(len(r_arr), bool)
+    for _ in range(2):  # refit without cross-sections spoilt by printed digits or ticks
+        A = np.column_stack([np.ones(keep.sum()), r_arr[keep]]) * w_arr[keep, None]
+        coef, *_ = np.linalg.lstsq(A, s_arr[keep] * w_arr[keep], rcond=None)
+        resid = np.abs(s_arr - (coef[0] + coef[1] * r_arr))
+        keep = resid <= max(0.3, 3.0 * 1.4826 * float(np.median(resid[keep])))
+        if keep.sum() < 5:
+            return None
+    s_tip = coef[0] + coef[1] * r_tip
+    return float(angle_deg + np.degrees(np.arctan2(s_tip, r_tip)))
 
 
 def needle_ray_points(center_px: np.ndarray, angle_deg: float, radius_px: float) -> np.ndarray:

@@ -54,6 +54,7 @@ from .rectify import (
     homography_raw,
     homography_virtual_points,
     paper_vp_angles,
+    scale_spans_less_than_half,
     virtual_points,
     vp_stretch,
     warp_to_frame,
@@ -100,7 +101,8 @@ def _skeleton_from(xy: np.ndarray, like: Skeleton) -> Skeleton:
     return Skeleton.from_xy(
         xy,
         visibility=[p.visibility for p in like.points()],
-        confidence=None if any(p.confidence is None for p in like.points())
+        confidence=None
+        if any(p.confidence is None for p in like.points())
         else [p.confidence for p in like.points()],
     )
 
@@ -204,11 +206,18 @@ def read_skeleton(
             Reason.ZERO_RADIUS, f"{', '.join(short)} within {params.min_radius_px} px of the center", **base
         )
     if radii[4] < params.min_radius_px:
-        return unavailable(Reason.TIP_ON_CENTER, f"tip within {params.min_radius_px} px of the center", **base)
+        return unavailable(
+            Reason.TIP_ON_CENTER, f"tip within {params.min_radius_px} px of the center", **base
+        )
 
     flags: list[str] = []
     rect, used, failure = _rectify(
-        xy, spec, method=method, image_wh=image_wh, params=params, flags=flags,
+        xy,
+        spec,
+        method=method,
+        image_wh=image_wh,
+        params=params,
+        flags=flags,
         reference_homography=reference_homography,
     )
     if failure is not None:
@@ -244,8 +253,10 @@ def read_skeleton(
     lo, hi = params.tip_radius_range
     if not lo <= tip_ratio <= hi:
         return unavailable(
-            Reason.TIP_RADIUS, f"tip radius is {tip_ratio:.2f} x the scale radius, outside [{lo}, {hi}]",
-            flags=tuple(flags), **base,
+            Reason.TIP_RADIUS,
+            f"tip radius is {tip_ratio:.2f} x the scale radius, outside [{lo}, {hi}]",
+            flags=tuple(flags),
+            **base,
         )
 
     angles = dial_angle_deg(frame_xy, frame_xy[3])
@@ -253,9 +264,7 @@ def read_skeleton(
     needle_source: Literal["keypoint", "refined"] = "keypoint"
     if image is not None and params.refine_needle:
         frame_img = warp_to_frame(image, H)
-        ref = refine_needle_angle(
-            frame_img, center_px=frame_xy[3], tip_px=frame_xy[4], params=needle_params
-        )
+        ref = refine_needle_angle(frame_img, center_px=frame_xy[3], tip_px=frame_xy[4], params=needle_params)
         if ref.status == "refined" and ref.angle_deg is not None:
             shift = abs((ref.angle_deg - needle_deg + 180.0) % 360.0 - 180.0)
             if shift <= params.max_refine_shift_deg:
@@ -313,8 +322,10 @@ def _rectify(
     """Pick and build the homography; returns (rectification, method used, failure)."""
     if method == Method.ARUCO:
         if reference_homography is None:
-            return None, None, unavailable(
-                Reason.NO_MARKER, "method 'aruco' needs a marker homography: see pipeline.aruco"
+            return (
+                None,
+                None,
+                unavailable(Reason.NO_MARKER, "method 'aruco' needs a marker homography: see pipeline.aruco"),
             )
         H_ref = np.asarray(reference_homography, dtype=np.float64)
         plane_xy = warp_points(H_ref, xy)
@@ -324,38 +335,55 @@ def _rectify(
         return Rectification(H=H, orientation_preserved=jacobian_det(H, xy[3]) > 0), Method.ARUCO, None
     if method == Method.LAYOUT or (method == Method.AUTO and spec.layout is not None):
         if spec.layout is None:
-            return None, None, unavailable(Reason.LAYOUT_UNKNOWN, "method 'layout' needs a registered dial layout")
+            return (
+                None,
+                None,
+                unavailable(Reason.LAYOUT_UNKNOWN, "method 'layout' needs a registered dial layout"),
+            )
         try:
             return homography_layout(xy, spec.layout), Method.LAYOUT, None
         except GeometryError as e:
             lay = spec.layout
-            frontal = np.vstack([dial_point([lay.start_deg, lay.mid_deg, lay.end_deg], 1.0, np.zeros(2)),
-                                 np.zeros((1, 2))])
+            frontal = np.vstack(
+                [dial_point([lay.start_deg, lay.mid_deg, lay.end_deg], 1.0, np.zeros(2)), np.zeros((1, 2))]
+            )
             layout_bad = any(
                 triangle_area_ratio(frontal[i], frontal[j], frontal[k]) < 1e-3
                 for i, j, k in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))
             )
             if layout_bad:
-                return None, None, unavailable(
-                    Reason.DEGENERATE_LAYOUT,
-                    f"the registered layout puts three of start, mid, end, center on a line "
-                    f"(sweep {lay.sweep_deg:.0f}°): four points cannot fix a homography",
+                return (
+                    None,
+                    None,
+                    unavailable(
+                        Reason.DEGENERATE_LAYOUT,
+                        f"the registered layout puts three of start, mid, end, center on a line "
+                        f"(sweep {lay.sweep_deg:.0f}°): four points cannot fix a homography",
+                    ),
                 )
             return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, f"keypoints: {e}")
     if method in (Method.AUTO, Method.VIRTUAL_POINTS, Method.VIRTUAL_POINTS_SWEEP):
         if method == Method.VIRTUAL_POINTS_SWEEP:
             if spec.layout is None:
-                return None, None, unavailable(
-                    Reason.LAYOUT_UNKNOWN, "method 'virtual_points_sweep' needs a registered sweep"
+                return (
+                    None,
+                    None,
+                    unavailable(
+                        Reason.LAYOUT_UNKNOWN, "method 'virtual_points_sweep' needs a registered sweep"
+                    ),
                 )
             start_deg, end_deg = spec.layout.start_deg, spec.layout.end_deg
         else:
-            start_deg, end_deg = paper_vp_angles(spec.direction)
+            start_deg, end_deg = paper_vp_angles(spec.direction, narrow=scale_spans_less_than_half(xy))
         s, e, c = xy[0], xy[2], xy[3]
         stretch = vp_stretch(s, e, c, start_deg=start_deg, end_deg=end_deg)
         if not np.isfinite(stretch):
-            return None, None, unavailable(
-                Reason.DEGENERATE_GEOMETRY, "start, center and end are collinear: no virtual-point quad"
+            return (
+                None,
+                None,
+                unavailable(
+                    Reason.DEGENERATE_GEOMETRY, "start, center and end are collinear: no virtual-point quad"
+                ),
             )
         if stretch > params.max_aspect_ratio:
             # Paper §3.3.1: rectify only when AR <= 1.5, otherwise keep the raw geometry.
@@ -366,9 +394,13 @@ def _rectify(
             m = params.boundary_margin_px
             vps = virtual_points(s, e, c)
             if not np.all((vps >= m) & (vps <= np.array([w, h], float) - m)):
-                return None, None, unavailable(
-                    Reason.VIRTUAL_POINT_OUTSIDE,
-                    f"a virtual point lies within {m} px of the image border or outside it",
+                return (
+                    None,
+                    None,
+                    unavailable(
+                        Reason.VIRTUAL_POINT_OUTSIDE,
+                        f"a virtual point lies within {m} px of the image border or outside it",
+                    ),
                 )
         try:
             used = Method.VIRTUAL_POINTS if method == Method.AUTO else method
@@ -376,4 +408,3 @@ def _rectify(
         except GeometryError as e:
             return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, f"virtual points: {e}")
     return homography_raw(xy), Method.RAW, None
-

@@ -9,8 +9,9 @@ Methods (see ``../shared/notes/geometry.md`` for their measured limits):
 - ``virtual_points`` (seed paper, §3.3.2): virtual points S' = 2C − S and
   E' = 2C − E; the quad {S, E, S', E'} goes to the frontal points at the start
   and end angles and their opposites.  The paper maps it to a square, i.e. it
-  assumes start and end are 90° apart about the centre (a 270° sweep); that is
-  the default here.  Point symmetry holds only for an affine camera.
+  assumes start and end are 90° apart about the centre: a 270° sweep, or (our
+  reading of the same square, picked when the mid mark lies on the short arc) a
+  90° panel meter.  Point symmetry holds only for an affine camera.
 - ``virtual_points_sweep``: the same with the registered start and end angles,
   so a 240° or 90° dial is not stretched into a square.
 - ``layout``: the registered dial layout is known, so the four *real* points S, M,
@@ -27,7 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .geometry import as_points, dial_point, find_homography_dlt, jacobian_det, warp_points
+from .geometry import as_points, dial_angle_deg, dial_point, find_homography_dlt, jacobian_det, warp_points
 from .schema import DialLayout, Direction
 
 FRAME_SIZE_PX = 512
@@ -115,10 +116,23 @@ def homography_virtual_points(
     return _finish(find_homography_dlt(src, dst), np.asarray(center, float))
 
 
-def paper_vp_angles(direction: Direction) -> tuple[float, float]:
-    """Start and end dial angles of the paper's square target for the given direction."""
-    h = PAPER_HALF_SWEEP_DEG
+def paper_vp_angles(direction: Direction, *, narrow: bool = False) -> tuple[float, float]:
+    """Start and end dial angles of the paper's square target: start and end on
+    adjacent corners, 270° apart along the scale (or 90° when ``narrow``, for panel
+    meters whose scale spans less than half the dial)."""
+    h = 45.0 if narrow else PAPER_HALF_SWEEP_DEG
     return (-h, h) if direction == Direction.CLOCKWISE else (h, -h)
+
+
+def scale_spans_less_than_half(skeleton_xy: np.ndarray) -> bool:
+    """True when, seen from the centre in the image, the arc from start through mid
+    to end is under 180°.  A plane view keeps the side of the start–end chord the
+    mid lies on, so this holds on the frontal face too."""
+    xy = as_points(skeleton_xy)
+    s, m, e = dial_angle_deg(xy[:3], xy[3])
+    d_mid, d_end = (m - s) % 360.0, (e - s) % 360.0
+    arc = d_end if d_mid < d_end else 360.0 - d_end
+    return bool(arc < 180.0)
 
 
 def homography_layout(skeleton_xy: np.ndarray, layout: DialLayout) -> Rectification:

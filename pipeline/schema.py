@@ -134,8 +134,11 @@ class DialLayout(_Frozen):
     @model_validator(mode="after")
     def _distinct(self) -> DialLayout:
         s, m, e = (a % 360.0 for a in (self.start_deg, self.mid_deg, self.end_deg))
-        for name_a, a, name_b, b in (("start_deg", s, "mid_deg", m), ("mid_deg", m, "end_deg", e),
-                                     ("start_deg", s, "end_deg", e)):
+        for name_a, a, name_b, b in (
+            ("start_deg", s, "mid_deg", m),
+            ("mid_deg", m, "end_deg", e),
+            ("start_deg", s, "end_deg", e),
+        ):
             if min((a - b) % 360.0, (b - a) % 360.0) < 1.0:
                 raise ValueError(f"{name_a} and {name_b} must be at least 1° apart, got {a:.2f} and {b:.2f}")
         return self

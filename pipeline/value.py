@@ -31,9 +31,7 @@ class ScalePosition:
     """Angle of the needle from the start mark along the scale direction, degrees."""
 
 
-def scale_position(
-    start_deg: float, mid_deg: float, end_deg: float, needle_deg: float
-) -> ScalePosition:
+def scale_position(start_deg: float, mid_deg: float, end_deg: float, needle_deg: float) -> ScalePosition:
     """Position of the needle along the scale, from dial angles of the marks and needle.
 
     >>> scale_position(225, 0, 135, 0).position

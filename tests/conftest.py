@@ -1,0 +1,48 @@
+"""Shared helpers: exact skeletons of simulated camera views of a planar dial."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.camera import look_at_homography
+from pipeline.geometry import dial_point, warp_points
+from pipeline.schema import DialLayout, Skeleton
+
+IMAGE_WH = (1280, 960)
+
+
+def face_skeleton(layout: DialLayout, position: float, *, tip_radius: float = 0.85) -> np.ndarray:
+    """(5, 2) face coordinates (tick-arc radius 1) of a dial with the needle at ``position``."""
+    sign = 1.0 if layout.direction.value == "clockwise" else -1.0
+    needle = layout.start_deg + sign * layout.sweep_deg * position
+    return np.vstack(
+        [
+            dial_point([layout.start_deg, layout.mid_deg, layout.end_deg], 1.0, np.zeros(2)),
+            np.zeros((1, 2)),
+            dial_point(needle, tip_radius, np.zeros(2)),
+        ]
+    )
+
+
+def view_homography(
+    *, pitch=0.0, yaw=0.0, roll=0.0, focal=1200.0, radius_px=180.0, offset=(0.0, 0.0), image_wh=IMAGE_WH
+) -> np.ndarray:
+    return look_at_homography(
+        image_wh=image_wh,
+        focal_px=focal,
+        distance=focal / radius_px,
+        roll_deg=roll,
+        pitch_deg=pitch,
+        yaw_deg=yaw,
+        offset_px=offset,
+    )
+
+
+def view_skeleton(layout: DialLayout, position: float, **view) -> Skeleton:
+    return Skeleton.from_xy(warp_points(view_homography(**view), face_skeleton(layout, position)))
+
+
+@pytest.fixture
+def layout270() -> DialLayout:
+    return DialLayout.symmetric(270)

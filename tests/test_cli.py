@@ -1,0 +1,141 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+FIX = ROOT / "tests" / "fixtures" / "detector"
+SAMPLES = ROOT / "static" / "samples" / "skeletons.jsonl"
+CONTRACT = {"image", "status", "reason", "value", "normalized", "unit", "confidence", "method", "keypoints"}
+
+
+def gauge(*args, cwd=None):
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=cwd or ROOT,
+        timeout=120,
+    )
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+def json_lines(out):
+    return [json.loads(line) for line in out.splitlines() if line.strip()]
+
+
+def test_read_keypoints_sample_file():
+    rc, out, err = gauge(
+        "read", "--keypoints", SAMPLES, "--min", 0, "--max", 10, "--unit", "bar", "--sweep", 270, "--json"
+    )
+    assert rc == 0, err
+    rows = {r["id"]: r for r in json_lines(out)}
+    for r in rows.values():
+        assert set(r) >= CONTRACT
+    assert rows["frontal-0.25"]["value"] == pytest.approx(2.5, abs=1e-4)
+    assert rows["tilt40-0.62"]["value"] == pytest.approx(6.2, abs=1e-3)
+    assert rows["tilt60-0.9"]["value"] == pytest.approx(9.0, abs=1e-3)
+    assert rows["tilt60-0.9"]["method"] == "layout" and rows["tilt60-0.9"]["unit"] == "bar"
+    assert rows["tip-on-center"]["reason"] == "tip_on_center"
+    assert rows["mid-not-labelled"]["reason"] == "incomplete_skeleton"
+    assert rows["mid-not-labelled"]["keypoints"]["mid"] == [None, None]
+
+
+def test_read_keypoints_methods_differ_as_documented():
+    _, out_vp, _ = gauge("read", "--keypoints", SAMPLES, "--method", "virtual_points", "--json")
+    _, out_raw, _ = gauge("read", "--keypoints", SAMPLES, "--method", "raw", "--json")
+    vp = {r["id"]: r for r in json_lines(out_vp)}
+    raw = {r["id"]: r for r in json_lines(out_raw)}
+    assert vp["tilt60-0.9"]["method"] == "virtual_points" and raw["tilt60-0.9"]["method"] == "raw"
+    assert abs(raw["tilt60-0.9"]["normalized"] - 0.9) > abs(vp["tilt60-0.9"]["normalized"] - 0.9)
+
+
+def test_bad_keypoint_lines_are_reported_and_the_rest_read(tmp_path):
+    good = SAMPLES.read_text().splitlines()[0]
+    f = tmp_path / "k.jsonl"
+    f.write_text(
+        "\n".join(
+            [
+                good,
+                "{not json",
+                '{"id": "x"}',
+                '{"id": "nan", "keypoints": {"start": [NaN, 1]}}',
+                "[1, 2]",
+                good,
+            ]
+        )
+        + "\n"
+    )
+    rc, out, _ = gauge("read", "--keypoints", f, "--json")
+    rows = json_lines(out)
+    assert rc == 1
+    assert [r["status"] for r in rows] == [
+        "ok",
+        "unavailable",
+        "unavailable",
+        "unavailable",
+        "unavailable",
+        "ok",
+    ]
+    assert rows[1]["reason"] == "bad_input" and "k.jsonl:2" in rows[1]["message"]
+    assert rows[2]["reason"] == "bad_input" and "keypoints" in rows[2]["message"] and rows[2]["id"] == "x"
+    assert rows[3]["reason"] == "invalid_coordinates"
+
+
+def test_images_with_model_and_bad_files(tmp_path):
+    import cv2
+
+    (tmp_path / "imgs").mkdir()
+    for name in ("scene0.png", "scene1.png"):
+        (tmp_path / "imgs" / name).write_bytes((FIX / "images" / name).read_bytes())
+    data = (FIX / "images" / "scene3.png").read_bytes()
+    (tmp_path / "imgs" / "cut.png").write_bytes(data[: len(data) // 2])
+    (tmp_path / "imgs" / "text.jpg").write_text("not an image")
+    cv2.imwrite(str(tmp_path / "imgs" / "blank.png"), np.full((200, 200, 3), 128, np.uint8))
+    rc, out, err = gauge("read", tmp_path / "imgs", "--model", FIX / "tiny-pose.onnx", "--json", "--aruco")
+    assert rc == 1, err
+    rows = {Path(r["image"]).name: r for r in json_lines(out)}
+    assert rows["cut.png"]["reason"] == "bad_image" and "truncated" in rows["cut.png"]["message"]
+    assert rows["text.jpg"]["reason"] == "bad_image"
+    assert rows["blank.png"]["reason"] == "no_gauge"
+    for name in ("scene0.png", "scene1.png"):
+        r = rows[name]
+        assert set(r) >= CONTRACT and r["gauge_index"] == 0 and r["confidence"] is not None
+        assert r["aruco"]["reason"] == "no_marker"
+        assert set(r["keypoints"]) == {"start", "mid", "end", "center", "tip"}
+
+
+def test_usage_errors_exit_2(tmp_path):
+    rc, _, err = gauge("read", FIX / "images" / "scene0.png", "--model", tmp_path / "missing.onnx")
+    assert rc == 2 and "model file not found" in err
+    rc, _, err = gauge("read", "--keypoints", SAMPLES, "--min", 5, "--max", 1)
+    assert rc == 2 and "min_value must be < max_value" in err
+    rc, _, err = gauge("read")
+    assert rc == 2 and "nothing to read" in err
+    spec = tmp_path / "spec.json"
+    spec.write_text('{"min_value": 0, "max_value": 1, "colour": "red"}')
+    rc, _, err = gauge("read", "--keypoints", SAMPLES, "--spec", spec)
+    assert rc == 2 and "colour" in err
+
+
+def test_spec_file_and_human_output(tmp_path):
+    spec = tmp_path / "spec.json"
+    spec.write_text(
+        json.dumps(
+            {
+                "id": "p1",
+                "name": "boiler",
+                "unit": "bar",
+                "min_value": 0,
+                "max_value": 10,
+                "layout": {"start_deg": -135, "mid_deg": 0, "end_deg": 135},
+            }
+        )
+    )
+    rc, out, _ = gauge("read", "--keypoints", SAMPLES, "--spec", spec)
+    assert rc == 0
+    assert "frontal-0.25: 2.5 bar (layout)" in out
+    assert "tip-on-center: reading unavailable: tip_on_center" in out

@@ -1,0 +1,84 @@
+import struct
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.errors import ImageFileError
+from pipeline.images import decode_image, iter_image_paths, load_image, probe_size
+
+
+def _jpeg(img, quality=90):
+    return cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])[1].tobytes()
+
+
+def with_exif_orientation(jpg: bytes, orientation: int) -> bytes:
+    """Insert an APP1 Exif segment holding only the orientation tag."""
+    ifd = struct.pack("<H", 1) + struct.pack("<HHIHH", 0x0112, 3, 1, orientation, 0) + struct.pack("<I", 0)
+    app1 = b"Exif\x00\x00" + b"II*\x00" + struct.pack("<I", 8) + ifd
+    return jpg[:2] + b"\xff\xe1" + struct.pack(">H", len(app1) + 2) + app1 + jpg[2:]
+
+
+HALF = np.zeros((40, 80, 3), np.uint8)
+HALF[:, :40] = 255  # left half white
+
+
+@pytest.mark.parametrize(
+    "orientation, shape, top_left_white",
+    [(1, (40, 80, 3), True), (6, (80, 40, 3), True), (3, (40, 80, 3), False), (8, (80, 40, 3), False)],
+)
+def test_exif_orientation_applied(orientation, shape, top_left_white):
+    img = decode_image(with_exif_orientation(_jpeg(HALF), orientation))
+    assert img.shape == shape
+    assert (img[2, 2].mean() > 128) == top_left_white
+
+
+def test_sixteen_bit_and_grayscale_and_alpha(tmp_path):
+    g16 = np.full((10, 12), 40000, np.uint16)
+    p = tmp_path / "g16.png"
+    cv2.imwrite(str(p), g16)
+    img = load_image(p)
+    assert img.dtype == np.uint8 and img.shape == (10, 12, 3) and img[0, 0, 0] == round(40000 / 257)
+    rgba = np.zeros((5, 5, 4), np.uint8)
+    rgba[..., 1] = 200
+    cv2.imwrite(str(tmp_path / "a.png"), rgba)
+    assert load_image(tmp_path / "a.png").shape == (5, 5, 3)
+
+
+def test_truncated_files_are_refused(tmp_path):
+    noise = np.random.default_rng(0).integers(0, 255, (200, 200, 3), np.uint8)
+    jpg = _jpeg(noise)
+    with pytest.raises(ImageFileError, match="truncated JPEG"):
+        decode_image(jpg[: int(len(jpg) * 0.9)], name="cut.jpg")
+    png = cv2.imencode(".png", noise)[1].tobytes()
+    with pytest.raises(ImageFileError, match="truncated PNG"):
+        decode_image(png[:-30])
+
+
+def test_not_an_image_missing_and_empty(tmp_path):
+    (tmp_path / "notes.jpg").write_text("hello")
+    with pytest.raises(ImageFileError, match="not a readable image"):
+        load_image(tmp_path / "notes.jpg")
+    with pytest.raises(ImageFileError, match="failed to read"):
+        load_image(tmp_path / "nope.png")
+    (tmp_path / "empty.png").write_bytes(b"")
+    with pytest.raises(ImageFileError, match="empty file"):
+        load_image(tmp_path / "empty.png")
+
+
+def test_huge_image_refused_before_decoding():
+    # A PNG header claiming 40000 x 40000 pixels: refused from the header alone.
+    header = b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + struct.pack(">II", 40000, 40000)
+    assert probe_size(header + b"\x08\x02\x00\x00\x00") == (40000, 40000)
+    with pytest.raises(ImageFileError, match="MP limit"):
+        decode_image(header + b"\x08\x02\x00\x00\x00" + b"\x00" * 64)
+    assert probe_size(_jpeg(HALF)) == (80, 40)
+
+
+def test_iter_image_paths(tmp_path):
+    (tmp_path / "sub").mkdir()
+    for n in ("b.png", "a.jpg", "sub/c.JPG", "readme.txt"):
+        (tmp_path / n).write_bytes(b"x")
+    found = iter_image_paths([tmp_path])
+    assert [p.name for p in found] == ["a.jpg", "b.png", "c.JPG"]
+    assert iter_image_paths([tmp_path / "readme.txt"]) == [tmp_path / "readme.txt"]
