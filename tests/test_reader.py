@@ -238,3 +238,12 @@ def test_never_raises_on_random_garbage():
                 assert 0 <= r.normalized <= 1 and math.isfinite(r.value)
             else:
                 assert r.reason is not None
+
+
+def test_paper_square_reads_narrow_panel_meter():
+    """A 90° scale also has start and end 90° apart: the same square, other arc."""
+    layout = DialLayout.symmetric(90)
+    for p in (0.1, 0.5, 0.9):
+        r = read_skeleton(view_skeleton(layout, p), GaugeSpec(), method="virtual_points")
+        assert r.ok and r.method == Method.VIRTUAL_POINTS
+        assert r.normalized == pytest.approx(p, abs=1e-9)
