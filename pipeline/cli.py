@@ -109,7 +109,12 @@ def _spec_from_args(args: argparse.Namespace) -> list[GaugeSpec]:
         raise UsageError(f"invalid scale options: {e}") from e
 
 
-def _pick_spec(specs: list[GaugeSpec], class_name: str | None) -> GaugeSpec:
+def _pick_spec(specs: list[GaugeSpec], class_name: str | None, marker_id: int | None = None) -> GaugeSpec:
+    """The spec a marker id names, else the one named like the detection's class, else the first."""
+    if marker_id is not None:
+        for s in specs:
+            if s.marker_id == marker_id:
+                return s
     if class_name is not None and len(specs) > 1:
         for s in specs:
             if class_name in (s.name, s.id):
@@ -225,7 +230,14 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
 
             markers = detect_markers(image, dictionary=args.aruco_dict)
         for i, det in enumerate(detections):
-            spec = _pick_spec(specs, det.class_name)
+            box_center = (det.box_xyxy[:2] + det.box_xyxy[2:]) / 2
+            marker_id = None
+            if markers:
+                from .aruco import nearest_marker
+
+                near = nearest_marker(markers, box_center)
+                marker_id = None if near is None else near.id
+            spec = _pick_spec(specs, det.class_name, marker_id)
             reading = read_skeleton(
                 det.skeleton(),
                 spec,
@@ -252,7 +264,7 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
                     spec,
                     markers=markers,
                     keypoint_reading=reading,
-                    gauge_center=(det.box_xyxy[:2] + det.box_xyxy[2:]) / 2,
+                    gauge_center=box_center,
                     side_mm=args.marker_mm,
                     params=params,
                 )

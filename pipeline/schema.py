@@ -193,6 +193,8 @@ class GaugeSpec(_Frozen):
     direction: Direction = Direction.CLOCKWISE
     layout: DialLayout | None = None
     ticks: tuple[Tick, ...] | None = None
+    marker_id: int | None = Field(default=None, ge=0)
+    """An ArUco marker id that names this gauge (type or inspection point) in a photo."""
 
     @field_validator("min_value", "max_value")
     @classmethod

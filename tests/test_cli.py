@@ -139,3 +139,14 @@ def test_spec_file_and_human_output(tmp_path):
     assert rc == 0
     assert "frontal-0.25: 2.5 bar (layout)" in out
     assert "tip-on-center: reading unavailable: tip_on_center" in out
+
+
+def test_pick_spec_by_marker_then_class():
+    from pipeline.cli import _pick_spec
+    from pipeline.schema import GaugeSpec
+
+    a = GaugeSpec(name="boiler", max_value=10)
+    b = GaugeSpec(name="pump", max_value=6, marker_id=12)
+    assert _pick_spec([a, b], "pump") is b
+    assert _pick_spec([a, b], "boiler", marker_id=12) is b
+    assert _pick_spec([a, b], "unknown") is a
