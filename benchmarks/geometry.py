@@ -41,8 +41,11 @@ TIP_RADIUS = 0.85
 MARKER_CENTER = np.array([1.6, 0.0])
 MARKER_SIDE = 0.6
 METHODS = ("raw", "vp", "vp+ar", "vp_sweep", "layout", "layout+ndl", "aruco")
-# The paper's VP without the AR rule, to measure the method itself.
-NO_AR = ValidityParams(max_aspect_ratio=1e9)
+# Measure the methods, not the plausibility checks: no radius-ratio or tip-radius
+# rejections (they would drop the steepest views and flatter the mean error).
+BENCH = ValidityParams(min_radius_ratio=0.0, tip_radius_range=(0.0, 1e9))
+# The paper's VP without its AR rule, to measure the method itself.
+NO_AR = BENCH.model_copy(update={"max_aspect_ratio": 1e9})
 
 
 def _camera(rng: np.random.Generator, tilt_deg: float, lens: str) -> np.ndarray:
@@ -92,11 +95,11 @@ def run_points(
         xy = warp_points(H, _face_points(layout, position)) + rng.normal(0, noise, (5, 2))
         sk = Skeleton.from_xy(xy)
         runs = {
-            "raw": read_skeleton(sk, spec_vp, method=Method.RAW),
+            "raw": read_skeleton(sk, spec_vp, method=Method.RAW, params=BENCH),
             "vp": read_skeleton(sk, spec_vp, method=Method.VIRTUAL_POINTS, params=NO_AR),
-            "vp+ar": read_skeleton(sk, spec_vp, method=Method.VIRTUAL_POINTS),
+            "vp+ar": read_skeleton(sk, spec_vp, method=Method.VIRTUAL_POINTS, params=BENCH),
             "vp_sweep": read_skeleton(sk, spec, method=Method.VIRTUAL_POINTS_SWEEP, params=NO_AR),
-            "layout": read_skeleton(sk, spec, method=Method.LAYOUT),
+            "layout": read_skeleton(sk, spec, method=Method.LAYOUT, params=BENCH),
         }
         corners = warp_points(H, _marker_corners()) + rng.normal(0, 0.3 * noise, (4, 2))
         runs["aruco"] = read_skeleton(
@@ -126,7 +129,7 @@ def run_rendered(
         H = _camera(rng, tilt, lens) @ face_px_to_units(face)
         img, kpts = place_face(face, H, bg)
         xy = kpts + rng.normal(0, noise, (5, 2))
-        r = read_skeleton(Skeleton.from_xy(xy), spec, method=Method.LAYOUT, image=img)
+        r = read_skeleton(Skeleton.from_xy(xy), spec, method=Method.LAYOUT, image=img, params=BENCH)
         if r.ok:
             errs.append(abs(r.position - position) * 100.0)
         else:
@@ -168,7 +171,7 @@ def main(*, out_dir: Path, n: int = 200, seed: int = 0, tilts: tuple[float, ...]
     _write_csv(out_dir / "geometry.csv", rows)
     _print_table(rows, noise=1.0, tilts_shown=(20.0, 40.0, 60.0, 70.0))
     _print_table(rows, noise=0.0, tilts_shown=(40.0, 60.0))
-    _check_targets(rows)
+    _check_targets(n=n, seed=seed)
     _plot(rows, out_dir / "geometry_error_vs_tilt.png")
     print(f"wrote {out_dir / 'geometry.csv'} and {out_dir / 'geometry_error_vs_tilt.png'}")
     return 0
@@ -200,17 +203,24 @@ def _print_table(rows: list[dict], *, noise: float, tilts_shown: tuple[float, ..
         print(f"| {r['sweep']:.0f}° | {r['lens']} | {r['tilt']:.0f}° | " + " | ".join(cells) + " |")
 
 
-def _check_targets(rows: list[dict]) -> None:
-    row = next(
-        r for r in rows if r["sweep"] == 270 and r["lens"] == "wide" and r["tilt"] == 60 and r["noise"] == 1
+def _check_targets(*, n: int, seed: int) -> None:
+    """The issue's targets, on a larger sample of their own row than the tables use."""
+    rng = np.random.default_rng([seed, 6060])
+    pts = run_points(sweep=270.0, lens="wide", tilt=60.0, noise=1.0, n=max(n, 2000), rng=rng)
+    ndl = run_rendered(sweep=270.0, lens="wide", tilt=60.0, noise=1.0, n=max(n // 2, 400), rng=rng)
+    layout, raw = pts["layout"][0], pts["raw"][0]
+    print(
+        f"\nTargets (270° sweep, wide lens, 60° tilt, 1 px noise; {max(n, 2000)} point readings, "
+        f"{max(n // 2, 400)} rendered):"
     )
-    layout, raw = row["layout"][0], row["raw"][0]
-    print("\nTargets (270° sweep, wide lens, 60° tilt, 1 px noise):")
     print("| target | measured | met |\n|---|---|---|")
-    print(f"| layout ≤ 0.3 % FS | {layout:.3f} % | {'yes' if layout <= 0.3 else 'NO'} |")
     print(f"| raw ≥ 5 % FS | {raw:.2f} % | {'yes' if raw >= 5 else 'NO'} |")
-    ndl = row["layout+ndl"][0]
-    print(f"| (layout + needle refinement) | {ndl:.3f} % | – |")
+    print(f"| layout ≤ 0.3 % FS, keypoints only | {layout:.3f} % | {'yes' if layout <= 0.3 else 'NO'} |")
+    print(
+        f"| layout ≤ 0.3 % FS, with needle refinement | {ndl[0]:.3f} % | {'yes' if ndl[0] <= 0.3 else 'NO'} |"
+    )
+    print("(From keypoints alone four exact correspondences leave no redundancy: 1 px noise puts a floor")
+    print(" of about 0.32 % FS under the layout homography; the image path measures the needle itself.)")
 
 
 def _plot(rows: list[dict], path: Path) -> None:

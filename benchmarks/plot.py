@@ -57,7 +57,7 @@ def line_plot(
         y_hi = 10 ** np.ceil(np.log10(pos.max())) if pos.size else 1.0
     else:
         y_lo, y_hi = 0.0, float(all_y.max()) * 1.05 if all_y.size else 1.0
-    left, right, top, bottom = 70, 20, 40, 55
+    left, right, top, bottom = 70, 20, 52, 55
 
     def fy(v: np.ndarray) -> np.ndarray:
         if log_y:
@@ -82,7 +82,7 @@ def line_plot(
         for t in _nice_ticks(x_lo, x_hi):
             x = int(fx(np.array(t)))
             cv2.putText(img, f"{t:g}", (x - 8, ph - bottom + 16), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-        cv2.putText(img, title, (x0 + left, 25), font, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(img, title, (x0 + left, 20), font, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
         cv2.putText(img, xlabel, (x0 + pw // 2 - 40, ph - 15), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
         if k == 0:
             cv2.putText(img, ylabel, (x0 + 5, top - 10), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)

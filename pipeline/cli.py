@@ -292,6 +292,60 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     raise UsageError(f"unknown benchmark {args.what!r}")
 
 
+def _cmd_synth(args: argparse.Namespace) -> int:
+    from .compat import require_our_datasets
+
+    require_our_datasets()
+    from datasets.scene import SceneParams
+    from datasets.training import data_yaml_text, write_real_needles, write_synthetic
+
+    out = Path(args.out)
+    try:
+        w, h = (int(v) for v in args.size.lower().split("x"))
+    except ValueError as e:
+        raise UsageError(f"--size must be WIDTHxHEIGHT, got {args.size!r}") from e
+    params = SceneParams(image_wh=(w, h), family=args.family, max_gauges=args.max_gauges)
+    n_train = write_synthetic(out, n=args.train, seed=args.seed, split="train", params=params)
+    n_val = (
+        write_synthetic(out, n=args.val, seed=args.seed + 1, split="val", params=params) if args.val else 0
+    )
+    n_real = 0
+    for root in args.real or []:
+        n_real += write_real_needles(
+            out,
+            root=Path(root),
+            split_map={"train": "train"},  # their valid split stays out: it is our real test set
+            take=args.real_take,
+            seed=args.seed,
+        )
+    (out / "data.yaml").write_text(data_yaml_text(out, {0: "gauge"}))
+    print(f"wrote {out}: {n_train} + {n_val} synthetic gauges, {n_real} real needles; {out / 'data.yaml'}")
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from .compat import require_our_datasets
+
+    require_our_datasets()
+    from datasets.training import export_onnx, train
+
+    best = train(
+        Path(args.data),
+        model=args.model,
+        imgsz=args.imgsz,
+        epochs=args.epochs,
+        batch=args.batch,
+        out=Path(args.out),
+        name=args.name,
+        resume=args.resume,
+        device=args.device,
+    )
+    print(f"best weights: {best}")
+    if args.export:
+        print(f"exported: {export_onnx(best, Path(args.export), imgsz=args.imgsz)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gauge", description="Read analog gauges from photos.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -322,6 +376,31 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--no-refine", action="store_true", help="skip needle refinement in the image")
     rd.add_argument("--json", action="store_true", help="one JSON object per line per gauge")
     rd.set_defaults(func=_cmd_read)
+
+    sy = sub.add_parser("synth", help="render a synthetic YOLO-pose training set")
+    sy.add_argument("out", help="output folder (images/, labels/, data.yaml, gt_*.jsonl)")
+    sy.add_argument("--train", type=int, default=1000, help="training scenes")
+    sy.add_argument("--val", type=int, default=100, help="validation scenes")
+    sy.add_argument("--seed", type=int, default=0)
+    sy.add_argument("--family", choices=["train", "heldout"], default="train", help="style family")
+    sy.add_argument("--size", default="640x480", help="scene size WIDTHxHEIGHT")
+    sy.add_argument("--max-gauges", type=int, default=3)
+    sy.add_argument("--real", action="append", metavar="DIR", help="add real needle photos (YOLO-seg folder)")
+    sy.add_argument("--real-take", type=int, help="sample this many real images per split")
+    sy.set_defaults(func=_cmd_synth)
+
+    tr = sub.add_parser("train", help="train a YOLO-pose model (needs the train extra)")
+    tr.add_argument("data", help="data.yaml")
+    tr.add_argument("--model", choices=["p2", "baseline"], default="p2")
+    tr.add_argument("--imgsz", type=int, default=320)
+    tr.add_argument("--epochs", type=int, default=30)
+    tr.add_argument("--batch", type=int, default=16)
+    tr.add_argument("--out", default="runs")
+    tr.add_argument("--name", default="gauge-pose")
+    tr.add_argument("--resume", action="store_true", help="continue an interrupted run from last.pt")
+    tr.add_argument("--device", help="cpu, or a CUDA device index (default: GPU when present)")
+    tr.add_argument("--export", metavar="FILE.onnx", help="export the best weights to ONNX here")
+    tr.set_defaults(func=_cmd_train)
 
     bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")
     bn.add_argument("what", choices=["geometry"])

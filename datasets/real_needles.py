@@ -1,0 +1,99 @@
+"""Real gauge photos with needle polygons (../shared/data/real-needles) as pose labels.
+
+Each label line there is a YOLO-seg polygon of class ``needle``.  Along the
+polygon's main axis, the narrow end is the tip (the labels follow the thin end,
+not a thick counterweight) and the wide end the hub: the tip keypoint is the
+polygon's extreme point at the narrow end, the centre the mean of the points
+near the wide end.  Scale start, mid and end are not labelled (v = 0), and the
+gauge box is estimated as a square of 2.7 needle lengths about the centre,
+clipped to the image, because the sources have no gauge boxes.
+
+Sources and licences (keep this attribution with anything trained on them):
+
+- "Pressure Gauges" v2, Roboflow Universe, workspace amecproject, project
+  pressure-gauges, CC BY 4.0;
+- "labell" v5, Roboflow Universe, workspace hey-crpq7, project labell-zli58, MIT.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import AnnotationFileError
+
+from .yolo_pose import PoseLabel
+
+SOURCES = {
+    "pressure-gauges-v2": "Pressure Gauges v2, Roboflow Universe (amecproject/pressure-gauges), CC BY 4.0",
+    "labell-v5": "labell v5, Roboflow Universe (hey-crpq7/labell-zli58), MIT",
+}
+BOX_HALF_NEEDLES = 1.35
+
+
+@dataclass(frozen=True)
+class NeedleSample:
+    image_path: Path
+    labels: list[PoseLabel]
+
+
+def needle_keypoints(polygon_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(center, tip) pixels from a needle polygon (N, 2).  Raises AnnotationFileError
+    for a polygon with fewer than 3 distinct points or no length."""
+    pts = np.unique(np.round(polygon_xy, 6), axis=0)
+    if len(pts) < 3:
+        raise AnnotationFileError(f"needle polygon has {len(pts)} distinct points, need >= 3")
+    mean = pts.mean(0)
+    _, _, vt = np.linalg.svd(pts - mean)
+    axis, normal = vt[0], vt[1]
+    t = (pts - mean) @ axis
+    length = float(t.max() - t.min())
+    if length <= 1e-6:
+        raise AnnotationFileError("needle polygon has no length")
+    ends = []
+    for sign in (1.0, -1.0):
+        near = sign * t >= sign * (t.max() if sign > 0 else t.min()) - 0.25 * length
+        width = float(np.ptp((pts[near] - mean) @ normal)) if near.sum() > 1 else 0.0
+        extreme = pts[np.argmax(sign * t)]
+        ends.append((width, pts[near].mean(0), extreme))
+    (w_a, mean_a, ext_a), (w_b, mean_b, ext_b) = ends
+    if w_a >= w_b:
+        return mean_a, ext_b
+    return mean_b, ext_a
+
+
+def load_split(root: Path, split: str) -> list[NeedleSample]:
+    """All images of ``root/split`` with their pose labels (pixels, 416 × 416 images)."""
+    import cv2
+
+    out = []
+    for img_path in sorted((root / split / "images").glob("*.jpg")):
+        lbl = root / split / "labels" / (img_path.stem + ".txt")
+        if not lbl.is_file():
+            continue
+        img = cv2.imread(str(img_path), cv2.IMREAD_COLOR)
+        if img is None:
+            continue
+        h, w = img.shape[:2]
+        labels = []
+        for lineno, line in enumerate(lbl.read_text().splitlines(), 1):
+            vals = line.split()
+            if len(vals) < 7 or (len(vals) - 1) % 2:
+                raise AnnotationFileError(
+                    f"{lbl}:{lineno}: expected 'cls x1 y1 x2 y2 ...', got {len(vals)} columns"
+                )
+            poly = np.array(vals[1:], float).reshape(-1, 2) * [w, h]
+            center, tip = needle_keypoints(poly)
+            half = BOX_HALF_NEEDLES * float(np.linalg.norm(tip - center))
+            box = np.array([center[0] - half, center[1] - half, center[0] + half, center[1] + half])
+            box = np.clip(box, [0, 0, 0, 0], [w, h, w, h])
+            kpts = np.zeros((5, 2))
+            kpts[3], kpts[4] = center, tip
+            labels.append(
+                PoseLabel(class_id=0, box_xyxy=box, keypoints=kpts, visibility=np.array([0, 0, 0, 2, 2]))
+            )
+        if labels:
+            out.append(NeedleSample(image_path=img_path, labels=labels))
+    return out

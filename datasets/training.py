@@ -1,0 +1,216 @@
+"""Training data and the training recipe (the ``train`` extra: torch, ultralytics).
+
+Nothing here is imported to read gauges; ultralytics is imported inside
+:func:`train` only.
+
+Recipe (seed paper, adapted to CPU): YOLO11-pose with a P2 head and no P5 head
+(``models/yolo11-pose-p2.yaml``) or the standard P3–P5 model for the ablation;
+AdamW at lr0 1e-3; close_mosaic 10; fliplr 0 (a mirrored dial runs the other
+way); explicit kpt_oks_sigmas; fully offline (no downloads, no pretrained
+weights, amp off); ONNX export at opset 17 with the keypoint names in the
+metadata.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline.schema import FLIP_IDX, KEYPOINT_NAMES
+
+from .scene import SceneParams, render_scene
+from .yolo_pose import PoseLabel, format_pose_line
+
+MODELS_DIR = Path(__file__).resolve().parent / "models"
+KPT_OKS_SIGMAS = (0.035, 0.035, 0.035, 0.03, 0.03)
+"""Per-keypoint OKS sigmas: marks and tip are small, sharp points (COCO uses 0.025–0.107)."""
+MODEL_YAMLS = {"p2": "yolo11n-pose-p2.yaml", "baseline": "yolo11n-pose.yaml"}
+
+
+def data_yaml_text(root: Path, names: dict[int, str]) -> str:
+    lines = [f"path: {root.resolve()}", "train: images/train", "val: images/val", "names:"]
+    lines += [f"  {k}: {v}" for k, v in names.items()]
+    lines += [
+        "kpt_shape: [5, 3]",
+        f"flip_idx: {list(FLIP_IDX)}",
+        f"kpt_names:\n  0: [{', '.join(KEYPOINT_NAMES)}]",
+        f"kpt_oks_sigmas: {list(KPT_OKS_SIGMAS)}",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _progress(done: int, total: int, t0: float, what: str) -> None:
+    rate = done / max(time.perf_counter() - t0, 1e-9)
+    eta = (total - done) / max(rate, 1e-9)
+    print(
+        f"\r{what}: {done}/{total} ({rate:.1f}/s, {eta:.0f} s left)   ", end="", file=sys.stderr, flush=True
+    )
+    if done == total:
+        print(file=sys.stderr)
+
+
+def write_synthetic(
+    out: Path,
+    *,
+    n: int,
+    seed: int,
+    split: str,
+    params: SceneParams | None = None,
+    start_index: int = 0,
+    progress: Callable[[int, int, float, str], None] | None = _progress,
+) -> int:
+    """Render ``n`` scenes into ``out/images/split`` and ``out/labels/split`` (YOLO-pose)
+    and append their ground truth to ``out/gt_{split}.jsonl``.  Scene i uses seed
+    (seed, i), so a dataset can be extended or resumed without changing what exists.
+    Returns the number of gauge instances written."""
+    (out / "images" / split).mkdir(parents=True, exist_ok=True)
+    (out / "labels" / split).mkdir(parents=True, exist_ok=True)
+    p = params or SceneParams()
+    count = 0
+    t0 = time.perf_counter()
+    with (out / f"gt_{split}.jsonl").open("a") as gt:
+        for i in range(start_index, start_index + n):
+            name = f"syn_{seed}_{i:06d}"
+            scene = render_scene(np.random.default_rng([seed, i]), p)
+            h, w = scene.image.shape[:2]
+            cv2.imwrite(
+                str(out / "images" / split / f"{name}.jpg"), scene.image, [cv2.IMWRITE_JPEG_QUALITY, 95]
+            )
+            lines = [
+                format_pose_line(
+                    PoseLabel(
+                        class_id=0, box_xyxy=g.box_xyxy, keypoints=g.keypoints, visibility=g.visibility
+                    ),
+                    (w, h),
+                )
+                for g in scene.gauges
+            ]
+            (out / "labels" / split / f"{name}.txt").write_text("\n".join(lines) + ("\n" if lines else ""))
+            gt.write(
+                json.dumps(
+                    {
+                        "image": f"images/{split}/{name}.jpg",
+                        "image_wh": [w, h],
+                        "gauges": [g.to_json() for g in scene.gauges],
+                    }
+                )
+                + "\n"
+            )
+            count += len(scene.gauges)
+            if progress is not None:
+                progress(i - start_index + 1, n, t0, f"synthetic {split}")
+    return count
+
+
+def write_real_needles(
+    out: Path, *, root: Path, split_map: dict[str, str], take: int | None = None, seed: int = 0
+) -> int:
+    """Copy real photos with their (centre, tip) pose labels; ``split_map`` maps source
+    split -> our split.  ``take`` samples that many source images per split."""
+    from .real_needles import load_split
+
+    count = 0
+    rng = np.random.default_rng(seed)
+    for src_split, dst_split in split_map.items():
+        samples = load_split(root, src_split)
+        if take is not None and take < len(samples):
+            samples = [samples[i] for i in sorted(rng.choice(len(samples), take, replace=False))]
+        (out / "images" / dst_split).mkdir(parents=True, exist_ok=True)
+        (out / "labels" / dst_split).mkdir(parents=True, exist_ok=True)
+        for smp in samples:
+            name = f"real_{root.name}_{smp.image_path.stem}"
+            shutil.copy(smp.image_path, out / "images" / dst_split / f"{name}.jpg")
+            img = cv2.imread(str(smp.image_path))
+            h, w = img.shape[:2]
+            (out / "labels" / dst_split / f"{name}.txt").write_text(
+                "\n".join(format_pose_line(lbl, (w, h)) for lbl in smp.labels) + "\n"
+            )
+            count += len(smp.labels)
+    return count
+
+
+def train(
+    data_yaml: Path,
+    *,
+    model: str = "p2",
+    imgsz: int = 320,
+    epochs: int = 30,
+    batch: int = 16,
+    out: Path = Path("runs"),
+    name: str = "gauge-pose",
+    resume: bool = False,
+    device: str | None = None,
+    lr0: float = 1e-3,
+) -> Path:
+    """Train from scratch, offline; returns the path of best.pt.  ``resume`` continues
+    an interrupted run from its last.pt."""
+    os.environ.setdefault("YOLO_OFFLINE", "1")
+    os.environ.setdefault("YOLO_AUTOINSTALL", "0")
+    os.environ.setdefault("YOLO_CONFIG_DIR", str((out / ".ultralytics").resolve()))
+    try:
+        import torch
+        from ultralytics import YOLO
+    except ImportError as e:
+        raise SystemExit(
+            "training needs the train extra: pip install torch==2.14.1 torchvision==0.29.1 && "
+            "pip install -e '.[train]'"
+        ) from e
+    run_dir = (out / name).resolve()
+    last = run_dir / "weights" / "last.pt"
+    if resume and last.is_file():
+        yolo = YOLO(str(last), task="pose")
+        yolo.train(resume=True)
+    else:
+        if model not in MODEL_YAMLS:
+            raise ValueError(f"model must be one of {sorted(MODEL_YAMLS)}, got {model!r}")
+        cfg = MODELS_DIR / "yolo11-pose-p2.yaml" if model == "p2" else None
+        if cfg is not None:
+            # The scale letter comes from the file name: copy to yolo11n-pose-p2.yaml.
+            run_cfg = out / MODEL_YAMLS["p2"]
+            out.mkdir(parents=True, exist_ok=True)
+            shutil.copy(cfg, run_cfg)
+            yolo = YOLO(str(run_cfg), task="pose")
+        else:
+            yolo = YOLO(MODEL_YAMLS["baseline"], task="pose")
+        dev = device or ("0" if torch.cuda.is_available() else "cpu")
+        yolo.train(
+            data=str(data_yaml),
+            imgsz=imgsz,
+            epochs=epochs,
+            batch=batch,
+            device=dev,
+            workers=0 if dev == "cpu" else 4,
+            pretrained=False,
+            amp=False,
+            optimizer="AdamW",
+            lr0=lr0,
+            close_mosaic=10,
+            fliplr=0.0,
+            mosaic=1.0,
+            project=str(out.resolve()),
+            name=name,
+            exist_ok=True,
+            plots=True,
+            patience=0,
+            seed=0,
+            deterministic=False,
+        )
+    return run_dir / "weights" / "best.pt"
+
+
+def export_onnx(weights: Path, dest: Path, *, imgsz: int) -> Path:
+    """Export ``weights`` to ONNX (opset 17, raw output layout) at ``dest``."""
+    from ultralytics import YOLO
+
+    path = YOLO(str(weights), task="pose").export(format="onnx", imgsz=imgsz, opset=17, simplify=True)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy(path, dest)
+    return dest

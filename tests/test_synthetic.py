@@ -1,0 +1,107 @@
+"""Renderer ground truth is exact; every style option renders; scenes are deterministic."""
+
+import cv2
+import numpy as np
+import pytest
+
+from datasets.scene import SceneParams, random_spec, render_scene
+from datasets.synthetic import STYLE_TABLE, DialStyle, random_style, render_face
+from pipeline.geometry import dial_point
+from pipeline.reader import read_skeleton
+from pipeline.schema import DialLayout, GaugeSpec, Skeleton
+
+LAYOUT = DialLayout.symmetric(270)
+SPEC = GaugeSpec(min_value=0, max_value=10, layout=LAYOUT)
+
+
+@pytest.mark.parametrize("option, value", [(k, v) for k, vals in STYLE_TABLE.items() for v in vals])
+def test_every_style_option_renders(option, value):
+    face = render_face(
+        layout=LAYOUT, position=0.3, spec=SPEC, size_px=256, style=DialStyle(**{option: value})
+    )
+    assert face.image.shape == (256, 256, 3) and face.image.std() > 5
+
+
+def test_unknown_style_value_is_an_error():
+    with pytest.raises(ValueError, match="needle_shape"):
+        render_face(layout=LAYOUT, position=0.3, style=DialStyle(needle_shape="banana"))
+
+
+def test_marks_sit_on_drawn_ticks():
+    """Keypoints projected from the dial plane match the drawn marks: the start, mid and
+    end points are the outer ends of dark tick marks on a light face."""
+    st = DialStyle(
+        face_bgr=(250, 250, 250),
+        ink_bgr=(0, 0, 0),
+        numbers=False,
+        arc_line=False,
+        major_ticks=2,
+        minor_per_major=1,
+        tick_len_frac=0.2,
+        tick_width_frac=0.02,
+    )
+    face = render_face(layout=LAYOUT, position=0.3, spec=SPEC, size_px=512, style=st, draw_needle=False)
+    gray = cv2.cvtColor(face.image, cv2.COLOR_BGR2GRAY)
+    c, R = face.keypoints[3], face.radius_px
+    for k, angle in enumerate((-135.0, 0.0, 135.0)):
+        inside = dial_point(angle, R - 3, c)[0]  # just inside the tick's outer end: ink
+        outside = dial_point(angle, R + 4, c)[0]  # just beyond it: face
+        assert np.allclose(face.keypoints[k], dial_point(angle, R, c)[0])
+        assert gray[int(round(inside[1])), int(round(inside[0]))] < 80
+        assert gray[int(round(outside[1])), int(round(outside[0]))] > 200
+
+
+def test_tip_is_where_the_needle_ends():
+    st = DialStyle(
+        face_bgr=(250, 250, 250),
+        needle_bgr=(0, 0, 0),
+        numbers=False,
+        needle_shape="line",
+        needle_width_frac=0.03,
+        tail_frac=0.3,
+        major_ticks=2,
+        minor_per_major=1,
+        arc_line=False,
+    )
+    face = render_face(layout=LAYOUT, position=0.6, spec=SPEC, size_px=512, style=st)
+    gray = cv2.cvtColor(face.image, cv2.COLOR_BGR2GRAY)
+    c, tip = face.keypoints[3], face.keypoints[4]
+    d = (tip - c) / np.linalg.norm(tip - c)
+    before, after = tip - 4 * d, tip + 5 * d
+    assert gray[int(round(before[1])), int(round(before[0]))] < 100
+    assert gray[int(round(after[1])), int(round(after[0]))] > 200
+
+
+def test_scene_truth_reads_back_exactly():
+    """The engine reads every rendered gauge's own keypoints to its true value."""
+    rng = np.random.default_rng(5)
+    n = 0
+    for _ in range(8):
+        scene = render_scene(rng, SceneParams(max_tilt_deg=60))
+        for g in scene.gauges:
+            if not np.all(g.visibility == 2):
+                continue
+            r = read_skeleton(Skeleton.from_xy(g.keypoints), g.spec, method="layout")
+            assert r.ok, r.message
+            assert r.position == pytest.approx(g.position, abs=1e-6)
+            n += 1
+    assert n >= 5
+
+
+def test_scenes_are_deterministic_and_families_differ():
+    a = render_scene(np.random.default_rng([3, 1]))
+    b = render_scene(np.random.default_rng([3, 1]))
+    assert np.array_equal(a.image, b.image)
+    assert all(np.array_equal(x.keypoints, y.keypoints) for x, y in zip(a.gauges, b.gauges, strict=True))
+    rng = np.random.default_rng(0)
+    assert {random_style(rng, "heldout").needle_shape for _ in range(10)} == {"sword"}
+    assert "sword" not in {random_style(rng, "train").needle_shape for _ in range(50)}
+    with pytest.raises(ValueError, match="family"):
+        random_style(rng, "other")
+
+
+def test_random_specs_are_valid_and_never_180():
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        spec, n_major = random_spec(rng, SceneParams(nonlinear_prob=0.5, ccw_prob=0.5))
+        assert abs(spec.layout.sweep_deg - 180.0) >= 20 and n_major >= 5
