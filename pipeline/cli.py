@@ -19,7 +19,6 @@ import argparse
 import json
 import math
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -109,19 +108,6 @@ def _spec_from_args(args: argparse.Namespace) -> list[GaugeSpec]:
         raise UsageError(f"invalid scale options: {e}") from e
 
 
-def _pick_spec(specs: list[GaugeSpec], class_name: str | None, marker_id: int | None = None) -> GaugeSpec:
-    """The spec a marker id names, else the one named like the detection's class, else the first."""
-    if marker_id is not None:
-        for s in specs:
-            if s.marker_id == marker_id:
-                return s
-    if class_name is not None and len(specs) > 1:
-        for s in specs:
-            if class_name in (s.name, s.id):
-                return s
-    return specs[0]
-
-
 def _params(args: argparse.Namespace) -> ValidityParams:
     if args.no_refine:
         return DEFAULT_PARAMS.model_copy(update={"refine_needle": False})
@@ -190,6 +176,7 @@ def _read_keypoints_file(args: argparse.Namespace, specs: list[GaugeSpec]) -> in
 def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
     from .detector import PoseModel
     from .images import iter_image_paths, load_image
+    from .inference import read_image
 
     model_path = Path(args.model) if args.model else DEFAULT_MODEL
     if not args.model and not model_path.is_file():
@@ -209,7 +196,6 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
     for n, path in enumerate(paths, 1):
         if not args.json and len(paths) > 1:
             print(f"[{n}/{len(paths)}] {path}", file=sys.stderr, flush=True)
-        t0 = time.perf_counter()
         try:
             image = load_image(path)
         except ImageFileError as e:
@@ -217,59 +203,36 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
             _emit(reading_to_json(unavailable(Reason.BAD_IMAGE, str(e)), image=str(path)), args)
             continue
         h, w = image.shape[:2]
-        detections = model.predict(image, conf=args.conf)
-        if not detections:
+        results = read_image(
+            image,
+            model,
+            specs,
+            method=args.method,
+            params=params,
+            conf=args.conf,
+            two_pass=not args.one_pass,
+            aruco=args.aruco,
+            aruco_dict=args.aruco_dict,
+            marker_mm=args.marker_mm,
+        )
+        if not results:
             r = unavailable(
                 Reason.NO_GAUGE, f"no gauge found above confidence {args.conf}", unit=specs[0].unit
             )
             _emit(reading_to_json(r, image=str(path), image_size=[w, h]), args)
             continue
-        markers = None
-        if args.aruco:
-            from .aruco import detect_markers
-
-            markers = detect_markers(image, dictionary=args.aruco_dict)
-        for i, det in enumerate(detections):
-            box_center = (det.box_xyxy[:2] + det.box_xyxy[2:]) / 2
-            marker_id = None
-            if markers:
-                from .aruco import nearest_marker
-
-                near = nearest_marker(markers, box_center)
-                marker_id = None if near is None else near.id
-            spec = _pick_spec(specs, det.class_name, marker_id)
-            reading = read_skeleton(
-                det.skeleton(),
-                spec,
-                image_wh=(w, h),
-                method=args.method,
-                params=params,
-                detection_confidence=det.score,
-                image=image,
-            )
+        for i, res in enumerate(results):
             extra: dict[str, Any] = {
                 "image": str(path),
                 "gauge_index": i,
                 "image_size": [w, h],
-                "box_xyxy": [float(v) for v in det.box_xyxy],
-                "class_name": det.class_name,
-                "time_ms": round((time.perf_counter() - t0) * 1000.0, 2),
+                "box_xyxy": [float(v) for v in res.detection.box_xyxy],
+                "class_name": res.detection.class_name,
+                "time_ms": round(res.time_ms, 2),
             }
-            if args.aruco:
-                from .aruco import read_with_marker
-
-                res = read_with_marker(
-                    image,
-                    det.skeleton(),
-                    spec,
-                    markers=markers,
-                    keypoint_reading=reading,
-                    gauge_center=box_center,
-                    side_mm=args.marker_mm,
-                    params=params,
-                )
-                extra["aruco"] = res.to_json()
-            _emit(reading_to_json(reading, **extra), args)
+            if res.aruco is not None:
+                extra["aruco"] = res.aruco.to_json()
+            _emit(reading_to_json(res.reading, **extra), args)
     return 1 if bad else 0
 
 
@@ -374,6 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--marker-mm", type=float, default=30.0, help="ArUco marker side (mm)")
     rd.add_argument("--conf", type=float, default=0.25, help="detection confidence threshold")
     rd.add_argument("--no-refine", action="store_true", help="skip needle refinement in the image")
+    rd.add_argument("--one-pass", action="store_true", help="skip the second, per-gauge detector pass")
     rd.add_argument("--json", action="store_true", help="one JSON object per line per gauge")
     rd.set_defaults(func=_cmd_read)
 

@@ -213,6 +213,60 @@ class PoseModel:
             out, lb, (image_bgr.shape[1], image_bgr.shape[0]), conf=conf, iou=iou, max_det=max_det
         )
 
+    def predict_two_pass(
+        self,
+        image_bgr: np.ndarray,
+        *,
+        conf: float = 0.25,
+        iou: float = 0.7,
+        max_det: int = 300,
+        refine_below: float = 0.6,
+        margin: float = 0.25,
+    ) -> list[Detection]:
+        """Two-pass inference (beyond the paper): the first pass at the model's input size
+        finds the gauges; each gauge whose box is smaller than ``refine_below`` of the
+        input (after letterboxing) is cropped with ``margin`` around it and run again, so
+        its keypoints come from a full-resolution view.  The second pass's detection
+        nearest the crop centre replaces the first; if it finds nothing the first stays."""
+        h, w = image_bgr.shape[:2]
+        first = self.predict(image_bgr, conf=conf, iou=iou, max_det=max_det)
+        scale = min(self.input_hw[0] / h, self.input_hw[1] / w)
+        out = []
+        for det in first:
+            x0, y0, x1, y1 = det.box_xyxy
+            side = max(x1 - x0, y1 - y0)
+            if side * scale >= refine_below * min(self.input_hw):
+                out.append(det)
+                continue
+            half = side * (0.5 + margin)
+            cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+            cx0, cy0 = int(max(0, np.floor(cx - half))), int(max(0, np.floor(cy - half)))
+            cx1, cy1 = int(min(w, np.ceil(cx + half))), int(min(h, np.ceil(cy + half)))
+            crop = image_bgr[cy0:cy1, cx0:cx1]
+            if crop.shape[0] < 8 or crop.shape[1] < 8:
+                out.append(det)
+                continue
+            second = self.predict(crop, conf=conf, iou=iou, max_det=max_det)
+            if not second:
+                out.append(det)
+                continue
+            centre = np.array([cx - cx0, cy - cy0])
+            best = min(
+                second, key=lambda d: float(np.linalg.norm((d.box_xyxy[:2] + d.box_xyxy[2:]) / 2 - centre))
+            )
+            off = np.array([cx0, cy0], dtype=np.float64)
+            out.append(
+                Detection(
+                    box_xyxy=best.box_xyxy + np.tile(off, 2),
+                    score=best.score,
+                    class_id=best.class_id,
+                    class_name=best.class_name,
+                    keypoints_xy=best.keypoints_xy + off,
+                    keypoints_conf=best.keypoints_conf,
+                )
+            )
+        return out
+
     def decode(
         self,
         out: np.ndarray,

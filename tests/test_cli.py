@@ -142,7 +142,7 @@ def test_spec_file_and_human_output(tmp_path):
 
 
 def test_pick_spec_by_marker_then_class():
-    from pipeline.cli import _pick_spec
+    from pipeline.inference import pick_spec as _pick_spec
     from pipeline.schema import GaugeSpec
 
     a = GaugeSpec(name="boiler", max_value=10)

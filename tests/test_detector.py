@@ -92,3 +92,26 @@ def test_not_an_onnx_file(tmp_path):
     p.write_bytes(b"this is not a protobuf")
     with pytest.raises(ModelFileError, match="not a loadable ONNX model"):
         PoseModel(p)
+
+
+def test_two_pass_keeps_first_pass_when_gauges_are_large(models):
+    m = models["tiny-pose.onnx"]
+    img = load_image(FIX / "images" / "scene1.png")
+    one = m.predict(img)
+    two = m.predict_two_pass(img, refine_below=0.0)
+    assert [d.score for d in one] == [d.score for d in two]
+
+
+def test_two_pass_maps_crop_detections_back_into_the_image(models):
+    m = models["tiny-pose.onnx"]
+    img = load_image(FIX / "images" / "scene1.png")
+    canvas = np.full((825, 1100, 3), 114, np.uint8)
+    canvas[100:580, 150:790] = img
+    two = m.predict_two_pass(canvas, conf=0.05, refine_below=1.0)
+    assert two
+    for d in two:
+        x0, y0, x1, y1 = d.box_xyxy
+        assert 0 <= x0 < x1 <= 1100 and 0 <= y0 < y1 <= 825
+        # The gauge is inside the pasted region: so must its refined box centre be.
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+        assert 150 <= cx <= 790 and 100 <= cy <= 580

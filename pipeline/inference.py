@@ -1,0 +1,90 @@
+"""Images in, readings out: the detector, the validity checks and (optionally) the
+ArUco reference together.  Used by ``gauge read`` and by batch reading."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .aruco import ArucoResult, Marker, detect_markers, nearest_marker, read_with_marker
+from .detector import Detection, PoseModel
+from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
+from .schema import GaugeSpec, Method, Reading
+
+
+@dataclass(frozen=True)
+class GaugeResult:
+    detection: Detection
+    spec: GaugeSpec
+    reading: Reading
+    aruco: ArucoResult | None
+    time_ms: float
+
+
+def pick_spec(specs: list[GaugeSpec], class_name: str | None, marker_id: int | None = None) -> GaugeSpec:
+    """The spec a marker id names, else the one named like the detection's class, else the first."""
+    if marker_id is not None:
+        for s in specs:
+            if s.marker_id == marker_id:
+                return s
+    if class_name is not None and len(specs) > 1:
+        for s in specs:
+            if class_name in (s.name, s.id):
+                return s
+    return specs[0]
+
+
+def read_image(
+    image: np.ndarray,
+    model: PoseModel,
+    specs: list[GaugeSpec],
+    *,
+    method: Method | str = Method.AUTO,
+    params: ValidityParams = DEFAULT_PARAMS,
+    conf: float = 0.25,
+    two_pass: bool = True,
+    aruco: bool = False,
+    aruco_dict: str = "DICT_ARUCO_ORIGINAL",
+    marker_mm: float = 30.0,
+) -> list[GaugeResult]:
+    """Every gauge the model finds in ``image`` (BGR), read and validated."""
+    t0 = time.perf_counter()
+    h, w = image.shape[:2]
+    detections = model.predict_two_pass(image, conf=conf) if two_pass else model.predict(image, conf=conf)
+    markers: list[Marker] = (
+        detect_markers(image, dictionary=aruco_dict) if (aruco or _any_marker(specs)) else []
+    )
+    results = []
+    for det in detections:
+        box_center = (det.box_xyxy[:2] + det.box_xyxy[2:]) / 2
+        near = nearest_marker(markers, box_center)
+        spec = pick_spec(specs, det.class_name, None if near is None else near.id)
+        reading = read_skeleton(
+            det.skeleton(),
+            spec,
+            image_wh=(w, h),
+            method=method,
+            params=params,
+            detection_confidence=det.score,
+            image=image,
+        )
+        ref = None
+        if aruco:
+            ref = read_with_marker(
+                image,
+                det.skeleton(),
+                spec,
+                markers=markers,
+                keypoint_reading=reading,
+                gauge_center=box_center,
+                side_mm=marker_mm,
+                params=params,
+            )
+        results.append(GaugeResult(det, spec, reading, ref, (time.perf_counter() - t0) * 1000.0))
+    return results
+
+
+def _any_marker(specs: list[GaugeSpec]) -> bool:
+    return any(s.marker_id is not None for s in specs)
