@@ -252,6 +252,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from benchmarks.geometry import main as bench_geometry
 
         return bench_geometry(out_dir=Path(args.out), n=args.n, seed=args.seed)
+    if args.what == "model":
+        from benchmarks.model import main as bench_model
+
+        models = [Path(m) for m in (args.model or [str(DEFAULT_MODEL)])]
+        for m in models:
+            if not m.is_file():
+                raise UsageError(f"model file not found: {m}")
+        real = Path(args.real) if args.real else None
+        return bench_model(
+            models=models, out_dir=Path(args.out), n=args.n, seed=args.seed + 10_000, real_root=real
+        )
     raise UsageError(f"unknown benchmark {args.what!r}")
 
 
@@ -367,9 +378,13 @@ def build_parser() -> argparse.ArgumentParser:
     tr.set_defaults(func=_cmd_train)
 
     bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")
-    bn.add_argument("what", choices=["geometry"])
+    bn.add_argument("what", choices=["geometry", "model"])
+    bn.add_argument("--model", action="append", help="ONNX model(s) for 'model' (default: the bundled one)")
+    bn.add_argument("--real", help="real-needles folder for 'model' (e.g. ../shared/data/real-needles)")
     bn.add_argument("--out", default="bench-out", help="folder for the plot and CSV")
-    bn.add_argument("--n", type=int, default=200, help="random readings per table row")
+    bn.add_argument(
+        "--n", type=int, default=200, help="readings per row (geometry) or scenes per set (model)"
+    )
     bn.add_argument("--seed", type=int, default=0)
     bn.set_defaults(func=_cmd_bench)
     return parser

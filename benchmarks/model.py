@@ -1,0 +1,304 @@
+"""Model benchmark: detection, keypoints, readings and time on held-out scenes.
+
+Held-out synthetic sets are rendered in memory from seeds the training set never
+used: ``heldout`` (a style family the model never saw: dotted ticks, numbers
+outside the arc, sword needles, coloured faces) and ``train-style`` (the training
+styles, new seeds).  The real photos' valid split (needle centre and tip only)
+measures centre and tip PCK against the needle length.
+
+For each model and inference mode it prints: detection recall / precision
+(box IoU ≥ 0.5); keypoint error per point in px and in % of the dial radius
+(PCK at 2 % and 5 %); OKS-AP with our sigmas; reading error in % of full scale
+(median, p90, max) by tilt band, using the gauge's registered type as deployment
+would; the unavailable rate; the confident-but-wrong rate (status ok and error
+> 5 % FS); time per image of the whole reader versus bare onnxruntime inference.
+
+Run: ``gauge bench model --model static/models/gauge-pose.onnx [--model other.onnx] [--n 150]``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.compat import require_our_datasets
+from pipeline.detector import PoseModel, letterbox_image, to_blob
+from pipeline.inference import read_image
+from pipeline.schema import KEYPOINT_NAMES, GaugeSpec
+
+TILT_BANDS = ((0, 20), (20, 40), (40, 60), (60, 71))
+SIGMAS = np.array([0.035, 0.035, 0.035, 0.03, 0.03])
+WRONG_FS = 5.0
+
+
+@dataclass
+class Match:
+    gt: object
+    det: object
+    image: np.ndarray
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def oks(pred: np.ndarray, gt: np.ndarray, vis: np.ndarray, area: float) -> float:
+    """Object keypoint similarity (COCO), over the labelled points."""
+    d2 = np.sum((pred - gt) ** 2, axis=1)
+    e = d2 / ((2 * SIGMAS) ** 2 * (area + 1e-9) * 2)
+    m = vis > 0
+    return float(np.mean(np.exp(-e[m]))) if m.any() else 0.0
+
+
+def oks_ap(per_image: list[tuple[list, list]]) -> float:
+    """COCO-style AP over OKS thresholds 0.50:0.95.  ``per_image``: (detections as
+    (score, keypoints), ground truths as (keypoints, visibility, area))."""
+    aps = []
+    n_gt = sum(len(g) for _, g in per_image)
+    for t in np.arange(0.5, 0.96, 0.05):
+        scored = []
+        for dets, gts in per_image:
+            used = set()
+            for score, kp in sorted(dets, key=lambda d: -d[0]):
+                best, best_j = t, None
+                for j, (gk, gv, ga) in enumerate(gts):
+                    if j in used:
+                        continue
+                    o = oks(kp, gk, gv, ga)
+                    if o >= best:
+                        best, best_j = o, j
+                if best_j is not None:
+                    used.add(best_j)
+                scored.append((score, best_j is not None))
+        scored.sort(key=lambda s: -s[0])
+        tp = np.cumsum([s[1] for s in scored])
+        fp = np.cumsum([not s[1] for s in scored])
+        recall = tp / max(n_gt, 1)
+        precision = tp / np.maximum(tp + fp, 1)
+        ap = 0.0
+        for r in np.linspace(0, 1, 101):
+            p = precision[recall >= r]
+            ap += (p.max() if p.size else 0.0) / 101
+        aps.append(ap)
+    return float(np.mean(aps))
+
+
+def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool) -> dict:
+    matches: list[Match] = []
+    n_gt = n_det = 0
+    ap_input = []
+    t_reader, t_bare = [], []
+    for scene in scenes:
+        gts = scene.gauges
+        n_gt += len(gts)
+        img = scene.image
+        t0 = time.perf_counter()
+        results = read_image(img, model, [gts[0].spec] if gts else [GaugeSpec()], two_pass=two_pass)
+        t_reader.append(time.perf_counter() - t0)
+        blob = to_blob(letterbox_image(img, model.input_hw)[0])
+        t1 = time.perf_counter()
+        model.infer(blob)
+        t_bare.append(time.perf_counter() - t1)
+        n_det += len(results)
+        used: set[int] = set()
+        for res in sorted(results, key=lambda r: -r.detection.score):
+            ious = [
+                box_iou(res.detection.box_xyxy, g.box_xyxy) if j not in used else 0.0
+                for j, g in enumerate(gts)
+            ]
+            if ious and max(ious) >= 0.5:
+                j = int(np.argmax(ious))
+                used.add(j)
+                matches.append(Match(gts[j], res.detection, img))
+        ap_input.append(
+            (
+                [(r.detection.score, r.detection.keypoints_xy) for r in results],
+                [(g.keypoints, g.visibility, float(np.prod(g.box_xyxy[2:] - g.box_xyxy[:2]))) for g in gts],
+            )
+        )
+    # Re-read every matched gauge with its own registered type (what deployment does).
+    from pipeline.reader import read_skeleton
+
+    rows = []
+    for m in matches:
+        h, w = m.image.shape[:2]
+        r = read_skeleton(
+            m.det.skeleton(), m.gt.spec, image_wh=(w, h), detection_confidence=m.det.score, image=m.image
+        )
+        fs = m.gt.spec.max_value - m.gt.spec.min_value
+        err = abs(r.value - m.gt.value) / fs * 100.0 if r.ok else None
+        radius = float(np.mean(np.linalg.norm(m.gt.keypoints[:3] - m.gt.keypoints[3], axis=1)))
+        kerr = np.linalg.norm(m.det.keypoints_xy - m.gt.keypoints, axis=1)
+        kerr[m.gt.visibility == 0] = np.nan
+        rows.append(
+            {"tilt": m.gt.camera["tilt_deg"], "err": err, "kerr_px": kerr, "kerr_pct": kerr / radius * 100}
+        )
+    return {
+        "recall": len(matches) / max(n_gt, 1),
+        "precision": len(matches) / max(n_det, 1),
+        "n_gt": n_gt,
+        "n_det": n_det,
+        "oks_ap": oks_ap(ap_input),
+        "rows": rows,
+        "t_reader_ms": 1000 * float(np.median(t_reader)),
+        "t_bare_ms": 1000 * float(np.median(t_bare)),
+    }
+
+
+def evaluate_real(model: PoseModel, samples: list, *, two_pass: bool) -> dict:
+    from pipeline.images import load_image
+
+    centre_err, tip_err, found = [], [], 0
+    n = 0
+    for smp in samples:
+        img = load_image(smp.image_path)
+        dets = model.predict_two_pass(img) if two_pass else model.predict(img)
+        for lbl in smp.labels:
+            n += 1
+            c, t = lbl.keypoints[3], lbl.keypoints[4]
+            length = float(np.linalg.norm(t - c))
+            if not dets:
+                continue
+            d = min(dets, key=lambda d: float(np.linalg.norm(d.keypoints_xy[3] - c)))
+            if np.linalg.norm(d.keypoints_xy[3] - c) > length:
+                continue
+            found += 1
+            centre_err.append(np.linalg.norm(d.keypoints_xy[3] - c) / length * 100)
+            tip_err.append(np.linalg.norm(d.keypoints_xy[4] - t) / length * 100)
+    ce, te = np.array(centre_err), np.array(tip_err)
+
+    def pck(e: np.ndarray, thr: float) -> float:
+        return float(np.sum(e <= thr) / max(n, 1) * 100)
+
+    return {
+        "n": n,
+        "found": found,
+        "centre_pck5": pck(ce, 5),
+        "centre_pck10": pck(ce, 10),
+        "tip_pck5": pck(te, 5),
+        "tip_pck10": pck(te, 10),
+        "centre_median": float(np.median(ce)) if ce.size else float("nan"),
+        "tip_median": float(np.median(te)) if te.size else float("nan"),
+    }
+
+
+def _fmt(v: float, spec: str = ".2f") -> str:
+    return "–" if v is None or not np.isfinite(v) else format(v, spec)
+
+
+def print_synthetic(name: str, res: dict) -> dict:
+    rows = res["rows"]
+    errs = np.array([r["err"] for r in rows if r["err"] is not None])
+    ok = len(errs)
+    n = len(rows)
+    unav = 100 * (n - ok) / max(n, 1)
+    cbw = 100 * float(np.sum(errs > WRONG_FS)) / max(n, 1)
+    kpx = np.array([r["kerr_px"] for r in rows]) if rows else np.zeros((0, 5))
+    kpc = np.array([r["kerr_pct"] for r in rows]) if rows else np.zeros((0, 5))
+    print(f"\n### {name}")
+    print(
+        f"detection recall {res['recall'] * 100:.1f} % ({res['n_gt']} gauges), precision "
+        f"{res['precision'] * 100:.1f} % ({res['n_det']} detections), OKS-AP {res['oks_ap']:.3f}"
+    )
+    print("| point | median px | median % radius | PCK@2% | PCK@5% |\n|---|---|---|---|---|")
+    for k, nm in enumerate(KEYPOINT_NAMES):
+        col = kpc[:, k][np.isfinite(kpc[:, k])] if len(kpc) else np.zeros(0)
+        colpx = kpx[:, k][np.isfinite(kpx[:, k])] if len(kpx) else np.zeros(0)
+        if not col.size:
+            print(f"| {nm} | – | – | – | – |")
+            continue
+        print(
+            f"| {nm} | {np.median(colpx):.2f} | {np.median(col):.2f} | {np.mean(col <= 2) * 100:.1f} | "
+            f"{np.mean(col <= 5) * 100:.1f} |"
+        )
+    print("| tilt | gauges | median % FS | p90 | max | unavailable | confident-but-wrong |")
+    print("|---|---|---|---|---|---|---|")
+    for lo, hi in (*TILT_BANDS, (0, 61)):
+        sel = [r for r in rows if lo <= r["tilt"] < hi]
+        e = np.array([r["err"] for r in sel if r["err"] is not None])
+        label = f"{lo}–{hi - 1}°" if (lo, hi) != (0, 61) else "**0–60°**"
+        un = 100 * (len(sel) - len(e)) / max(len(sel), 1)
+        wrong = 100 * float(np.sum(e > WRONG_FS)) / max(len(sel), 1)
+        print(
+            f"| {label} | {len(sel)} | {_fmt(np.median(e) if e.size else None)} | "
+            f"{_fmt(np.percentile(e, 90) if e.size else None)} | {_fmt(e.max() if e.size else None)} | "
+            f"{un:.1f} % | {wrong:.1f} % |"
+        )
+    print(
+        f"time per image: reader {res['t_reader_ms']:.1f} ms, bare inference {res['t_bare_ms']:.1f} ms "
+        f"(ratio {res['t_reader_ms'] / max(res['t_bare_ms'], 1e-9):.2f})"
+    )
+    sel = [r for r in rows if r["tilt"] < 61]
+    e = np.array([r["err"] for r in sel if r["err"] is not None])
+    return {
+        "recall": res["recall"],
+        "precision": res["precision"],
+        "oks_ap": res["oks_ap"],
+        "median_fs": float(np.median(e)) if e.size else None,
+        "p90_fs": float(np.percentile(e, 90)) if e.size else None,
+        "unavailable_pct": 100 * (len(sel) - len(e)) / max(len(sel), 1),
+        "confident_but_wrong_pct": 100 * float(np.sum(e > WRONG_FS)) / max(len(sel), 1),
+        "t_reader_ms": res["t_reader_ms"],
+        "t_bare_ms": res["t_bare_ms"],
+        "all_unavailable_pct": unav,
+        "all_cbw_pct": cbw,
+    }
+
+
+def main(
+    *,
+    models: list[Path],
+    out_dir: Path,
+    n: int = 150,
+    seed: int = 10_000,
+    real_root: Path | None = None,
+    threads: int = 2,
+) -> int:
+    require_our_datasets()
+    from datasets.real_needles import load_split
+    from datasets.scene import SceneParams, render_scene
+
+    t0 = time.perf_counter()
+    sets = {
+        "heldout-style": [
+            render_scene(np.random.default_rng([seed, i]), SceneParams(family="heldout")) for i in range(n)
+        ],
+        "train-style": [render_scene(np.random.default_rng([seed + 1, i]), SceneParams()) for i in range(n)],
+    }
+    print(f"rendered {2 * n} held-out scenes in {time.perf_counter() - t0:.0f} s")
+    real = []
+    if real_root is not None and real_root.is_dir():
+        for sub, split in (("pressure-gauges-v2", "valid"), ("labell-v5", "valid"), ("labell-v5", "test")):
+            if (real_root / sub / split).is_dir():
+                real += load_split(real_root / sub, split)
+    summary: dict = {}
+    for path in models:
+        model = PoseModel(path, threads=threads)
+        for two_pass in (False, True):
+            mode = "two-pass" if two_pass else "one-pass"
+            key = f"{path.name} {mode} @{model.input_hw[0]}"
+            for set_name, scenes in sets.items():
+                res = evaluate_synthetic(model, scenes, two_pass=two_pass)
+                summary[f"{key} / {set_name}"] = print_synthetic(f"{key} / {set_name}", res)
+            if real:
+                rr = evaluate_real(model, real, two_pass=two_pass)
+                summary[f"{key} / real valid"] = rr
+                print(f"\n### {key} / real photos, valid split ({rr['n']} needles, {rr['found']} found)")
+                print("| point | PCK@5% needle length | PCK@10% | median error % |\n|---|---|---|---|")
+                print(
+                    f"| center | {rr['centre_pck5']:.1f} | {rr['centre_pck10']:.1f} | "
+                    f"{_fmt(rr['centre_median'])} |"
+                )
+                print(f"| tip | {rr['tip_pck5']:.1f} | {rr['tip_pck10']:.1f} | {_fmt(rr['tip_median'])} |")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "model_bench.json").write_text(json.dumps(summary, indent=1))
+    print(f"\nwrote {out_dir / 'model_bench.json'} ({time.perf_counter() - t0:.0f} s)")
+    return 0
