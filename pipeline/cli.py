@@ -297,6 +297,29 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_import(args: argparse.Namespace) -> int:
+    from .compat import require_our_datasets
+
+    require_our_datasets()
+    from datasets.store import Workspace, WorkspaceError
+
+    def progress(n: int, total: int, path: Path) -> None:
+        print(f"\r[{n}/{total}] {path}"[:120].ljust(120), end="", file=sys.stderr, flush=True)
+
+    try:
+        with Workspace(args.workspace) as ws:
+            report = ws.import_images(args.paths, progress=progress)
+    except WorkspaceError as e:
+        raise UsageError(str(e)) from e
+    print(file=sys.stderr)
+    for path, why in report.failed:
+        print(f"not imported: {path}: {why}")
+    print(
+        f"{len(report.added)} added, {len(report.duplicates)} duplicates skipped, {len(report.failed)} failed"
+    )
+    return 1 if report.failed else 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from .compat import require_our_datasets
 
@@ -363,6 +386,11 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--real", action="append", metavar="DIR", help="add real needle photos (YOLO-seg folder)")
     sy.add_argument("--real-take", type=int, help="sample this many real images per split")
     sy.set_defaults(func=_cmd_synth)
+
+    im = sub.add_parser("import", help="add images or folders to a workspace")
+    im.add_argument("workspace")
+    im.add_argument("paths", nargs="+")
+    im.set_defaults(func=_cmd_import)
 
     tr = sub.add_parser("train", help="train a YOLO-pose model (needs the train extra)")
     tr.add_argument("data", help="data.yaml")

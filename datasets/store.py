@@ -1,0 +1,386 @@
+"""The workspace: a folder with the images and one SQLite database (WAL mode).
+
+This module owns the database schema.  Layout of a workspace folder::
+
+    WORKSPACE/
+      workspace.sqlite     the database (plus -wal / -shm while open)
+      images/              imported image files, named by content hash
+
+Tables (schema version :data:`SCHEMA_VERSION`, migrations in :data:`MIGRATIONS`):
+``images``, ``gauge_types`` (the registry), ``gauge_instances`` (five
+keypoints with visibility, a box derived from the points or set by hand),
+``inspection_points``, ``readings``, ``settings``.
+
+Every write is its own transaction, so a killed process loses at most the
+change in flight and never leaves a half-written row.  File names stored in the
+database are resolved inside ``images/`` only; anything that would escape it is
+refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import sqlite3
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import GaugeError, ImageFileError
+from pipeline.images import iter_image_paths, load_image
+from pipeline.schema import GaugeSpec
+
+DB_NAME = "workspace.sqlite"
+IMAGES_DIR = "images"
+
+MIGRATIONS: tuple[str, ...] = (
+    # 1: the first schema.
+    """
+    CREATE TABLE images (
+        id INTEGER PRIMARY KEY,
+        sha256 TEXT NOT NULL UNIQUE,
+        file TEXT NOT NULL,
+        original_path TEXT NOT NULL,
+        width INTEGER NOT NULL,
+        height INTEGER NOT NULL,
+        imported_at TEXT NOT NULL
+    );
+    CREATE TABLE gauge_types (
+        id INTEGER PRIMARY KEY,
+        name TEXT NOT NULL UNIQUE,
+        spec_json TEXT NOT NULL,
+        created_at TEXT NOT NULL,
+        updated_at TEXT NOT NULL
+    );
+    CREATE TABLE gauge_instances (
+        id INTEGER PRIMARY KEY,
+        image_id INTEGER NOT NULL REFERENCES images(id) ON DELETE CASCADE,
+        gauge_type_id INTEGER REFERENCES gauge_types(id) ON DELETE SET NULL,
+        keypoints_json TEXT NOT NULL,
+        box_json TEXT NOT NULL,
+        box_manual INTEGER NOT NULL DEFAULT 0,
+        source TEXT NOT NULL DEFAULT 'human',
+        author TEXT NOT NULL DEFAULT '',
+        created_at TEXT NOT NULL,
+        updated_at TEXT NOT NULL
+    );
+    CREATE INDEX gauge_instances_image ON gauge_instances(image_id);
+    CREATE TABLE inspection_points (
+        id INTEGER PRIMARY KEY,
+        name TEXT NOT NULL UNIQUE,
+        place TEXT NOT NULL DEFAULT '',
+        gauge_type_id INTEGER REFERENCES gauge_types(id) ON DELETE SET NULL,
+        marker_id INTEGER UNIQUE
+    );
+    CREATE TABLE readings (
+        id INTEGER PRIMARY KEY,
+        image_id INTEGER NOT NULL REFERENCES images(id) ON DELETE CASCADE,
+        instance_id INTEGER REFERENCES gauge_instances(id) ON DELETE SET NULL,
+        inspection_point_id INTEGER REFERENCES inspection_points(id) ON DELETE SET NULL,
+        model_id TEXT NOT NULL DEFAULT '',
+        status TEXT NOT NULL,
+        reason TEXT,
+        value REAL,
+        normalized REAL,
+        confidence REAL,
+        method TEXT,
+        reading_json TEXT NOT NULL,
+        time_ms REAL,
+        created_at TEXT NOT NULL
+    );
+    CREATE INDEX readings_image ON readings(image_id);
+    CREATE TABLE settings (key TEXT PRIMARY KEY, value_json TEXT NOT NULL);
+    """,
+)
+SCHEMA_VERSION = len(MIGRATIONS)
+
+
+class WorkspaceError(GaugeError):
+    """A workspace operation that cannot be done (bad path, duplicate name, unknown id)."""
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
+
+
+@dataclass(frozen=True)
+class ImageRow:
+    id: int
+    sha256: str
+    file: str
+    original_path: str
+    width: int
+    height: int
+
+
+@dataclass(frozen=True)
+class InstanceRow:
+    id: int
+    image_id: int
+    gauge_type_id: int | None
+    keypoints: np.ndarray
+    """(5, 3): x, y, visibility."""
+    box_xyxy: np.ndarray
+    box_manual: bool
+    source: str
+    author: str
+    updated_at: str
+
+
+@dataclass(frozen=True)
+class ImportReport:
+    added: list[Path]
+    duplicates: list[Path]
+    failed: list[tuple[Path, str]]
+
+
+class Workspace:
+    """An open workspace.  Use as a context manager or call :meth:`close`."""
+
+    def __init__(self, root: str | Path, *, create: bool = True) -> None:
+        self.root = Path(root).resolve()
+        if not self.root.exists():
+            if not create:
+                raise WorkspaceError(f"no workspace at {self.root}")
+            self.root.mkdir(parents=True)
+        (self.root / IMAGES_DIR).mkdir(exist_ok=True)
+        self.db_path = self.root / DB_NAME
+        self.conn = sqlite3.connect(self.db_path, timeout=30.0, isolation_level=None, check_same_thread=False)
+        self.conn.row_factory = sqlite3.Row
+        self.conn.execute("PRAGMA journal_mode=WAL")
+        self.conn.execute("PRAGMA foreign_keys=ON")
+        self.conn.execute("PRAGMA synchronous=NORMAL")
+        self.migrate()
+
+    def close(self) -> None:
+        self.conn.close()
+
+    def __enter__(self) -> Workspace:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @contextmanager
+    def transaction(self) -> Iterator[sqlite3.Connection]:
+        self.conn.execute("BEGIN IMMEDIATE")
+        try:
+            yield self.conn
+        except BaseException:
+            self.conn.execute("ROLLBACK")
+            raise
+        self.conn.execute("COMMIT")
+
+    # -- schema ---------------------------------------------------------------------------------
+    def schema_version(self) -> int:
+        return int(self.conn.execute("PRAGMA user_version").fetchone()[0])
+
+    def migrate(self) -> None:
+        current = self.schema_version()
+        if current > SCHEMA_VERSION:
+            raise WorkspaceError(
+                f"{self.db_path} has schema version {current}, newer than this program's {SCHEMA_VERSION}"
+            )
+        for version in range(current, SCHEMA_VERSION):
+            with self.transaction() as c:
+                for stmt in _split_sql(MIGRATIONS[version]):
+                    c.execute(stmt)
+                c.execute(f"PRAGMA user_version = {version + 1}")
+
+    # -- images ---------------------------------------------------------------------------------
+    def image_path(self, row: ImageRow) -> Path:
+        """The file of an image row, guaranteed inside the workspace's images folder."""
+        return self.safe_image_file(row.file)
+
+    def safe_image_file(self, name: str) -> Path:
+        base = (self.root / IMAGES_DIR).resolve()
+        p = (base / name).resolve()
+        if not p.is_relative_to(base) or p == base:
+            raise WorkspaceError(f"image file {name!r} is outside the workspace's images folder")
+        return p
+
+    def import_images(self, paths: list[str | Path], *, progress=None) -> ImportReport:
+        """Copy images into the workspace.  Duplicates (same content hash) are skipped;
+        a file that cannot be read is reported and nothing else is affected."""
+        added, dups, failed = [], [], []
+        files = iter_image_paths(paths)
+        for n, p in enumerate(files, 1):
+            if progress is not None:
+                progress(n, len(files), p)
+            try:
+                data = Path(p).read_bytes()
+            except OSError as e:
+                failed.append((Path(p), f"failed to read: {e}"))
+                continue
+            digest = hashlib.sha256(data).hexdigest()
+            if self.conn.execute("SELECT 1 FROM images WHERE sha256 = ?", (digest,)).fetchone():
+                dups.append(Path(p))
+                continue
+            try:
+                img = load_image(p)  # validates, and applies EXIF orientation for the size
+            except ImageFileError as e:
+                failed.append((Path(p), str(e)))
+                continue
+            suffix = Path(p).suffix.lower() or ".img"
+            name = f"{digest[:20]}{suffix}"
+            dest = self.safe_image_file(name)
+            tmp = dest.with_suffix(dest.suffix + ".part")
+            tmp.write_bytes(data)
+            tmp.replace(dest)
+            h, w = img.shape[:2]
+            with self.transaction() as c:
+                c.execute(
+                    "INSERT INTO images (sha256, file, original_path, width, height, imported_at) "
+                    "VALUES (?, ?, ?, ?, ?, ?)",
+                    (digest, name, str(Path(p).resolve()), w, h, _now()),
+                )
+            added.append(Path(p))
+        return ImportReport(added, dups, failed)
+
+    def images(self) -> list[ImageRow]:
+        rows = self.conn.execute("SELECT * FROM images ORDER BY id").fetchall()
+        return [
+            ImageRow(r["id"], r["sha256"], r["file"], r["original_path"], r["width"], r["height"])
+            for r in rows
+        ]
+
+    def image(self, image_id: int) -> ImageRow:
+        r = self.conn.execute("SELECT * FROM images WHERE id = ?", (image_id,)).fetchone()
+        if r is None:
+            raise WorkspaceError(f"no image with id {image_id}")
+        return ImageRow(r["id"], r["sha256"], r["file"], r["original_path"], r["width"], r["height"])
+
+    def load(self, image_id: int) -> np.ndarray:
+        return load_image(self.image_path(self.image(image_id)))
+
+    # -- gauge types ----------------------------------------------------------------------------
+    def add_gauge_type(self, spec: GaugeSpec) -> int:
+        try:
+            with self.transaction() as c:
+                cur = c.execute(
+                    "INSERT INTO gauge_types (name, spec_json, created_at, updated_at) VALUES (?, ?, ?, ?)",
+                    (spec.name, spec.model_dump_json(), _now(), _now()),
+                )
+                return int(cur.lastrowid)
+        except sqlite3.IntegrityError as e:
+            raise WorkspaceError(f"name: a gauge type named {spec.name!r} already exists") from e
+
+    def update_gauge_type(self, type_id: int, spec: GaugeSpec) -> None:
+        try:
+            with self.transaction() as c:
+                cur = c.execute(
+                    "UPDATE gauge_types SET name = ?, spec_json = ?, updated_at = ? WHERE id = ?",
+                    (spec.name, spec.model_dump_json(), _now(), type_id),
+                )
+                if cur.rowcount == 0:
+                    raise WorkspaceError(f"no gauge type with id {type_id}")
+        except sqlite3.IntegrityError as e:
+            raise WorkspaceError(f"name: a gauge type named {spec.name!r} already exists") from e
+
+    def gauge_types(self) -> dict[int, GaugeSpec]:
+        rows = self.conn.execute("SELECT id, spec_json FROM gauge_types ORDER BY id").fetchall()
+        return {r["id"]: GaugeSpec.model_validate_json(r["spec_json"]) for r in rows}
+
+    # -- gauge instances ------------------------------------------------------------------------
+    def save_instance(
+        self,
+        image_id: int,
+        keypoints: np.ndarray,
+        *,
+        instance_id: int | None = None,
+        gauge_type_id: int | None = None,
+        box_xyxy: np.ndarray | None = None,
+        source: str = "human",
+        author: str = "",
+    ) -> int:
+        """Insert or update one gauge instance; ``keypoints`` (5, 3) x, y, visibility.
+        Without ``box_xyxy`` the box is derived from the labelled points."""
+        kp = np.asarray(keypoints, dtype=np.float64).reshape(5, 3)
+        manual = box_xyxy is not None
+        box = np.asarray(box_xyxy, float) if manual else derive_box(kp, self.image(image_id))
+        kp_json = json.dumps([[float(x), float(y), int(v)] for x, y, v in kp])
+        box_json = json.dumps([float(v) for v in box])
+        with self.transaction() as c:
+            if instance_id is None:
+                cur = c.execute(
+                    "INSERT INTO gauge_instances (image_id, gauge_type_id, keypoints_json, box_json, "
+                    "box_manual, source, author, created_at, updated_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (image_id, gauge_type_id, kp_json, box_json, int(manual), source, author, _now(), _now()),
+                )
+                return int(cur.lastrowid)
+            cur = c.execute(
+                "UPDATE gauge_instances SET gauge_type_id = ?, keypoints_json = ?, box_json = ?, "
+                "box_manual = ?, source = ?, author = ?, updated_at = ? WHERE id = ?",
+                (gauge_type_id, kp_json, box_json, int(manual), source, author, _now(), instance_id),
+            )
+            if cur.rowcount == 0:
+                raise WorkspaceError(f"no gauge instance with id {instance_id}")
+            return instance_id
+
+    def delete_instance(self, instance_id: int) -> None:
+        with self.transaction() as c:
+            c.execute("DELETE FROM gauge_instances WHERE id = ?", (instance_id,))
+
+    def instances(self, image_id: int | None = None) -> list[InstanceRow]:
+        q = (
+            "SELECT * FROM gauge_instances"
+            + (" WHERE image_id = ?" if image_id is not None else "")
+            + " ORDER BY id"
+        )
+        rows = self.conn.execute(q, () if image_id is None else (image_id,)).fetchall()
+        return [
+            InstanceRow(
+                r["id"],
+                r["image_id"],
+                r["gauge_type_id"],
+                np.array(json.loads(r["keypoints_json"]), float),
+                np.array(json.loads(r["box_json"]), float),
+                bool(r["box_manual"]),
+                r["source"],
+                r["author"],
+                r["updated_at"],
+            )
+            for r in rows
+        ]
+
+    # -- settings -------------------------------------------------------------------------------
+    def set_setting(self, key: str, value: object) -> None:
+        with self.transaction() as c:
+            c.execute(
+                "INSERT OR REPLACE INTO settings (key, value_json) VALUES (?, ?)", (key, json.dumps(value))
+            )
+
+    def setting(self, key: str, default: object = None) -> object:
+        r = self.conn.execute("SELECT value_json FROM settings WHERE key = ?", (key,)).fetchone()
+        return default if r is None else json.loads(r["value_json"])
+
+
+def _split_sql(script: str) -> list[str]:
+    return [s.strip() for s in script.split(";") if s.strip()]
+
+
+def derive_box(keypoints: np.ndarray, image: ImageRow, *, margin: float = 0.35) -> np.ndarray:
+    """A gauge box from the labelled keypoints: their bounds grown by ``margin`` of the
+    larger side (the housing lies outside the tick arc), clipped to the image."""
+    kp = np.asarray(keypoints, float)
+    pts = kp[kp[:, 2] > 0, :2]
+    if len(pts) == 0:
+        return np.array([0.0, 0.0, float(image.width), float(image.height)])
+    lo, hi = pts.min(0), pts.max(0)
+    pad = margin * max(float(np.max(hi - lo)), 8.0)
+    box = np.array([lo[0] - pad, lo[1] - pad, hi[0] + pad, hi[1] + pad])
+    return np.clip(box, 0, [image.width, image.height, image.width, image.height])
+
+
+def copy_workspace(src: str | Path, dst: str | Path) -> Path:
+    """Copy a workspace folder (e.g. the bundled demo) to ``dst`` with a consistent database."""
+    src, dst = Path(src), Path(dst)
+    if dst.exists():
+        raise WorkspaceError(f"{dst} already exists")
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("*-wal", "*-shm"))
+    return dst
