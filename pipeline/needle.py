@@ -17,6 +17,7 @@ so and the caller keeps the keypoint angle:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -48,14 +49,49 @@ class NeedleRefinement:
     contrast: float
 
 
+Sampler = Callable[[np.ndarray, np.ndarray], np.ndarray]
+"""Maps frame coordinates (map_x, map_y), float32 arrays of one shape, to intensities."""
+
+
+def frame_sampler(frame: np.ndarray) -> Sampler:
+    """Sample a rectified frame image (H, W[, 3]) directly."""
+    gray = (frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)).astype(np.float32)
+
+    def sample(map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
+        return cv2.remap(gray, map_x, map_y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+    return sample
+
+
+def source_sampler(image: np.ndarray, H: np.ndarray) -> Sampler:
+    """Sample the *source* image at the frame points mapped back through ``H`` (source ->
+    frame): the same values as warping the whole image first, at a fraction of the cost
+    (only the few thousand points the search needs are touched)."""
+    Hinv = np.linalg.inv(np.asarray(H, dtype=np.float64))
+
+    def sample(map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
+        shape = map_x.shape
+        x, y = map_x.astype(np.float64).ravel(), map_y.astype(np.float64).ravel()
+        w = Hinv[2, 0] * x + Hinv[2, 1] * y + Hinv[2, 2]
+        w = np.where(np.abs(w) < 1e-12, 1e-12, w)
+        sx = ((Hinv[0, 0] * x + Hinv[0, 1] * y + Hinv[0, 2]) / w).astype(np.float32).reshape(shape)
+        sy = ((Hinv[1, 0] * x + Hinv[1, 1] * y + Hinv[1, 2]) / w).astype(np.float32).reshape(shape)
+        vals = cv2.remap(image, sx, sy, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        vals = vals.astype(np.float32)
+        if vals.ndim == 3:  # BGR -> gray with OpenCV's weights
+            vals = vals[..., 0] * 0.114 + vals[..., 1] * 0.587 + vals[..., 2] * 0.299
+        return vals
+
+    return sample
+
+
 def _ray_profile(
-    gray: np.ndarray, center: np.ndarray, angles_deg: np.ndarray, radii: np.ndarray
+    sample: Sampler, center: np.ndarray, angles_deg: np.ndarray, radii: np.ndarray
 ) -> np.ndarray:
     a = np.radians(angles_deg)[:, None]
     map_x = (center[0] + radii[None, :] * np.sin(a)).astype(np.float32)
     map_y = (center[1] - radii[None, :] * np.cos(a)).astype(np.float32)
-    samples = cv2.remap(gray, map_x, map_y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-    return samples.mean(axis=1)
+    return sample(map_x, map_y).mean(axis=1)
 
 
 def refine_needle_angle(
@@ -67,9 +103,18 @@ def refine_needle_angle(
 ) -> NeedleRefinement:
     """Refine the needle direction in a rectified image ``frame`` (H, W[, 3]) from the
     keypoint centre ``center_px`` (2,) and tip ``tip_px`` (2,), both in frame pixels."""
+    return refine_needle_sampled(frame_sampler(frame), center_px=center_px, tip_px=tip_px, params=params)
+
+
+def refine_needle_sampled(
+    sample: Sampler,
+    *,
+    center_px: np.ndarray,
+    tip_px: np.ndarray,
+    params: NeedleParams | None = None,
+) -> NeedleRefinement:
+    """:func:`refine_needle_angle` on any :data:`Sampler` of the rectified frame."""
     p = params or NeedleParams()
-    gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-    gray = gray.astype(np.float32)
     center = np.asarray(center_px, dtype=np.float64)
     d = np.asarray(tip_px, dtype=np.float64) - center
     r_tip = float(np.hypot(*d))
@@ -78,7 +123,7 @@ def refine_needle_angle(
     kp_deg = float(np.degrees(np.arctan2(d[0], -d[1])))
     radii = np.linspace(p.inner_frac * r_tip, p.outer_frac * r_tip, max(8, int(r_tip * 0.5)))
     offsets = np.arange(-p.context_deg, p.context_deg + 1e-9, p.step_deg)
-    profile = _ray_profile(gray, center, kp_deg + offsets, radii)
+    profile = _ray_profile(sample, center, kp_deg + offsets, radii)
     baseline = float(np.median(profile))
     noise = 1.4826 * float(np.median(np.abs(np.diff(profile)))) / np.sqrt(2.0) + 0.5
     inside = np.abs(offsets) <= p.search_deg
@@ -115,7 +160,7 @@ def refine_needle_angle(
     width_px = max(1.0, (hi - lo + 1) * p.step_deg * np.pi / 180.0 * float(radii.mean()))
     polarity = 1.0 if np.array_equal(score, profile - baseline) else -1.0
     line = _needle_line_angle(
-        gray, center, angle, radii, width_px, r_tip=r_tip, polarity=polarity, baseline=baseline
+        sample, center, angle, radii, width_px, r_tip=r_tip, polarity=polarity, baseline=baseline
     )
     if line is not None and abs((line - angle + 180.0) % 360.0 - 180.0) < 2.0:
         angle = line
@@ -123,7 +168,7 @@ def refine_needle_angle(
 
 
 def _needle_line_angle(
-    gray: np.ndarray,
+    sample: Sampler,
     center: np.ndarray,
     angle_deg: float,
     radii: np.ndarray,
@@ -143,13 +188,7 @@ def _needle_line_angle(
     half_w = max(4.0, 1.5 * width_px + 2.0)
     lateral = np.linspace(-half_w, half_w, int(4 * half_w) + 1)
     pts = center[None, None, :] + radii[:, None, None] * u + lateral[None, :, None] * n
-    samples = cv2.remap(
-        gray,
-        pts[..., 0].astype(np.float32),
-        pts[..., 1].astype(np.float32),
-        interpolation=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REFLECT,
-    )
+    samples = sample(pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32))
     score = polarity * (samples - baseline)
     rs, ss, ws = [], [], []
     central = np.flatnonzero(np.abs(lateral) <= max(2.0, width_px))

@@ -47,7 +47,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from .errors import GeometryError
 from .geometry import dial_angle_deg, dial_point, jacobian_det, triangle_area_ratio, warp_points
-from .needle import NeedleParams, refine_needle_angle
+from .needle import NeedleParams, refine_needle_sampled, source_sampler
 from .rectify import (
     Rectification,
     homography_layout,
@@ -57,7 +57,6 @@ from .rectify import (
     scale_spans_less_than_half,
     virtual_points,
     vp_stretch,
-    warp_to_frame,
 )
 from .schema import (
     KEYPOINT_NAMES,
@@ -263,8 +262,9 @@ def read_skeleton(
     needle_deg = float(angles[4])
     needle_source: Literal["keypoint", "refined"] = "keypoint"
     if image is not None and params.refine_needle:
-        frame_img = warp_to_frame(image, H)
-        ref = refine_needle_angle(frame_img, center_px=frame_xy[3], tip_px=frame_xy[4], params=needle_params)
+        ref = refine_needle_sampled(
+            source_sampler(image, H), center_px=frame_xy[3], tip_px=frame_xy[4], params=needle_params
+        )
         if ref.status == "refined" and ref.angle_deg is not None:
             shift = abs((ref.angle_deg - needle_deg + 180.0) % 360.0 - 180.0)
             if shift <= params.max_refine_shift_deg:
