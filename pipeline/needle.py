@@ -31,7 +31,7 @@ from .geometry import dial_point
 class NeedleParams:
     search_deg: float = 6.0
     """Half-width of the window searched around the keypoint direction."""
-    context_deg: float = 30.0
+    context_deg: float = 15.0
     """Half-width of the window that sets the background level and noise."""
     step_deg: float = 0.1
     inner_frac: float = 0.25
@@ -121,7 +121,7 @@ def refine_needle_sampled(
     if r_tip < 8.0:
         return NeedleRefinement("low_contrast", None, 0.0)
     kp_deg = float(np.degrees(np.arctan2(d[0], -d[1])))
-    radii = np.linspace(p.inner_frac * r_tip, p.outer_frac * r_tip, max(8, int(r_tip * 0.5)))
+    radii = np.linspace(p.inner_frac * r_tip, p.outer_frac * r_tip, int(np.clip(r_tip * 0.25, 8, 40)))
     offsets = np.arange(-p.context_deg, p.context_deg + 1e-9, p.step_deg)
     profile = _ray_profile(sample, center, kp_deg + offsets, radii)
     baseline = float(np.median(profile))
