@@ -1,0 +1,200 @@
+"""Labeling state of one image: pure functions on frozen values (no UI, no database).
+
+The app's callbacks read the current :class:`ImageState`, call one function here,
+store the result, save it and redraw.  Every edit pushes the previous gauges on
+the undo stack; undo and redo move snapshots between the stacks.
+
+Keypoint order and meaning follow ``datasets/README.md``: start, mid, end,
+center, tip; each row is (x, y, visibility) with visibility 2 visible,
+1 occluded, 0 not labelled.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from pipeline.schema import KEYPOINT_NAMES
+
+N_KPT = len(KEYPOINT_NAMES)
+UNDO_LIMIT = 200
+
+
+def empty_keypoints() -> np.ndarray:
+    return np.zeros((N_KPT, 3))
+
+
+@dataclass(frozen=True)
+class GaugeDraft:
+    keypoints: np.ndarray = field(default_factory=empty_keypoints)
+    """(5, 3): x, y, visibility."""
+    instance_id: int | None = None
+    gauge_type_id: int | None = None
+
+    def labelled(self) -> np.ndarray:
+        return self.keypoints[:, 2] > 0
+
+    def with_point(self, k: int, x: float, y: float, v: int) -> GaugeDraft:
+        kp = self.keypoints.copy()
+        kp[k] = (x, y, v)
+        return replace(self, keypoints=kp)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, GaugeDraft):
+            return NotImplemented
+        return (
+            np.array_equal(self.keypoints, other.keypoints)
+            and self.instance_id == other.instance_id
+            and self.gauge_type_id == other.gauge_type_id
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+@dataclass(frozen=True)
+class ImageState:
+    image_id: int
+    gauges: tuple[GaugeDraft, ...] = ()
+    active: int = -1
+    """Index of the gauge being edited (-1: none)."""
+    cursor: int = 0
+    """Keypoint the next click places."""
+    undo_stack: tuple[tuple[tuple[GaugeDraft, ...], int, int], ...] = ()
+    redo_stack: tuple[tuple[tuple[GaugeDraft, ...], int, int], ...] = ()
+
+    @property
+    def active_gauge(self) -> GaugeDraft | None:
+        return self.gauges[self.active] if 0 <= self.active < len(self.gauges) else None
+
+
+def _edit(state: ImageState, gauges: tuple[GaugeDraft, ...], *, active: int, cursor: int) -> ImageState:
+    if gauges == state.gauges and active == state.active and cursor == state.cursor:
+        return state
+    undo = (*state.undo_stack, (state.gauges, state.active, state.cursor))[-UNDO_LIMIT:]
+    return replace(state, gauges=gauges, active=active, cursor=cursor, undo_stack=undo, redo_stack=())
+
+
+def _next_cursor(gauge: GaugeDraft, after: int) -> int:
+    """The next keypoint slot after ``after`` that is not labelled, wrapping; if all are
+    labelled, simply the next slot."""
+    for step in range(1, N_KPT + 1):
+        k = (after + step) % N_KPT
+        if not gauge.labelled()[k]:
+            return k
+    return (after + 1) % N_KPT
+
+
+def new_gauge(state: ImageState) -> ImageState:
+    gauges = (*state.gauges, GaugeDraft())
+    return _edit(state, gauges, active=len(gauges) - 1, cursor=0)
+
+
+def place(state: ImageState, x: float, y: float) -> ImageState:
+    """Put the cursor's keypoint at (x, y), visible, and move the cursor on.  With no
+    active gauge a new one is started (one edit, one undo step)."""
+    g = state.active_gauge
+    if g is None:
+        g2 = GaugeDraft().with_point(0, x, y, 2)
+        return _edit(state, (*state.gauges, g2), active=len(state.gauges), cursor=_next_cursor(g2, 0))
+    k = state.cursor
+    g2 = g.with_point(k, x, y, 2)
+    gauges = tuple(g2 if i == state.active else gg for i, gg in enumerate(state.gauges))
+    return _edit(state, gauges, active=state.active, cursor=_next_cursor(g2, k))
+
+
+def move(state: ImageState, gauge: int, k: int, x: float, y: float) -> ImageState:
+    """Drag keypoint ``k`` of gauge ``gauge`` to (x, y), keeping its visibility (a point
+    not labelled becomes visible)."""
+    g = state.gauges[gauge]
+    v = int(g.keypoints[k, 2]) or 2
+    gauges = tuple(g.with_point(k, x, y, v) if i == gauge else gg for i, gg in enumerate(state.gauges))
+    return _edit(state, gauges, active=gauge, cursor=state.cursor)
+
+
+def set_visibility(state: ImageState, k: int, v: int) -> ImageState:
+    """Set keypoint ``k`` of the active gauge to visible (2), occluded (1) or not labelled (0)."""
+    if v not in (0, 1, 2):
+        raise ValueError(f"visibility must be 0, 1 or 2, got {v}")
+    g = state.active_gauge
+    if g is None:
+        return state
+    x, y = g.keypoints[k, :2] if v else (0.0, 0.0)
+    gauges = tuple(g.with_point(k, x, y, v) if i == state.active else gg for i, gg in enumerate(state.gauges))
+    return _edit(state, gauges, active=state.active, cursor=k if v == 0 else state.cursor)
+
+
+def delete_point(state: ImageState, k: int) -> ImageState:
+    return set_visibility(state, k, 0)
+
+
+def delete_gauge(state: ImageState, gauge: int) -> ImageState:
+    gauges = tuple(g for i, g in enumerate(state.gauges) if i != gauge)
+    active = min(state.active, len(gauges) - 1) if gauges else -1
+    return _edit(state, gauges, active=active, cursor=0)
+
+
+def select(state: ImageState, gauge: int, k: int | None = None) -> ImageState:
+    """Make ``gauge`` active and put the cursor on ``k`` (or its first missing point);
+    not an edit, so not on the undo stack."""
+    g = state.gauges[gauge]
+    cursor = k if k is not None else _next_cursor(g, N_KPT - 1)
+    return replace(state, active=gauge, cursor=cursor)
+
+
+def set_cursor(state: ImageState, k: int) -> ImageState:
+    if not 0 <= k < N_KPT:
+        raise ValueError(f"keypoint index must be 0..{N_KPT - 1}, got {k}")
+    return replace(state, cursor=k)
+
+
+def copy_previous(state: ImageState, previous: tuple[GaugeDraft, ...]) -> ImageState:
+    """Replace this image's gauges by copies of another image's (new instances)."""
+    gauges = tuple(GaugeDraft(keypoints=g.keypoints.copy(), gauge_type_id=g.gauge_type_id) for g in previous)
+    return _edit(state, gauges, active=0 if gauges else -1, cursor=N_KPT - 1)
+
+
+def undo(state: ImageState) -> ImageState:
+    if not state.undo_stack:
+        return state
+    gauges, active, cursor = state.undo_stack[-1]
+    return replace(
+        state,
+        gauges=gauges,
+        active=active,
+        cursor=cursor,
+        undo_stack=state.undo_stack[:-1],
+        redo_stack=(*state.redo_stack, (state.gauges, state.active, state.cursor)),
+    )
+
+
+def redo(state: ImageState) -> ImageState:
+    if not state.redo_stack:
+        return state
+    gauges, active, cursor = state.redo_stack[-1]
+    return replace(
+        state,
+        gauges=gauges,
+        active=active,
+        cursor=cursor,
+        redo_stack=state.redo_stack[:-1],
+        undo_stack=(*state.undo_stack, (state.gauges, state.active, state.cursor)),
+    )
+
+
+def nearest_point(state: ImageState, x: float, y: float, *, radius: float) -> tuple[int, int] | None:
+    """(gauge, keypoint) of the labelled point nearest (x, y) within ``radius`` pixels."""
+    best, best_d = None, radius
+    for i, g in enumerate(state.gauges):
+        for k in range(N_KPT):
+            if g.keypoints[k, 2] > 0:
+                d = float(np.hypot(g.keypoints[k, 0] - x, g.keypoints[k, 1] - y))
+                if d <= best_d:
+                    best, best_d = (i, k), d
+    return best
+
+
+def with_instance_ids(state: ImageState, ids: list[int | None]) -> ImageState:
+    """Record the database ids the gauges were saved under (not an edit)."""
+    gauges = tuple(replace(g, instance_id=i) for g, i in zip(state.gauges, ids, strict=True))
+    return replace(state, gauges=gauges)
