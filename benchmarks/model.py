@@ -25,13 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
+from datasets.training import KPT_OKS_SIGMAS
 from pipeline.compat import require_our_datasets
 from pipeline.detector import PoseModel, letterbox_image, to_blob
 from pipeline.inference import read_image
 from pipeline.schema import KEYPOINT_NAMES, GaugeSpec
 
 TILT_BANDS = ((0, 20), (20, 40), (40, 60), (60, 71))
-SIGMAS = np.array([0.035, 0.035, 0.035, 0.03, 0.03])
+SIGMAS = np.array(KPT_OKS_SIGMAS)
 WRONG_FS = 5.0
 
 

@@ -30,8 +30,11 @@ from .scene import SceneParams, render_scene
 from .yolo_pose import PoseLabel, format_pose_line
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
-KPT_OKS_SIGMAS = (0.035, 0.035, 0.035, 0.03, 0.03)
-"""Per-keypoint OKS sigmas: marks and tip are small, sharp points (COCO uses 0.025–0.107)."""
+KPT_OKS_SIGMAS = (0.07, 0.07, 0.07, 0.05, 0.05)
+"""Per-keypoint OKS sigmas (COCO uses 0.025–0.107; Ultralytics' default for 5 points is
+0.2).  They shape the keypoint loss, 1 − exp(−d² / (8 σ² area)): much tighter values
+(0.035 / 0.03 were tried first) saturate it while the points are still far off and
+training from scratch stalls; centre and tip are sharper than the marks."""
 MODEL_YAMLS = {"p2": "yolo11n-pose-p2.yaml", "baseline": "yolo11n-pose.yaml"}
 
 

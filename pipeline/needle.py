@@ -12,7 +12,10 @@ so and the caller keeps the keypoint angle:
 - ``low_contrast``: the peak is not well above the ray-to-ray noise;
 - ``ambiguous``: a second, separate peak almost as strong (two needles, a
   shadow, a printed line);
-- ``off_keypoint``: the peak lies at the edge of the search window.
+- ``off_keypoint``: the peak lies at the edge of the search window;
+- ``tip_on_tail``: the needle runs on past the centre further than the keypoint
+  tip lies from it, so the "tip" is the counterweight end.  This one is a
+  finding, not a fallback: the reader reports the gauge unavailable.
 """
 
 from __future__ import annotations
@@ -40,11 +43,14 @@ class NeedleParams:
     """Peak height over the robust noise of the context window."""
     max_second_peak: float = 0.6
     """A separate second peak above this fraction of the first is ambiguous."""
+    max_radius_px: float = 130.0
+    """How far out the tail check looks in the frame: 0.65 of the tick-arc radius,
+    inside the ticks and most printed numbers, which would look like a needle."""
 
 
 @dataclass(frozen=True)
 class NeedleRefinement:
-    status: Literal["refined", "low_contrast", "ambiguous", "off_keypoint"]
+    status: Literal["refined", "low_contrast", "ambiguous", "off_keypoint", "tip_on_tail"]
     angle_deg: float | None
     contrast: float
 
@@ -164,7 +170,48 @@ def refine_needle_sampled(
     )
     if line is not None and abs((line - angle + 180.0) % 360.0 - 180.0) < 2.0:
         angle = line
+    if _opposite_side_is_longer(sample, center, angle, r_tip, width_px, polarity=polarity, p=p):
+        return NeedleRefinement("tip_on_tail", None, contrast)
     return NeedleRefinement("refined", angle % 360.0, contrast)
+
+
+def _needle_contrast(
+    sample: Sampler, center: np.ndarray, angle_deg: float, radii: np.ndarray, width_px: float, polarity: float
+) -> np.ndarray:
+    """Per radius: needle-line intensity minus the mean of two flanking samples."""
+    a = np.radians(angle_deg)
+    u = np.array([np.sin(a), -np.cos(a)])
+    n = np.array([np.cos(a), np.sin(a)])
+    off = 2.0 * width_px + 3.0
+    pts = center + radii[:, None] * u
+    stack = np.stack([pts, pts + off * n, pts - off * n])  # (3, R, 2)
+    vals = sample(stack[..., 0].astype(np.float32), stack[..., 1].astype(np.float32))
+    return polarity * (vals[0] - (vals[1] + vals[2]) / 2.0)
+
+
+def _opposite_side_is_longer(
+    sample: Sampler,
+    center: np.ndarray,
+    angle_deg: float,
+    r_tip: float,
+    width_px: float,
+    *,
+    polarity: float,
+    p: NeedleParams,
+) -> bool:
+    """True when the needle continues on the opposite side beyond the tip radius: the
+    keypoint "tip" is then the counterweight end (the tip is the needle's longer end)."""
+    r_far = min(1.7 * r_tip, p.max_radius_px)
+    if r_far < 1.25 * r_tip:
+        return False
+    here = _needle_contrast(sample, center, angle_deg, np.linspace(0.3, 0.8, 10) * r_tip, width_px, polarity)
+    level = float(np.median(here))
+    if level <= 0:
+        return False
+    beyond = _needle_contrast(
+        sample, center, angle_deg + 180.0, np.linspace(1.1 * r_tip, r_far, 12), width_px, polarity
+    )
+    return bool(np.mean(beyond > 0.5 * level) >= 0.7)
 
 
 def _needle_line_angle(

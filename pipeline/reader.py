@@ -265,6 +265,13 @@ def read_skeleton(
         ref = refine_needle_sampled(
             source_sampler(image, H), center_px=frame_xy[3], tip_px=frame_xy[4], params=needle_params
         )
+        if ref.status == "tip_on_tail":
+            return unavailable(
+                Reason.TIP_ON_TAIL,
+                "the needle reaches further on the other side of the center: the tip keypoint is on the tail",
+                flags=tuple(flags),
+                **base,
+            )
         if ref.status == "refined" and ref.angle_deg is not None:
             shift = abs((ref.angle_deg - needle_deg + 180.0) % 360.0 - 180.0)
             if shift <= params.max_refine_shift_deg:

@@ -260,6 +260,7 @@ class Reason(StrEnum):
     DIRECTION_MISMATCH = "direction_mismatch"
     OUT_OF_SCALE = "out_of_scale"
     NO_MARKER = "no_marker"
+    TIP_ON_TAIL = "tip_on_tail"
 
 
 class Method(StrEnum):

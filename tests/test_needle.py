@@ -7,7 +7,7 @@ from pipeline.geometry import dial_point
 from pipeline.needle import refine_needle_angle
 from pipeline.reader import read_skeleton
 from pipeline.rectify import FRAME_CENTER_PX, homography_layout, warp_to_frame
-from pipeline.schema import DialLayout, GaugeSpec, Skeleton
+from pipeline.schema import DialLayout, GaugeSpec, Reason, Skeleton
 
 LAYOUT = DialLayout.symmetric(270)
 SPEC = GaugeSpec(min_value=0, max_value=100, layout=LAYOUT)
@@ -67,3 +67,15 @@ def test_refinement_ignores_counterweight_tail():
     true = -135 + 270 * 0.6
     assert res.status == "refined"
     assert abs((res.angle_deg - true + 180) % 360 - 180) < 0.2
+
+
+def test_a_tip_on_the_counterweight_is_caught():
+    style = DialStyle(tail_frac=0.4, tail_disc=True, needle_width_frac=0.04)
+    img, kpts = _scene(0.35, style=style, pitch=20, yaw=10)
+    swapped = kpts.copy()
+    # The model put the tip on the counterweight's end, 0.4 R behind the centre.
+    swapped[4] = kpts[3] + (kpts[3] - kpts[4]) * (0.4 / 0.9)
+    r = read_skeleton(Skeleton.from_xy(swapped), SPEC, method="layout", image=img)
+    assert r.reason == Reason.TIP_ON_TAIL, (r.reason, r.flags)
+    good = read_skeleton(Skeleton.from_xy(kpts), SPEC, method="layout", image=img)
+    assert good.ok and good.needle_source == "refined"
