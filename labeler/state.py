@@ -68,14 +68,15 @@ class ImageState:
         return self.gauges[self.active] if 0 <= self.active < len(self.gauges) else None
 
 
-def _edit(state: ImageState, gauges: tuple[GaugeDraft, ...], *, active: int, cursor: int) -> ImageState:
+def edit(state: ImageState, gauges: tuple[GaugeDraft, ...], *, active: int, cursor: int) -> ImageState:
+    """Replace the gauges (one undoable edit); unchanged input returns ``state`` itself."""
     if gauges == state.gauges and active == state.active and cursor == state.cursor:
         return state
     undo = (*state.undo_stack, (state.gauges, state.active, state.cursor))[-UNDO_LIMIT:]
     return replace(state, gauges=gauges, active=active, cursor=cursor, undo_stack=undo, redo_stack=())
 
 
-def _next_cursor(gauge: GaugeDraft, after: int) -> int:
+def next_cursor(gauge: GaugeDraft, after: int) -> int:
     """The next keypoint slot after ``after`` that is not labelled, wrapping; if all are
     labelled, simply the next slot."""
     for step in range(1, N_KPT + 1):
@@ -87,7 +88,7 @@ def _next_cursor(gauge: GaugeDraft, after: int) -> int:
 
 def new_gauge(state: ImageState) -> ImageState:
     gauges = (*state.gauges, GaugeDraft())
-    return _edit(state, gauges, active=len(gauges) - 1, cursor=0)
+    return edit(state, gauges, active=len(gauges) - 1, cursor=0)
 
 
 def place(state: ImageState, x: float, y: float) -> ImageState:
@@ -96,11 +97,11 @@ def place(state: ImageState, x: float, y: float) -> ImageState:
     g = state.active_gauge
     if g is None:
         g2 = GaugeDraft().with_point(0, x, y, 2)
-        return _edit(state, (*state.gauges, g2), active=len(state.gauges), cursor=_next_cursor(g2, 0))
+        return edit(state, (*state.gauges, g2), active=len(state.gauges), cursor=next_cursor(g2, 0))
     k = state.cursor
     g2 = g.with_point(k, x, y, 2)
     gauges = tuple(g2 if i == state.active else gg for i, gg in enumerate(state.gauges))
-    return _edit(state, gauges, active=state.active, cursor=_next_cursor(g2, k))
+    return edit(state, gauges, active=state.active, cursor=next_cursor(g2, k))
 
 
 def move(state: ImageState, gauge: int, k: int, x: float, y: float) -> ImageState:
@@ -109,7 +110,7 @@ def move(state: ImageState, gauge: int, k: int, x: float, y: float) -> ImageStat
     g = state.gauges[gauge]
     v = int(g.keypoints[k, 2]) or 2
     gauges = tuple(g.with_point(k, x, y, v) if i == gauge else gg for i, gg in enumerate(state.gauges))
-    return _edit(state, gauges, active=gauge, cursor=state.cursor)
+    return edit(state, gauges, active=gauge, cursor=state.cursor)
 
 
 def set_visibility(state: ImageState, k: int, v: int) -> ImageState:
@@ -121,7 +122,7 @@ def set_visibility(state: ImageState, k: int, v: int) -> ImageState:
         return state
     x, y = g.keypoints[k, :2] if v else (0.0, 0.0)
     gauges = tuple(g.with_point(k, x, y, v) if i == state.active else gg for i, gg in enumerate(state.gauges))
-    return _edit(state, gauges, active=state.active, cursor=k if v == 0 else state.cursor)
+    return edit(state, gauges, active=state.active, cursor=k if v == 0 else state.cursor)
 
 
 def delete_point(state: ImageState, k: int) -> ImageState:
@@ -131,14 +132,14 @@ def delete_point(state: ImageState, k: int) -> ImageState:
 def delete_gauge(state: ImageState, gauge: int) -> ImageState:
     gauges = tuple(g for i, g in enumerate(state.gauges) if i != gauge)
     active = min(state.active, len(gauges) - 1) if gauges else -1
-    return _edit(state, gauges, active=active, cursor=0)
+    return edit(state, gauges, active=active, cursor=0)
 
 
 def select(state: ImageState, gauge: int, k: int | None = None) -> ImageState:
     """Make ``gauge`` active and put the cursor on ``k`` (or its first missing point);
     not an edit, so not on the undo stack."""
     g = state.gauges[gauge]
-    cursor = k if k is not None else _next_cursor(g, N_KPT - 1)
+    cursor = k if k is not None else next_cursor(g, N_KPT - 1)
     return replace(state, active=gauge, cursor=cursor)
 
 
@@ -151,7 +152,7 @@ def set_cursor(state: ImageState, k: int) -> ImageState:
 def copy_previous(state: ImageState, previous: tuple[GaugeDraft, ...]) -> ImageState:
     """Replace this image's gauges by copies of another image's (new instances)."""
     gauges = tuple(GaugeDraft(keypoints=g.keypoints.copy(), gauge_type_id=g.gauge_type_id) for g in previous)
-    return _edit(state, gauges, active=0 if gauges else -1, cursor=N_KPT - 1)
+    return edit(state, gauges, active=0 if gauges else -1, cursor=N_KPT - 1)
 
 
 def undo(state: ImageState) -> ImageState:

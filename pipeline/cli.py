@@ -320,6 +320,32 @@ def _cmd_import(args: argparse.Namespace) -> int:
     return 1 if report.failed else 0
 
 
+def _cmd_app(args: argparse.Namespace) -> int:
+    from .compat import require_our_datasets
+
+    require_our_datasets()
+    import time as _time
+
+    from labeler.app import LabelerApp
+    from labeler.demo import open_demo_workspace
+
+    workspace = Path(args.workspace) if args.workspace else open_demo_workspace()
+    app = LabelerApp(
+        workspace,
+        host=args.host,
+        port=args.port,
+        model_path=Path(args.model) if args.model else None,
+        author=args.author,
+    )
+    print(f"gauge app: workspace {workspace}, open http://{args.host}:{app.port}", flush=True)
+    try:
+        while True:
+            _time.sleep(3600)
+    except KeyboardInterrupt:
+        app.stop()
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from .compat import require_our_datasets
 
@@ -386,6 +412,16 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--real", action="append", metavar="DIR", help="add real needle photos (YOLO-seg folder)")
     sy.add_argument("--real-take", type=int, help="sample this many real images per split")
     sy.set_defaults(func=_cmd_synth)
+
+    ap = sub.add_parser("app", help="the labeling app (viser) on a workspace, or the bundled demo")
+    ap.add_argument("workspace", nargs="?", help="workspace folder (default: the bundled demo, copied)")
+    ap.add_argument(
+        "--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)"
+    )
+    ap.add_argument("--port", type=int, default=8080)
+    ap.add_argument("--model", help="ONNX model for pre-labelling (default: the bundled one)")
+    ap.add_argument("--author", default="", help="name stored with every label")
+    ap.set_defaults(func=_cmd_app)
 
     im = sub.add_parser("import", help="add images or folders to a workspace")
     im.add_argument("workspace")

@@ -1,0 +1,422 @@
+"""The labeling app (viser): click the five keypoints of each gauge, see the live reading.
+
+Run: ``gauge app [WORKSPACE] [--host 127.0.0.1] [--port 8080]``.
+
+Each browser tab is its own session (its own image, cursor and undo history);
+the workspace database is the truth, written after every change, so a reload, a
+second tab or a killed server loses nothing.  The image is shown face-on on the
+plane z = 0; a click's ray is intersected with that plane to get the pixel
+(``../shared/notes/viser.md``).  Hotkeys avoid W/A/S/D/Q/E and the arrows, which
+move viser's camera.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from datasets.store import Workspace, WorkspaceError
+from pipeline.reader import read_skeleton
+from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Skeleton, Visibility
+
+from . import state as st
+
+RENDER_WIDTH = 2.0
+FOV_DEG = 20.0
+KP_COLOURS = ((66, 135, 245), (250, 200, 30), (235, 64, 52), (40, 200, 200), (220, 60, 220))
+VIS_NAMES = {2: "visible", 1: "occluded", 0: "not labelled"}
+MAX_DISPLAY_SIDE = 2048
+
+
+def pixel_from_ray(origin, direction, image_wh: tuple[int, int]) -> tuple[float, float] | None:
+    """Pixel (u, v) where a click ray meets the image plane z = 0, or None if it misses."""
+    o, r = np.asarray(origin, float), np.asarray(direction, float)
+    if abs(r[2]) < 1e-12:
+        return None
+    t = -o[2] / r[2]
+    if t <= 0:
+        return None
+    p = o + t * r
+    w, h = image_wh
+    rh = RENDER_WIDTH * h / w
+    return float((p[0] / RENDER_WIDTH + 0.5) * w), float((p[1] / rh + 0.5) * h)
+
+
+def world_from_pixel(
+    u: float, v: float, image_wh: tuple[int, int], z: float = 0.0
+) -> tuple[float, float, float]:
+    w, h = image_wh
+    rh = RENDER_WIDTH * h / w
+    return ((u / w - 0.5) * RENDER_WIDTH, (v / h - 0.5) * rh, z)
+
+
+def drafts_from_db(ws: Workspace, image_id: int) -> tuple[st.GaugeDraft, ...]:
+    return tuple(
+        st.GaugeDraft(keypoints=row.keypoints.copy(), instance_id=row.id, gauge_type_id=row.gauge_type_id)
+        for row in ws.instances(image_id)
+    )
+
+
+def save_state(ws: Workspace, state: st.ImageState, *, author: str = "") -> st.ImageState:
+    """Write the image's gauges to the database: insert new ones, update the others,
+    delete those no longer in the state.  Returns the state with instance ids."""
+    ids: list[int | None] = []
+    for g in state.gauges:
+        try:
+            ids.append(
+                ws.save_instance(
+                    state.image_id,
+                    g.keypoints,
+                    instance_id=g.instance_id,
+                    gauge_type_id=g.gauge_type_id,
+                    author=author,
+                )
+            )
+        except WorkspaceError:  # deleted meanwhile in another tab: keep this one as new
+            ids.append(
+                ws.save_instance(state.image_id, g.keypoints, gauge_type_id=g.gauge_type_id, author=author)
+            )
+    keep = set(ids)
+    for row in ws.instances(state.image_id):
+        if row.id not in keep:
+            ws.delete_instance(row.id)
+    return st.with_instance_ids(state, ids)
+
+
+def live_reading_text(state: st.ImageState, specs: dict[int, GaugeSpec], image: np.ndarray | None) -> str:
+    g = state.active_gauge
+    if g is None:
+        return "No gauge selected: click to place **start**."
+    missing = [n for n, lab in zip(KEYPOINT_NAMES, g.labelled(), strict=True) if not lab]
+    if missing:
+        return f"Place: **{', '.join(missing)}**"
+    spec = specs.get(g.gauge_type_id) if g.gauge_type_id is not None else None
+    if spec is None:
+        spec = next(iter(specs.values()), GaugeSpec())
+    sk = Skeleton.from_xy(g.keypoints[:, :2], visibility=[Visibility(int(v)) for v in g.keypoints[:, 2]])
+    h, w = image.shape[:2] if image is not None else (None, None)
+    r = read_skeleton(sk, spec, image=image, image_wh=None if w is None else (w, h))
+    if r.ok:
+        return f"**{r.value:.4g} {spec.unit}** ({r.method.value}, needle {r.needle_source}) — {spec.name}"
+    return f"Reading unavailable: `{r.reason.value}` — {r.message}"
+
+
+class ClientSession:
+    """One browser tab."""
+
+    def __init__(self, app: LabelerApp, client) -> None:
+        self.app, self.client = app, client
+        self.lock = threading.Lock()
+        self.image_ids = [im.id for im in app.ws.images()]
+        self.index = 0
+        self.state = st.ImageState(image_id=self.image_ids[0]) if self.image_ids else None
+        self.image: np.ndarray | None = None
+        self.image_wh = (1, 1)
+        self.image_handle = None
+        self.point_handles: list = []
+        client.scene.set_up_direction("-y")
+        gui = client.gui
+        self.title = gui.add_markdown("")
+        with gui.add_folder("Image"):
+            row = gui.add_button_group("Go", options=("Previous", "Next", "Next unlabelled"))
+            row.on_click(lambda e: self._go(e.target.value))
+        with gui.add_folder("Keypoints"):
+            self.cursor = gui.add_dropdown("Next click places", options=KEYPOINT_NAMES, initial_value="start")
+            self.cursor.on_update(
+                lambda _: self._do(lambda s: st.set_cursor(s, KEYPOINT_NAMES.index(self.cursor.value)))
+            )
+            self.vis = gui.add_button_group(
+                "Visibility of it", options=("visible", "occluded", "not labelled")
+            )
+            self.vis.on_click(lambda e: self._set_vis(e.target.value))
+        with gui.add_folder("Gauges"):
+            self.gauge_pick = gui.add_dropdown("Active gauge", options=("none",), initial_value="none")
+            self.gauge_pick.on_update(lambda _: self._pick_gauge())
+            self.type_pick = gui.add_dropdown(
+                "Gauge type", options=self._type_options(), initial_value="(none)"
+            )
+            self.type_pick.on_update(lambda _: self._set_type())
+            ops = gui.add_button_group("Edit", options=("New gauge", "Delete gauge", "Copy previous image"))
+            ops.on_click(lambda e: self._gauge_op(e.target.value))
+            pre = gui.add_button("Pre-label with the model")
+            pre.on_click(lambda _: self._prelabel())
+        self.reading = gui.add_markdown("")
+        for label, key, fn in (
+            ("Undo", "Z", st.undo),
+            ("Redo", "Y", st.redo),
+        ):
+            cmd = gui.add_command(label, hotkey=key, modifier="cmd/ctrl")
+            cmd.on_trigger(lambda _e, fn=fn: self._do(fn))
+        for k, name in enumerate(KEYPOINT_NAMES):
+            cmd = gui.add_command(f"Place {name} next", hotkey=str(k + 1))
+            cmd.on_trigger(lambda _e, k=k: self._do(lambda s: st.set_cursor(s, k)))
+        for label, key in (("Next image", "N"), ("Previous image", "P"), ("Next unlabelled image", "U")):
+            cmd = gui.add_command(label, hotkey=key)
+            target = {"N": "Next", "P": "Previous", "U": "Next unlabelled"}[key]
+            cmd.on_trigger(lambda _e, t=target: self._go(t))
+        cmd = gui.add_command("New gauge", hotkey="G")
+        cmd.on_trigger(lambda _e: self._gauge_op("New gauge"))
+        cmd = gui.add_command("Mark next point occluded", hotkey="O")
+        cmd.on_trigger(lambda _e: self._set_vis("occluded"))
+        cmd = gui.add_command("Delete selected point", hotkey="X")
+        cmd.on_trigger(lambda _e: self._set_vis("not labelled"))
+        self.skeleton_handle = None
+        self._open(0)
+
+    # -- helpers --------------------------------------------------------------------------------
+    def _type_options(self) -> tuple[str, ...]:
+        return ("(none)", *[f"{i}: {s.name}" for i, s in self.app.ws.gauge_types().items()])
+
+    def _do(self, fn) -> None:
+        with self.lock:
+            if self.state is None:
+                return
+            new = fn(self.state)
+            if new is self.state:
+                return
+            changed = new.gauges != self.state.gauges
+            self.state = save_state(self.app.ws, new, author=self.app.author) if changed else new
+            self._redraw()
+
+    def _open(self, index: int) -> None:
+        if not self.image_ids:
+            self.title.content = "This workspace has no images yet: `gauge import WORKSPACE PHOTOS...`"
+            return
+        self.index = index % len(self.image_ids)
+        image_id = self.image_ids[self.index]
+        self.image = self.app.ws.load(image_id)
+        h, w = self.image.shape[:2]
+        self.image_wh = (w, h)
+        gauges = drafts_from_db(self.app.ws, image_id)
+        self.state = st.ImageState(
+            image_id=image_id,
+            gauges=gauges,
+            active=0 if gauges else -1,
+            cursor=0 if not gauges else st.next_cursor(gauges[0], st.N_KPT - 1),
+        )
+        display = self.image
+        scale = max(w, h) / MAX_DISPLAY_SIDE
+        if scale > 1:
+            import cv2
+
+            display = cv2.resize(self.image, (int(w / scale), int(h / scale)), interpolation=cv2.INTER_AREA)
+        rh = RENDER_WIDTH * h / w
+        rgb = display[:, :, ::-1]
+        if self.image_handle is not None:
+            self.image_handle.remove()
+        self.image_handle = self.client.scene.add_image(
+            "/image", rgb, render_width=RENDER_WIDTH, render_height=rh, format="jpeg"
+        )
+        self.image_handle.on_click(self._on_click)
+        cam = self.client.camera
+        d = (rh / 2 * 1.15) / np.tan(np.radians(FOV_DEG / 2))
+        cam.fov = np.radians(FOV_DEG)
+        cam.position = (0.0, 0.0, -d)
+        cam.look_at = (0.0, 0.0, 0.0)
+        cam.up_direction = (0.0, -1.0, 0.0)
+        self.title.content = f"**Image {self.index + 1} / {len(self.image_ids)}** — id {image_id}, {w} × {h}"
+        self._redraw()
+
+    def _go(self, where: str) -> None:
+        with self.lock:
+            if where == "Previous":
+                self._open(self.index - 1)
+            elif where == "Next":
+                self._open(self.index + 1)
+            else:
+                labelled = {row.image_id for row in self.app.ws.instances()}
+                for step in range(1, len(self.image_ids) + 1):
+                    j = (self.index + step) % len(self.image_ids)
+                    if self.image_ids[j] not in labelled:
+                        self._open(j)
+                        return
+                self.client.add_notification(
+                    "All labelled", "Every image has at least one gauge.", auto_close_seconds=3.0
+                )
+
+    def _on_click(self, event) -> None:
+        px = pixel_from_ray(event.ray_origin, event.ray_direction, self.image_wh)
+        if px is None:
+            return
+        self._do(lambda s: st.place(s, px[0], px[1]))
+
+    def _on_drag(self, gauge: int, k: int, event) -> None:
+        if event.phase != "end" and event.phase != "update":
+            return
+        p = event.end_position
+        w, h = self.image_wh
+        rh = RENDER_WIDTH * h / w
+        u, v = (p[0] / RENDER_WIDTH + 0.5) * w, (p[1] / rh + 0.5) * h
+        if not (0 <= u <= w and 0 <= v <= h):
+            return
+        if event.phase == "update":
+            handle = self.point_handles[gauge * st.N_KPT + k]
+            if handle is not None:
+                handle.position = world_from_pixel(u, v, self.image_wh, z=-0.002)
+            return
+        self._do(lambda s: st.move(s, gauge, k, u, v))
+
+    def _set_vis(self, name: str) -> None:
+        v = {"visible": 2, "occluded": 1, "not labelled": 0}[name]
+        self._do(lambda s: st.set_visibility(s, s.cursor, v))
+
+    def _pick_gauge(self) -> None:
+        value = self.gauge_pick.value
+        if value == "none" or self.state is None:
+            return
+        i = int(value.split()[1]) - 1
+        if i != self.state.active and i < len(self.state.gauges):
+            self._do(lambda s: st.select(s, i))
+
+    def _set_type(self) -> None:
+        value = self.type_pick.value
+        tid = None if value == "(none)" else int(value.split(":")[0])
+
+        def apply(s: st.ImageState) -> st.ImageState:
+            g = s.active_gauge
+            if g is None or g.gauge_type_id == tid:
+                return s
+            gauges = tuple(
+                replace(gg, gauge_type_id=tid) if i == s.active else gg for i, gg in enumerate(s.gauges)
+            )
+            return st.edit(s, gauges, active=s.active, cursor=s.cursor)
+
+        self._do(apply)
+
+    def _gauge_op(self, op: str) -> None:
+        if op == "New gauge":
+            self._do(st.new_gauge)
+        elif op == "Delete gauge":
+            self._do(lambda s: st.delete_gauge(s, s.active) if s.active >= 0 else s)
+        elif op == "Copy previous image" and self.index > 0:
+            prev = drafts_from_db(self.app.ws, self.image_ids[self.index - 1])
+            self._do(lambda s: st.copy_previous(s, prev))
+
+    def _prelabel(self) -> None:
+        model = self.app.model()
+        if model is None or self.image is None:
+            self.client.add_notification("No model", "No ONNX model is available.", auto_close_seconds=4.0)
+            return
+        dets = model.predict_two_pass(self.image)
+        drafts = [st.GaugeDraft(keypoints=np.column_stack([d.keypoints_xy, np.full(5, 2.0)])) for d in dets]
+
+        def add(s: st.ImageState) -> st.ImageState:
+            gauges = (*s.gauges, *drafts)
+            return st.edit(s, gauges, active=len(gauges) - 1 if drafts else s.active, cursor=s.cursor)
+
+        self._do(add)
+        self.client.add_notification(
+            "Pre-labelled", f"{len(drafts)} gauge(s) proposed: check each point.", auto_close_seconds=4.0
+        )
+
+    # -- drawing --------------------------------------------------------------------------------
+    def _redraw(self) -> None:
+        s = self.state
+        if s is None:
+            return
+        scene = self.client.scene
+        for hnd in self.point_handles:
+            if hnd is not None:
+                hnd.remove()
+        self.point_handles = []
+        if self.skeleton_handle is not None:
+            self.skeleton_handle.remove()
+            self.skeleton_handle = None
+        radius = 0.008 * RENDER_WIDTH
+        segs, cols = [], []
+        for gi, g in enumerate(s.gauges):
+            active = gi == s.active
+            for k in range(st.N_KPT):
+                x, y, v = g.keypoints[k]
+                if v <= 0:
+                    self.point_handles.append(None)
+                    continue
+                colour = KP_COLOURS[k] if active else (160, 160, 160)
+                hnd = scene.add_icosphere(
+                    f"/gauges/{gi}/kp{k}",
+                    radius=radius * (1.0 if v == 2 else 0.7),
+                    color=colour,
+                    position=world_from_pixel(x, y, self.image_wh, z=-0.002),
+                )
+                hnd.on_drag("left")(lambda e, gi=gi, k=k: self._on_drag(gi, k, e))
+                hnd.on_click(lambda e, gi=gi, k=k: self._do(lambda s2: st.select(s2, gi, k)))
+                if active:
+                    scene.add_label(
+                        f"/gauges/{gi}/kp{k}/label", KEYPOINT_NAMES[k] + ("" if v == 2 else " (occl.)")
+                    )
+                self.point_handles.append(hnd)
+            c = g.keypoints[3]
+            for k in (0, 1, 2, 4):
+                if c[2] > 0 and g.keypoints[k, 2] > 0:
+                    segs.append(
+                        [
+                            world_from_pixel(*c[:2], self.image_wh, -0.001),
+                            world_from_pixel(*g.keypoints[k, :2], self.image_wh, -0.001),
+                        ]
+                    )
+                    cols.append([KP_COLOURS[k] if active else (160, 160, 160)] * 2)
+        if segs:
+            self.skeleton_handle = scene.add_line_segments(
+                "/skeleton", np.array(segs), np.array(cols, np.uint8), thickness=3.0, thickness_units="screen"
+            )
+        options = ("none",) + tuple(f"gauge {i + 1}" for i in range(len(s.gauges)))
+        self.gauge_pick.options = options
+        self.gauge_pick.value = options[s.active + 1] if s.active >= 0 else "none"
+        self.cursor.value = KEYPOINT_NAMES[s.cursor]
+        g = s.active_gauge
+        self.type_pick.options = self._type_options()
+        if g is not None and g.gauge_type_id is not None:
+            match = [o for o in self.type_pick.options if o.startswith(f"{g.gauge_type_id}:")]
+            self.type_pick.value = match[0] if match else "(none)"
+        vis = "–" if g is None else VIS_NAMES[int(g.keypoints[s.cursor, 2])]
+        self.reading.content = f"Next click: **{KEYPOINT_NAMES[s.cursor]}** ({vis})\n\n" + live_reading_text(
+            s, self.app.ws.gauge_types(), self.image
+        )
+
+
+class LabelerApp:
+    def __init__(
+        self,
+        workspace: Path,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        model_path: Path | None = None,
+        author: str = "",
+    ) -> None:
+        import viser
+
+        self.ws = Workspace(workspace)
+        self.author = author
+        self._model_path = model_path
+        self._model = None
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server.gui.configure_theme(control_width="large")
+        self.sessions: dict[int, ClientSession] = {}
+        self.server.on_client_connect(self._connect)
+        self.server.on_client_disconnect(lambda c: self.sessions.pop(c.client_id, None))
+
+    def _connect(self, client) -> None:
+        self.sessions[client.client_id] = ClientSession(self, client)
+
+    def model(self):
+        if self._model is None:
+            from pipeline.cli import DEFAULT_MODEL
+            from pipeline.detector import PoseModel
+
+            path = self._model_path or DEFAULT_MODEL
+            if not Path(path).is_file():
+                return None
+            self._model = PoseModel(path)
+        return self._model
+
+    @property
+    def port(self) -> int:
+        return self.server.get_port()
+
+    def stop(self) -> None:
+        self.server.stop()
+        self.ws.close()

@@ -1,0 +1,44 @@
+"""The app's server side: starts on 127.0.0.1 and a free port, maps clicks to pixels,
+and saves edits to the workspace (real viser server, real SQLite)."""
+
+import numpy as np
+import pytest
+
+from datasets.store import Workspace
+from labeler import state as st
+from labeler.app import LabelerApp, pixel_from_ray, save_state, world_from_pixel
+from labeler.demo import open_demo_workspace
+
+
+def test_ray_to_pixel_round_trip():
+    wh = (960, 720)
+    for u, v in [(0.0, 0.0), (480.0, 360.0), (959.5, 12.25)]:
+        x, y, _ = world_from_pixel(u, v, wh)
+        origin = np.array([0.3, -0.2, -7.0])
+        direction = np.array([x, y, 0.0]) - origin
+        assert pixel_from_ray(origin, direction / np.linalg.norm(direction), wh) == pytest.approx((u, v))
+    assert pixel_from_ray((0, 0, -5), (1, 0, 0), wh) is None
+
+
+def test_save_state_inserts_updates_and_deletes(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    with Workspace(root) as ws:
+        image_id = ws.images()[-1].id  # unlabelled in the demo
+        s = st.ImageState(image_id=image_id)
+        for x, y in [(10, 10), (20, 5), (30, 10), (20, 20), (25, 8)]:
+            s = st.place(s, x, y)
+        s = save_state(ws, s, author="t")
+        assert len(ws.instances(image_id)) == 1 and s.gauges[0].instance_id is not None
+        s = save_state(ws, st.move(s, 0, 4, 26, 9))
+        assert ws.instances(image_id)[0].keypoints[4].tolist() == [26, 9, 2]
+        s = save_state(ws, st.delete_gauge(s, 0))
+        assert ws.instances(image_id) == []
+
+
+def test_app_binds_localhost_on_a_free_port(tmp_path):
+    app = LabelerApp(open_demo_workspace(tmp_path), port=0)
+    try:
+        assert app.port > 0
+        assert app.server.get_host() == "127.0.0.1"
+    finally:
+        app.stop()
