@@ -109,7 +109,11 @@ class ClientSession:
 
     def __init__(self, app: LabelerApp, client) -> None:
         self.app, self.client = app, client
-        self.lock = threading.Lock()
+        # Re-entrant: setting a widget's value in _redraw fires its on_update in this
+        # thread; _redrawing makes those echoes no-ops.
+        self.lock = threading.RLock()
+        self._redrawing = False
+        self.redraws = 0
         self.image_ids = [im.id for im in app.ws.images()]
         self.index = 0
         self.state = st.ImageState(image_id=self.image_ids[0]) if self.image_ids else None
@@ -122,7 +126,7 @@ class ClientSession:
         self.title = gui.add_markdown("")
         with gui.add_folder("Image"):
             row = gui.add_button_group("Go", options=("Previous", "Next", "Next unlabelled"))
-            row.on_click(lambda e: self._go(e.target.value))
+            row.on_click(lambda e: self.go(e.target.value))
         with gui.add_folder("Keypoints"):
             self.cursor = gui.add_dropdown("Next click places", options=KEYPOINT_NAMES, initial_value="start")
             self.cursor.on_update(
@@ -156,7 +160,7 @@ class ClientSession:
         for label, key in (("Next image", "N"), ("Previous image", "P"), ("Next unlabelled image", "U")):
             cmd = gui.add_command(label, hotkey=key)
             target = {"N": "Next", "P": "Previous", "U": "Next unlabelled"}[key]
-            cmd.on_trigger(lambda _e, t=target: self._go(t))
+            cmd.on_trigger(lambda _e, t=target: self.go(t))
         cmd = gui.add_command("New gauge", hotkey="G")
         cmd.on_trigger(lambda _e: self._gauge_op("New gauge"))
         cmd = gui.add_command("Mark next point occluded", hotkey="O")
@@ -164,7 +168,9 @@ class ClientSession:
         cmd = gui.add_command("Delete selected point", hotkey="X")
         cmd.on_trigger(lambda _e: self._set_vis("not labelled"))
         self.skeleton_handle = None
-        self._open(0)
+        self._camera_fixed = False
+        client.camera.on_update(self._first_camera_report)
+        self.open_image(0)
 
     # -- helpers --------------------------------------------------------------------------------
     def _type_options(self) -> tuple[str, ...]:
@@ -172,7 +178,7 @@ class ClientSession:
 
     def _do(self, fn) -> None:
         with self.lock:
-            if self.state is None:
+            if self.state is None or self._redrawing:
                 return
             new = fn(self.state)
             if new is self.state:
@@ -181,7 +187,7 @@ class ClientSession:
             self.state = save_state(self.app.ws, new, author=self.app.author) if changed else new
             self._redraw()
 
-    def _open(self, index: int) -> None:
+    def open_image(self, index: int) -> None:
         if not self.image_ids:
             self.title.content = "This workspace has no images yet: `gauge import WORKSPACE PHOTOS...`"
             return
@@ -211,27 +217,41 @@ class ClientSession:
             "/image", rgb, render_width=RENDER_WIDTH, render_height=rh, format="jpeg"
         )
         self.image_handle.on_click(self._on_click)
+        self._face_on_camera()
+        self.title.content = f"**Image {self.index + 1} / {len(self.image_ids)}** — id {image_id}, {w} × {h}"
+        self._redraw()
+
+    def _face_on_camera(self) -> None:
+        """Look at the image plane face-on with a narrow field of view (nearly orthographic)."""
+        w, h = self.image_wh
+        rh = RENDER_WIDTH * h / w
         cam = self.client.camera
         d = (rh / 2 * 1.15) / np.tan(np.radians(FOV_DEG / 2))
+        # Order matters: position moves look_at, and up last keeps the view unrolled.
         cam.fov = np.radians(FOV_DEG)
         cam.position = (0.0, 0.0, -d)
         cam.look_at = (0.0, 0.0, 0.0)
         cam.up_direction = (0.0, -1.0, 0.0)
-        self.title.content = f"**Image {self.index + 1} / {len(self.image_ids)}** — id {image_id}, {w} × {h}"
-        self._redraw()
 
-    def _go(self, where: str) -> None:
+    def _first_camera_report(self, _camera) -> None:
+        # The browser reports its own initial camera once it is up; that report can
+        # overwrite the pose set at connect time, so set it again once.
+        if not self._camera_fixed:
+            self._camera_fixed = True
+            self._face_on_camera()
+
+    def go(self, where: str) -> None:
         with self.lock:
             if where == "Previous":
-                self._open(self.index - 1)
+                self.open_image(self.index - 1)
             elif where == "Next":
-                self._open(self.index + 1)
+                self.open_image(self.index + 1)
             else:
                 labelled = {row.image_id for row in self.app.ws.instances()}
                 for step in range(1, len(self.image_ids) + 1):
                     j = (self.index + step) % len(self.image_ids)
                     if self.image_ids[j] not in labelled:
-                        self._open(j)
+                        self.open_image(j)
                         return
                 self.client.add_notification(
                     "All labelled", "Every image has at least one gauge.", auto_close_seconds=3.0
@@ -265,7 +285,7 @@ class ClientSession:
 
     def _pick_gauge(self) -> None:
         value = self.gauge_pick.value
-        if value == "none" or self.state is None:
+        if value == "none" or self.state is None or self._redrawing:
             return
         i = int(value.split()[1]) - 1
         if i != self.state.active and i < len(self.state.gauges):
@@ -314,6 +334,14 @@ class ClientSession:
 
     # -- drawing --------------------------------------------------------------------------------
     def _redraw(self) -> None:
+        self._redrawing = True
+        try:
+            self._draw()
+        finally:
+            self._redrawing = False
+            self.redraws += 1
+
+    def _draw(self) -> None:
         s = self.state
         if s is None:
             return

@@ -1,0 +1,130 @@
+"""The labeling app in a real browser (Debian chromium + Playwright's Python package).
+
+Clicks the five keypoints of a gauge on a known image, checks the stored pixel
+coordinates within 1 px, reloads the page and finds them again.  CI installs
+chromium (.ci/run); elsewhere the test is skipped when /usr/bin/chromium is absent.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from datasets.store import Workspace
+from labeler.app import LabelerApp, world_from_pixel
+from labeler.demo import open_demo_workspace
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--no-first-run",
+    "--disable-quic",
+    "--disable-sync",
+]
+TARGETS = [(330.0, 430.0), (470.0, 250.0), (610.0, 430.0), (470.0, 380.0), (540.0, 300.0)]
+
+if not CHROMIUM.exists():
+    if os.environ.get("CI"):
+        raise RuntimeError("CI must install Debian's chromium for the browser tests (.ci/run)")
+    pytest.skip("Debian chromium is not installed (apt-get install -y chromium)", allow_module_level=True)
+
+try:
+    from playwright.sync_api import sync_playwright
+except ImportError:
+    if os.environ.get("CI"):
+        raise
+    pytest.skip("playwright is not installed (pip install -e '.[test]')", allow_module_level=True)
+
+
+def _wait(cond, timeout=30.0, what="condition"):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _screen(camera, world) -> tuple[float, float]:
+    """Page position of a world point for the tab's camera (OpenCV camera frame)."""
+    w, x, y, z = camera.wxyz
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    pc = R.T @ (np.asarray(world, float) - np.asarray(camera.position, float))
+    f = camera.image_height / 2 / np.tan(camera.fov / 2)
+    return camera.image_width / 2 + f * pc[0] / pc[2], camera.image_height / 2 + f * pc[1] / pc[2]
+
+
+def _session(app, exclude=()):
+    return _wait(
+        lambda: next((s for cid, s in app.sessions.items() if cid not in exclude and s.image_handle), None),
+        what="a browser session",
+    )
+
+
+def test_click_five_keypoints_then_reload(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    with Workspace(root) as ws:
+        labelled = {row.image_id for row in ws.instances()}
+        target_id = next(im.id for im in ws.images() if im.id not in labelled)
+    app = LabelerApp(root, port=0)
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(f"http://127.0.0.1:{app.port}")
+            sess = _session(app)
+            sess.go("Next unlabelled")
+            assert sess.state.image_id == target_id
+            _wait(lambda: sess._camera_fixed, what="the browser's first camera report")
+            page.wait_for_timeout(2500)  # texture upload and camera settle in software WebGL
+            assert np.allclose(sess.client.camera.wxyz, [1, 0, 0, 0], atol=1e-3), sess.client.camera.wxyz
+            for i, (u, v) in enumerate(TARGETS):
+                x, y = _screen(sess.client.camera, world_from_pixel(u, v, sess.image_wh))
+                before = sess.redraws
+                # Software WebGL can drop a click that lands mid-frame; a person clicks
+                # again, and so does the test (a late first click would show up as a
+                # misplaced point below).
+                for _attempt in range(3):
+                    page.mouse.click(x, y, delay=60)
+                    try:
+                        _wait(
+                            lambda i=i: sess.state.gauges and sess.state.gauges[0].labelled().sum() == i + 1,
+                            timeout=5.0,
+                            what=f"keypoint {i + 1}",
+                        )
+                        break
+                    except AssertionError:
+                        continue
+                assert sess.state.gauges[0].labelled().sum() == i + 1, f"keypoint {i + 1} never registered"
+                _wait(lambda b=before: sess.redraws > b, what="the redraw")
+                page.wait_for_timeout(800)
+            with Workspace(root) as ws:
+                (inst,) = ws.instances(target_id)
+                assert np.abs(inst.keypoints[:, :2] - np.array(TARGETS)).max() < 1.0
+                assert inst.keypoints[:, 2].tolist() == [2, 2, 2, 2, 2]
+            old = set(app.sessions)
+            page.reload()
+            sess2 = _session(app, exclude=old)
+            sess2.go("Next unlabelled")  # the target is labelled now: it must not come up again
+            assert sess2.state.image_id != target_id
+            idx = sess2.image_ids.index(target_id)
+            sess2.open_image(idx)
+            assert np.abs(sess2.state.gauges[0].keypoints[:, :2] - np.array(TARGETS)).max() < 1.0
+            browser.close()
+    finally:
+        app.stop()
