@@ -150,3 +150,33 @@ def test_pick_spec_by_marker_then_class():
     assert _pick_spec([a, b], "pump") is b
     assert _pick_spec([a, b], "boiler", marker_id=12) is b
     assert _pick_spec([a, b], "unknown") is a
+
+
+def test_gauge_app_starts_on_the_demo_and_binds_localhost(tmp_path):
+    import os
+    import time
+    import urllib.request
+
+    env = {**os.environ, "HOME": str(tmp_path)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pipeline.cli", "app", "--port", "0"],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        line = ""
+        t0 = time.time()
+        while "open http://" not in line and time.time() - t0 < 60:
+            line = proc.stdout.readline()
+        assert "open http://127.0.0.1:" in line, line
+        url = line.split("open ")[1].strip()
+        assert urllib.request.urlopen(url, timeout=10).status == 200
+        assert (
+            tmp_path / ".local" / "share" / "gauge-reader" / "demo-workspace" / "workspace.sqlite"
+        ).is_file()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
