@@ -155,32 +155,29 @@ def copy_previous(state: ImageState, previous: tuple[GaugeDraft, ...]) -> ImageS
     return edit(state, gauges, active=0 if gauges else -1, cursor=N_KPT - 1)
 
 
-def undo(state: ImageState) -> ImageState:
-    if not state.undo_stack:
+def _step(state: ImageState, *, back: bool) -> ImageState:
+    """Move one snapshot from the undo stack to the redo stack (``back``) or the reverse."""
+    src, dst = ("undo_stack", "redo_stack") if back else ("redo_stack", "undo_stack")
+    stack = getattr(state, src)
+    if not stack:
         return state
-    gauges, active, cursor = state.undo_stack[-1]
+    gauges, active, cursor = stack[-1]
+    current = (state.gauges, state.active, state.cursor)
     return replace(
         state,
         gauges=gauges,
         active=active,
         cursor=cursor,
-        undo_stack=state.undo_stack[:-1],
-        redo_stack=(*state.redo_stack, (state.gauges, state.active, state.cursor)),
+        **{src: stack[:-1], dst: (*getattr(state, dst), current)},
     )
+
+
+def undo(state: ImageState) -> ImageState:
+    return _step(state, back=True)
 
 
 def redo(state: ImageState) -> ImageState:
-    if not state.redo_stack:
-        return state
-    gauges, active, cursor = state.redo_stack[-1]
-    return replace(
-        state,
-        gauges=gauges,
-        active=active,
-        cursor=cursor,
-        redo_stack=state.redo_stack[:-1],
-        undo_stack=(*state.undo_stack, (state.gauges, state.active, state.cursor)),
-    )
+    return _step(state, back=False)
 
 
 def nearest_point(state: ImageState, x: float, y: float, *, radius: float) -> tuple[int, int] | None:
