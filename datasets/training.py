@@ -152,9 +152,12 @@ def train(
     resume: bool = False,
     device: str | None = None,
     lr0: float = 1e-3,
+    init_weights: Path | None = None,
 ) -> Path:
-    """Train from scratch, offline; returns the path of best.pt.  ``resume`` continues
-    an interrupted run from its last.pt."""
+    """Train offline; returns the path of best.pt.  From scratch, or from
+    ``init_weights`` (a .pt of ours, e.g. the bundled model, to train it further or
+    fine-tune it on new gauge types).  ``resume`` continues an interrupted run from
+    its last.pt with the same settings."""
     os.environ.setdefault("YOLO_OFFLINE", "1")
     os.environ.setdefault("YOLO_AUTOINSTALL", "0")
     os.environ.setdefault("YOLO_CONFIG_DIR", str((out / ".ultralytics").resolve()))
@@ -171,6 +174,31 @@ def train(
     if resume and last.is_file():
         yolo = YOLO(str(last), task="pose")
         yolo.train(resume=True)
+    elif init_weights is not None:
+        yolo = YOLO(str(init_weights), task="pose")
+        dev = device or ("0" if torch.cuda.is_available() else "cpu")
+        yolo.train(
+            data=str(data_yaml),
+            imgsz=imgsz,
+            epochs=epochs,
+            batch=batch,
+            device=dev,
+            workers=0 if dev == "cpu" else 4,
+            pretrained=True,
+            amp=False,
+            optimizer="AdamW",
+            lr0=lr0,
+            close_mosaic=min(10, epochs // 3),
+            fliplr=0.0,
+            mosaic=1.0,
+            project=str(out.resolve()),
+            name=name,
+            exist_ok=True,
+            plots=True,
+            patience=0,
+            seed=0,
+            deterministic=False,
+        )
     else:
         if model not in MODEL_YAMLS:
             raise ValueError(f"model must be one of {sorted(MODEL_YAMLS)}, got {model!r}")

@@ -437,6 +437,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", default="runs")
     tr.add_argument("--name", default="gauge-pose")
     tr.add_argument("--resume", action="store_true", help="continue an interrupted run from last.pt")
+    tr.add_argument("--weights", help="start from these .pt weights (train further / fine-tune)")
+    tr.add_argument("--lr0", type=float, default=1e-3, help="initial learning rate (AdamW)")
     tr.add_argument("--device", help="cpu, or a CUDA device index (default: GPU when present)")
     tr.add_argument("--export", metavar="FILE.onnx", help="export the best weights to ONNX here")
     tr.set_defaults(func=_cmd_train)
