@@ -172,68 +172,43 @@ def train(
     run_dir = (out / name).resolve()
     last = run_dir / "weights" / "last.pt"
     if resume and last.is_file():
-        yolo = YOLO(str(last), task="pose")
-        yolo.train(resume=True)
-    elif init_weights is not None:
+        YOLO(str(last), task="pose").train(resume=True)
+        return run_dir / "weights" / "best.pt"
+    if init_weights is not None:
         yolo = YOLO(str(init_weights), task="pose")
-        dev = device or ("0" if torch.cuda.is_available() else "cpu")
-        yolo.train(
-            data=str(data_yaml),
-            imgsz=imgsz,
-            epochs=epochs,
-            batch=batch,
-            device=dev,
-            workers=0 if dev == "cpu" else 4,
-            pretrained=True,
-            amp=False,
-            optimizer="AdamW",
-            lr0=lr0,
-            close_mosaic=min(10, epochs // 3),
-            fliplr=0.0,
-            mosaic=1.0,
-            project=str(out.resolve()),
-            name=name,
-            exist_ok=True,
-            plots=True,
-            patience=0,
-            seed=0,
-            deterministic=False,
-        )
+    elif model == "p2":
+        # The scale letter comes from the file name: copy to yolo11n-pose-p2.yaml.
+        out.mkdir(parents=True, exist_ok=True)
+        run_cfg = out / MODEL_YAMLS["p2"]
+        shutil.copy(MODELS_DIR / "yolo11-pose-p2.yaml", run_cfg)
+        yolo = YOLO(str(run_cfg), task="pose")
+    elif model == "baseline":
+        yolo = YOLO(MODEL_YAMLS["baseline"], task="pose")
     else:
-        if model not in MODEL_YAMLS:
-            raise ValueError(f"model must be one of {sorted(MODEL_YAMLS)}, got {model!r}")
-        cfg = MODELS_DIR / "yolo11-pose-p2.yaml" if model == "p2" else None
-        if cfg is not None:
-            # The scale letter comes from the file name: copy to yolo11n-pose-p2.yaml.
-            run_cfg = out / MODEL_YAMLS["p2"]
-            out.mkdir(parents=True, exist_ok=True)
-            shutil.copy(cfg, run_cfg)
-            yolo = YOLO(str(run_cfg), task="pose")
-        else:
-            yolo = YOLO(MODEL_YAMLS["baseline"], task="pose")
-        dev = device or ("0" if torch.cuda.is_available() else "cpu")
-        yolo.train(
-            data=str(data_yaml),
-            imgsz=imgsz,
-            epochs=epochs,
-            batch=batch,
-            device=dev,
-            workers=0 if dev == "cpu" else 4,
-            pretrained=False,
-            amp=False,
-            optimizer="AdamW",
-            lr0=lr0,
-            close_mosaic=10,
-            fliplr=0.0,
-            mosaic=1.0,
-            project=str(out.resolve()),
-            name=name,
-            exist_ok=True,
-            plots=True,
-            patience=0,
-            seed=0,
-            deterministic=False,
-        )
+        raise ValueError(f"model must be one of {sorted(MODEL_YAMLS)}, got {model!r}")
+    dev = device or ("0" if torch.cuda.is_available() else "cpu")
+    yolo.train(
+        data=str(data_yaml),
+        imgsz=imgsz,
+        epochs=epochs,
+        batch=batch,
+        device=dev,
+        workers=0 if dev == "cpu" else 4,
+        pretrained=init_weights is not None,
+        amp=False,
+        optimizer="AdamW",
+        lr0=lr0,
+        close_mosaic=min(10, max(epochs // 3, 1)),
+        fliplr=0.0,
+        mosaic=1.0,
+        project=str(out.resolve()),
+        name=name,
+        exist_ok=True,
+        plots=True,
+        patience=0,
+        seed=0,
+        deterministic=False,
+    )
     return run_dir / "weights" / "best.pt"
 
 
