@@ -27,7 +27,10 @@ The checks, in order (seed paper §3.3.1 and §3.3.3, plus our own):
     which rejects about 9 % of good 60° views.
 11. ``tip_radius``: tip radius over mark radius outside ``tip_radius_range``
     in the rectified frame.
-12. ``out_of_scale``: the needle is off the scale arc by more than
+12. ``tip_on_tail`` / ``needle_not_confirmed`` (with an image): the tip keypoint
+    is on the counterweight, or no needle is found along its direction
+    (``require_needle_confirmation``; see :mod:`pipeline.needle`).
+13. ``out_of_scale``: the needle is off the scale arc by more than
     ``end_stop_tolerance`` of the sweep.
 
 **Past the end stops.**  A needle up to ``end_stop_tolerance`` (default 3 %) of
@@ -91,6 +94,10 @@ class ValidityParams(BaseModel):
     refine_needle: bool = True
     max_refine_shift_deg: float = Field(4.0, ge=0)
     """A refined needle angle further than this from the keypoint is not trusted."""
+    require_needle_confirmation: bool = True
+    """With an image: no number unless the needle is found in the image along the
+    tip keypoint's direction (refinement succeeded and agrees).  Geometry cannot
+    catch a skeleton that is consistent but misplaced; the image can."""
 
 
 DEFAULT_PARAMS = ValidityParams()
@@ -280,6 +287,13 @@ def read_skeleton(
                 flags.append("refinement_disagrees")
         else:
             flags.append(f"refinement_{ref.status}")
+        if needle_source != "refined" and params.require_needle_confirmation:
+            return unavailable(
+                Reason.NEEDLE_NOT_CONFIRMED,
+                f"no needle found in the image along the tip keypoint ({flags[-1].replace('_', ' ')})",
+                flags=tuple(flags),
+                **base,
+            )
     sp = scale_position(float(angles[0]), float(angles[1]), float(angles[2]), needle_deg)
     base |= {"needle_angle_deg": needle_deg, "needle_source": needle_source}
     if sp.direction != spec.direction:

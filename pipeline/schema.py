@@ -261,6 +261,7 @@ class Reason(StrEnum):
     OUT_OF_SCALE = "out_of_scale"
     NO_MARKER = "no_marker"
     TIP_ON_TAIL = "tip_on_tail"
+    NEEDLE_NOT_CONFIRMED = "needle_not_confirmed"
 
 
 class Method(StrEnum):

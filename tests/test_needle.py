@@ -79,3 +79,21 @@ def test_a_tip_on_the_counterweight_is_caught():
     assert r.reason == Reason.TIP_ON_TAIL, (r.reason, r.flags)
     good = read_skeleton(Skeleton.from_xy(kpts), SPEC, method="layout", image=img)
     assert good.ok and good.needle_source == "refined"
+
+
+def test_no_needle_in_the_image_means_no_number():
+    img, kpts = _scene(0.5)
+    blank = np.full_like(img, 128)
+    r = read_skeleton(Skeleton.from_xy(kpts), SPEC, method="layout", image=blank)
+    assert r.reason == Reason.NEEDLE_NOT_CONFIRMED and "low contrast" in r.message
+    from pipeline.reader import ValidityParams
+
+    lenient = read_skeleton(
+        Skeleton.from_xy(kpts),
+        SPEC,
+        method="layout",
+        image=blank,
+        params=ValidityParams(require_needle_confirmation=False),
+    )
+    assert lenient.ok and lenient.needle_source == "keypoint"
+    assert read_skeleton(Skeleton.from_xy(kpts), SPEC, method="layout").ok  # no image: keypoints only
