@@ -43,7 +43,7 @@ MARKER_SIDE = 0.6
 METHODS = ("raw", "vp", "vp+ar", "vp_sweep", "layout", "layout+ndl", "aruco")
 # Measure the methods, not the plausibility checks: no radius-ratio or tip-radius
 # rejections (they would drop the steepest views and flatter the mean error).
-BENCH = ValidityParams(min_radius_ratio=0.0, tip_radius_range=(0.0, 1e9))
+BENCH = ValidityParams(min_radius_ratio=0.0, tip_radius_range=(0.0, 1e9), require_needle_confirmation=False)
 # The paper's VP without its AR rule, to measure the method itself.
 NO_AR = BENCH.model_copy(update={"max_aspect_ratio": 1e9})
 
