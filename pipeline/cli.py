@@ -24,7 +24,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from .errors import GaugeError, ImageFileError, ModelFileError
+from .errors import AnnotationFileError, GaugeError, ImageFileError, ModelFileError
 from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
 from .schema import DialLayout, Direction, GaugeSpec, Method, Reading, Reason, Skeleton, unavailable
 
@@ -346,6 +346,56 @@ def _cmd_app(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .compat import require_our_datasets
+
+    require_our_datasets()
+    from datasets.export import export_workspace
+    from datasets.store import Workspace
+
+    try:
+        fractions = tuple(float(v) for v in args.split.split(","))
+    except ValueError as e:
+        raise UsageError(f"--split must be three fractions like 0.7,0.15,0.15, got {args.split!r}") from e
+
+    def progress(n: int, total: int, elapsed: str) -> None:
+        print(f"\rexport: {n}/{total} images ({elapsed})", end="", file=sys.stderr, flush=True)
+
+    with Workspace(args.workspace, create=False) as ws:
+        try:
+            counts = export_workspace(
+                ws,
+                Path(args.out),
+                fmt=args.format,
+                augment_n=args.augment,
+                split=fractions,
+                seed=args.seed,
+                progress=progress,
+            )
+        except ValueError as e:
+            raise UsageError(str(e)) from e
+    print(file=sys.stderr)
+    print(f"wrote {args.out}: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    return 0
+
+
+def _cmd_import_labels(args: argparse.Namespace) -> int:
+    from .compat import require_our_datasets
+
+    require_our_datasets()
+    from datasets.export import import_labels
+    from datasets.store import Workspace
+
+    with Workspace(args.workspace) as ws:
+        try:
+            added = import_labels(ws, Path(args.dir))
+        except AnnotationFileError as e:
+            print(f"gauge: error: {e}", file=sys.stderr)
+            return 1
+    print(f"imported {added['instances']} gauges ({added['images']} new images)")
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from .compat import require_our_datasets
 
@@ -427,6 +477,20 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("workspace")
     im.add_argument("paths", nargs="+")
     im.set_defaults(func=_cmd_import)
+
+    ex = sub.add_parser("export", help="export a workspace's labels as a YOLO-pose or COCO training set")
+    ex.add_argument("workspace")
+    ex.add_argument("out")
+    ex.add_argument("--format", choices=["yolo-pose", "coco"], default="yolo-pose")
+    ex.add_argument("--augment", type=int, default=0, help="augmented copies per training image")
+    ex.add_argument("--split", default="0.7,0.15,0.15", help="train,val,test fractions (by source image)")
+    ex.add_argument("--seed", type=int, default=0)
+    ex.set_defaults(func=_cmd_export)
+
+    il = sub.add_parser("import-labels", help="read a YOLO-pose or COCO keypoint set into a workspace")
+    il.add_argument("workspace")
+    il.add_argument("dir")
+    il.set_defaults(func=_cmd_import_labels)
 
     tr = sub.add_parser("train", help="train a YOLO-pose model (needs the train extra)")
     tr.add_argument("data", help="data.yaml")

@@ -1,0 +1,239 @@
+"""Export a workspace's labels as a training set (YOLO-pose or COCO keypoints), and
+read such a set back (``gauge import-labels``).
+
+- The split is by source image (seeded): an image and all its augmented copies
+  land in one split.  Augmented copies (the shared recipe, :mod:`datasets.augment`)
+  are made for the training split only, so validation and test stay real.
+- Images are written upright (EXIF orientation applied, as the keypoints are).
+- YOLO-pose layout: ``images/{train,val,test}``, ``labels/{train,val,test}``,
+  ``data.yaml`` (kpt_shape [5, 3], kpt_names, flip_idx, names, kpt_oks_sigmas).
+  COCO: ``annotations/{split}.json`` with the same images and content.
+- Classes are the workspace's gauge types (class 0 ``gauge`` for untyped ones).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline.errors import AnnotationFileError
+from pipeline.images import IMAGE_SUFFIXES, load_image
+from pipeline.schema import FLIP_IDX, KEYPOINT_NAMES
+
+from .augment import augment
+from .store import Workspace
+from .training import KPT_OKS_SIGMAS
+from .yolo_pose import PoseLabel, format_pose_line, read_label_file
+
+SPLITS = ("train", "val", "test")
+Progress = Callable[[int, int, str], None]
+
+
+def _classes(ws: Workspace) -> tuple[dict[int | None, int], dict[int, str]]:
+    types = ws.gauge_types()
+    class_of: dict[int | None, int] = {None: 0}
+    names = {0: "gauge"}
+    for i, (tid, spec) in enumerate(types.items(), start=1):
+        class_of[tid] = i
+        names[i] = spec.name
+    return class_of, names
+
+
+def assign_splits(image_ids: list[int], fractions: tuple[float, float, float], seed: int) -> dict[int, str]:
+    """Split source images (seeded shuffle) by ``fractions`` of train, val, test."""
+    if len(fractions) != 3 or any(f < 0 for f in fractions) or abs(sum(fractions) - 1.0) > 1e-6:
+        raise ValueError(f"split must be three non-negative fractions summing to 1, got {fractions}")
+    ids = sorted(image_ids)
+    order = np.random.default_rng(seed).permutation(len(ids))
+    n_train = int(round(fractions[0] * len(ids)))
+    n_val = int(round(fractions[1] * len(ids)))
+    out = {}
+    for rank, k in enumerate(order):
+        out[ids[k]] = "train" if rank < n_train else ("val" if rank < n_train + n_val else "test")
+    return out
+
+
+def export_workspace(
+    ws: Workspace,
+    out: Path,
+    *,
+    fmt: str = "yolo-pose",
+    augment_n: int = 0,
+    split: tuple[float, float, float] = (0.7, 0.15, 0.15),
+    seed: int = 0,
+    progress: Progress | None = None,
+) -> dict[str, int]:
+    """Write the labelled images of ``ws`` to ``out``; returns images written per split."""
+    if fmt not in ("yolo-pose", "coco"):
+        raise ValueError(f"format must be 'yolo-pose' or 'coco', got {fmt!r}")
+    class_of, names = _classes(ws)
+    instances = ws.instances()
+    by_image: dict[int, list] = {}
+    for inst in instances:
+        by_image.setdefault(inst.image_id, []).append(inst)
+    splits = assign_splits(list(by_image), split, seed)
+    rng = np.random.default_rng(seed)
+    counts = dict.fromkeys(SPLITS, 0)
+    coco = {s: {"images": [], "annotations": [], "categories": _coco_categories(names)} for s in SPLITS}
+    total = sum(1 + (augment_n if splits[i] == "train" else 0) for i in by_image)
+    done, t0 = 0, time.perf_counter()
+    for image_id in sorted(by_image):
+        row = ws.image(image_id)
+        img = ws.load(image_id)
+        labels = [
+            PoseLabel(
+                class_of.get(i.gauge_type_id, 0),
+                i.box_xyxy,
+                i.keypoints[:, :2],
+                i.keypoints[:, 2].astype(int),
+            )
+            for i in by_image[image_id]
+        ]
+        sp = splits[image_id]
+        copies = [(f"{row.sha256[:16]}", img, labels)]
+        for k in range(augment_n if sp == "train" else 0):
+            a_img, a_labels = augment(img, labels, rng)
+            copies.append((f"{row.sha256[:16]}_aug{k:03d}", a_img, a_labels))
+        for name, im, lbls in copies:
+            _write_copy(out, fmt, sp, name, im, lbls, coco[sp])
+            counts[sp] += 1
+            done += 1
+            if progress is not None:
+                progress(done, total, f"{time.perf_counter() - t0:.0f} s")
+    if fmt == "yolo-pose":
+        (out / "data.yaml").write_text(_data_yaml(out, names))
+    else:
+        (out / "annotations").mkdir(parents=True, exist_ok=True)
+        for s in SPLITS:
+            (out / "annotations" / f"{s}.json").write_text(json.dumps(coco[s]))
+    return counts
+
+
+def _write_copy(
+    out: Path, fmt: str, split: str, name: str, img: np.ndarray, labels: list[PoseLabel], coco: dict
+):
+    h, w = img.shape[:2]
+    (out / "images" / split).mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out / "images" / split / f"{name}.png"), img)
+    if fmt == "yolo-pose":
+        (out / "labels" / split).mkdir(parents=True, exist_ok=True)
+        text = "\n".join(format_pose_line(lb, (w, h)) for lb in labels)
+        (out / "labels" / split / f"{name}.txt").write_text(text + ("\n" if labels else ""))
+        return
+    image_id = len(coco["images"]) + 1
+    coco["images"].append(
+        {"id": image_id, "file_name": f"images/{split}/{name}.png", "width": w, "height": h}
+    )
+    for lb in labels:
+        x0, y0, x1, y1 = (float(v) for v in np.clip(lb.box_xyxy, 0, [w, h, w, h]))
+        kps = []
+        for (x, y), v in zip(lb.keypoints, lb.visibility, strict=True):
+            kps += [float(x), float(y), int(v)] if v > 0 else [0.0, 0.0, 0]
+        coco["annotations"].append(
+            {
+                "id": len(coco["annotations"]) + 1,
+                "image_id": image_id,
+                "category_id": int(lb.class_id),
+                "bbox": [x0, y0, x1 - x0, y1 - y0],
+                "area": (x1 - x0) * (y1 - y0),
+                "iscrowd": 0,
+                "keypoints": kps,
+                "num_keypoints": int(np.sum(lb.visibility > 0)),
+            }
+        )
+
+
+def _coco_categories(names: dict[int, str]) -> list[dict]:
+    skeleton = [[4, 1], [4, 2], [4, 3], [4, 5]]  # 1-based: centre to start, mid, end, tip
+    return [
+        {"id": k, "name": v, "keypoints": list(KEYPOINT_NAMES), "skeleton": skeleton}
+        for k, v in names.items()
+    ]
+
+
+def _data_yaml(root: Path, names: dict[int, str]) -> str:
+    lines = [
+        f"path: {root.resolve()}",
+        "train: images/train",
+        "val: images/val",
+        "test: images/test",
+        "names:",
+    ]
+    lines += [f"  {k}: {json.dumps(v)}" for k, v in names.items()]
+    lines += [
+        "kpt_shape: [5, 3]",
+        f"flip_idx: {list(FLIP_IDX)}",
+        f"kpt_names:\n  0: [{', '.join(KEYPOINT_NAMES)}]",
+        f"kpt_oks_sigmas: {list(KPT_OKS_SIGMAS)}",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def import_labels(ws: Workspace, root: Path, *, author: str = "import") -> dict[str, int]:
+    """Read a YOLO-pose folder (``labels/`` beside ``images/``) or a COCO export
+    (``annotations/*.json``) back into ``ws``: images are imported (deduplicated by
+    hash) and their instances added.  Malformed files raise AnnotationFileError
+    naming the file and line; nothing is written for that file."""
+    root = Path(root)
+    added = {"images": 0, "instances": 0}
+    if (root / "annotations").is_dir():
+        for ann in sorted((root / "annotations").glob("*.json")):
+            try:
+                data = json.loads(ann.read_text())
+                images = {im["id"]: im for im in data["images"]}
+                per_image: dict[int, list] = {}
+                for a in data["annotations"]:
+                    per_image.setdefault(a["image_id"], []).append(a)
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                raise AnnotationFileError(f"{ann}: not a COCO keypoints file: {e}") from e
+            for iid, anns in per_image.items():
+                path = _inside(root, images[iid]["file_name"])
+                kps = []
+                for a in anns:
+                    k = np.array(a["keypoints"], float).reshape(-1, 3)
+                    if k.shape != (5, 3) or not np.all(np.isfinite(k)):
+                        raise AnnotationFileError(
+                            f"{ann}: annotation {a.get('id')}: keypoints must be 15 finite numbers"
+                        )
+                    x, y, bw, bh = a["bbox"]
+                    kps.append((k, np.array([x, y, x + bw, y + bh], float)))
+                added["instances"] += _add(ws, path, kps, author, added)
+        return added
+    for lbl in sorted((root / "labels").rglob("*.txt")):
+        rel = lbl.relative_to(root / "labels")
+        img_path = next(
+            (p for p in ((root / "images" / rel).with_suffix(s) for s in IMAGE_SUFFIXES) if p.is_file()), None
+        )
+        if img_path is None:
+            raise AnnotationFileError(f"{lbl}: no image for this label file under {root / 'images'}")
+        img = load_image(img_path)
+        h, w = img.shape[:2]
+        labels = read_label_file(lbl, (w, h))
+        kps = [(np.column_stack([lb.keypoints, lb.visibility]), lb.box_xyxy) for lb in labels]
+        added["instances"] += _add(ws, img_path, kps, author, added)
+    return added
+
+
+def _inside(root: Path, name: str) -> Path:
+    p = (root / name).resolve()
+    if not p.is_relative_to(root.resolve()):
+        raise AnnotationFileError(f"image path {name!r} points outside {root}")
+    return p
+
+
+def _add(ws: Workspace, path: Path, kps: list, author: str, added: dict) -> int:
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    row = next((r for r in ws.images() if r.sha256 == digest), None)
+    if row is None:
+        ws.import_images([path])
+        row = next(r for r in ws.images() if r.sha256 == digest)
+        added["images"] += 1
+    for k, box in kps:
+        ws.save_instance(row.id, k, box_xyxy=box, source="import", author=author)
+    return len(kps)

@@ -1,0 +1,136 @@
+"""Export / import round trip, split by source image, bad label files."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from datasets.export import assign_splits, export_workspace, import_labels
+from datasets.store import Workspace
+from labeler.demo import open_demo_workspace
+from pipeline.errors import AnnotationFileError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def demo(tmp_path):
+    root = open_demo_workspace(tmp_path / "home")
+    with Workspace(root) as ws:
+        # Label the other demo images too, one point occluded, one not labelled.
+        for img in ws.images():
+            if not ws.instances(img.id):
+                kp = np.array([[100, 500, 2], [480, 120, 1], [860, 500, 2], [480, 360, 2], [0, 0, 0]], float)
+                ws.save_instance(img.id, kp)
+    return root
+
+
+def _normalized(ws):
+    out = {}
+    for inst in ws.instances():
+        img = ws.image(inst.image_id)
+        k = inst.keypoints.copy()
+        k[:, 0] /= img.width
+        k[:, 1] /= img.height
+        out.setdefault(img.sha256, []).append(k)
+    return out
+
+
+@pytest.mark.parametrize("fmt", ["yolo-pose", "coco"])
+def test_export_then_import_reproduces_every_keypoint(demo, tmp_path, fmt):
+    with Workspace(demo) as ws:
+        counts = export_workspace(ws, tmp_path / "out", fmt=fmt, split=(0.5, 0.25, 0.25), seed=1)
+        before = _normalized(ws)
+    assert sum(counts.values()) == 6
+    if fmt == "yolo-pose":
+        data = (tmp_path / "out" / "data.yaml").read_text()
+        assert (
+            "kpt_shape: [5, 3]" in data and "flip_idx: [2, 1, 0, 3, 4]" in data and "Boiler pressure" in data
+        )
+    with Workspace(tmp_path / "again") as ws2:
+        added = import_labels(ws2, tmp_path / "out")
+        after = _normalized(ws2)
+    assert added["instances"] == 6
+    # Images are re-encoded upright, so match by position in sorted order of keypoints.
+    a = sorted(np.concatenate([np.concatenate(v) for v in before.values()]).tolist())
+    b = sorted(np.concatenate([np.concatenate(v) for v in after.values()]).tolist())
+    a, b = np.array(a), np.array(b)
+    labelled = a[:, 2] > 0
+    assert np.array_equal(a[:, 2], b[:, 2])
+    assert np.abs(a[labelled, :2] - b[labelled, :2]).max() < 1e-6
+
+
+def test_augmented_copies_stay_in_their_split(demo, tmp_path):
+    with Workspace(demo) as ws:
+        counts = export_workspace(ws, tmp_path / "out", augment_n=2, split=(0.5, 0.5, 0.0), seed=3)
+    assert counts == {"train": 9, "val": 3, "test": 0}
+    stems = {
+        s: {p.stem.split("_aug")[0] for p in (tmp_path / "out" / "images" / s).glob("*.png")}
+        for s in ("train", "val")
+    }
+    assert not stems["train"] & stems["val"]
+    aug = list((tmp_path / "out" / "labels" / "train").glob("*_aug*.txt"))
+    assert len(aug) == 6 and all(len(p.read_text().split()) % 20 == 0 for p in aug)
+
+
+def test_split_fractions_are_checked():
+    assert set(assign_splits([1, 2, 3, 4], (1.0, 0.0, 0.0), 0).values()) == {"train"}
+    with pytest.raises(ValueError, match="sum"):
+        assign_splits([1], (0.5, 0.5, 0.5), 0)
+
+
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        ("0 0.5 0.5 0.2 0.2 0.1 0.1 2", "expected 20 columns"),
+        ("0 0.5 0.5 0.2 0.2" + " nan 0.1 2" + " 0.1 0.1 2" * 4, "non-finite"),
+        ("0 0.5 0.5 0.2 0.2" + " 1.7 0.1 2" + " 0.1 0.1 2" * 4, "outside the image"),
+    ],
+)
+def test_bad_label_files_name_file_and_line(demo, tmp_path, bad, match):
+    with Workspace(demo) as ws:
+        export_workspace(ws, tmp_path / "out", split=(1.0, 0.0, 0.0))
+    label = sorted((tmp_path / "out" / "labels" / "train").glob("*.txt"))[0]
+    label.write_text(label.read_text() + bad + "\n")
+    with Workspace(tmp_path / "again") as ws2, pytest.raises(AnnotationFileError, match=match) as e:
+        import_labels(ws2, tmp_path / "out")
+    assert f"{label}:2" in str(e.value)
+
+
+def test_coco_paths_cannot_escape(tmp_path):
+    (tmp_path / "set" / "annotations").mkdir(parents=True)
+    (tmp_path / "set" / "annotations" / "train.json").write_text(
+        json.dumps(
+            {
+                "images": [{"id": 1, "file_name": "../../etc/passwd", "width": 1, "height": 1}],
+                "annotations": [{"id": 1, "image_id": 1, "bbox": [0, 0, 1, 1], "keypoints": [0] * 15}],
+            }
+        )
+    )
+    with Workspace(tmp_path / "ws") as ws, pytest.raises(AnnotationFileError, match="outside"):
+        import_labels(ws, tmp_path / "set")
+
+
+def test_export_and_import_commands(demo, tmp_path):
+    out = tmp_path / "cli-out"
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline.cli", "export", str(demo), str(out), "--augment", "1"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "export:" in proc.stderr and (out / "data.yaml").is_file()
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline.cli", "import-labels", str(tmp_path / "ws2"), str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "imported" in proc.stdout
