@@ -91,8 +91,11 @@ def test_click_five_keypoints_then_reload(tmp_path):
             sess.go("Next unlabelled")
             assert sess.state.image_id == target_id
             _wait(lambda: sess._camera_fixed, what="the browser's first camera report")
-            page.wait_for_timeout(2500)  # texture upload and camera settle in software WebGL
-            assert np.allclose(sess.client.camera.wxyz, [1, 0, 0, 0], atol=1e-3), sess.client.camera.wxyz
+            _wait(
+                lambda: np.allclose(sess.client.camera.wxyz, [1, 0, 0, 0], atol=1e-3),
+                what="the face-on camera",
+            )
+            page.wait_for_timeout(2500)  # texture upload in software WebGL
             for i, (u, v) in enumerate(TARGETS):
                 x, y = _screen(sess.client.camera, world_from_pixel(u, v, sess.image_wh))
                 before = sess.redraws
