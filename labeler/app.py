@@ -147,6 +147,26 @@ class ClientSession:
             ops.on_click(lambda e: self._gauge_op(e.target.value))
             pre = gui.add_button("Pre-label with the model")
             pre.on_click(lambda _: self._prelabel())
+        with gui.add_folder("Gauge types", expand_by_default=False):
+            self.reg_pick = gui.add_dropdown(
+                "Edit", options=("(new)", *self._type_options()[1:]), initial_value="(new)"
+            )
+            self.reg_pick.on_update(lambda _: self._fill_type_form())
+            self.reg_name = gui.add_text("Name", initial_value="")
+            self.reg_unit = gui.add_text("Unit", initial_value="")
+            self.reg_min = gui.add_number("Min", initial_value=0.0)
+            self.reg_max = gui.add_number("Max", initial_value=10.0)
+            self.reg_dir = gui.add_dropdown(
+                "Direction", options=("clockwise", "counter-clockwise"), initial_value="clockwise"
+            )
+            self.reg_sweep = gui.add_number("Sweep (deg, 0: none)", initial_value=270.0, min=0.0, max=359.0)
+            self.reg_use_est = gui.add_checkbox("Use the estimated layout", initial_value=False)
+            est = gui.add_button("Estimate layout from labelled skeletons")
+            est.on_click(lambda _: self._estimate_layout())
+            save = gui.add_button("Save type")
+            save.on_click(lambda _: self._save_type())
+            self.reg_info = gui.add_markdown("")
+        self._estimate = None
         self.reading = gui.add_markdown("")
         for label, key, fn in (
             ("Undo", "Z", st.undo),
@@ -305,6 +325,64 @@ class ClientSession:
             return st.edit(s, gauges, active=s.active, cursor=s.cursor)
 
         self._do(apply)
+
+    # -- registry -------------------------------------------------------------------------------
+    def _reg_type_id(self) -> int | None:
+        v = self.reg_pick.value
+        return None if v == "(new)" else int(v.split(":")[0])
+
+    def _fill_type_form(self) -> None:
+        tid = self._reg_type_id()
+        self._estimate = None
+        self.reg_use_est.value = False
+        if tid is None:
+            return
+        spec = self.app.ws.gauge_types()[tid]
+        self.reg_name.value, self.reg_unit.value = spec.name, spec.unit
+        self.reg_min.value, self.reg_max.value = spec.min_value, spec.max_value
+        self.reg_dir.value = spec.direction.value
+        self.reg_sweep.value = round(spec.layout.sweep_deg, 2) if spec.layout else 0.0
+        self.reg_info.content = f"layout: {spec.layout}" if spec.layout else "no layout registered"
+
+    def _estimate_layout(self) -> None:
+        from .registry import RegistryError, estimate_type_layout, layout_text
+
+        tid = self._reg_type_id()
+        if tid is None:
+            self.reg_info.content = "Save the type first, then label a few gauges of it."
+            return
+        try:
+            self._estimate = estimate_type_layout(self.app.ws, tid)
+        except RegistryError as e:
+            self.reg_info.content = f"**{e}**"
+            return
+        self.reg_info.content = layout_text(self._estimate)
+
+    def _save_type(self) -> None:
+        from .registry import RegistryError, save_type, spec_from_form
+
+        layout = self._estimate.layout if (self.reg_use_est.value and self._estimate is not None) else None
+        try:
+            spec = spec_from_form(
+                name=self.reg_name.value,
+                unit=self.reg_unit.value,
+                min_value=float(self.reg_min.value),
+                max_value=float(self.reg_max.value),
+                direction=self.reg_dir.value,
+                sweep_deg=float(self.reg_sweep.value) or None,
+                layout=layout,
+            )
+            tid = save_type(self.app.ws, spec, self._reg_type_id())
+        except RegistryError as e:
+            self.client.add_notification("Not saved", str(e), auto_close_seconds=6.0)
+            self.reg_info.content = f"**{e}**"
+            return
+        options = ("(new)", *self._type_options()[1:])
+        self.reg_pick.options = options
+        self.reg_pick.value = next(o for o in options if o.startswith(f"{tid}:"))
+        self.reg_info.content = f"saved: {spec.name}"
+        with self.lock:
+            self._redraw()
 
     def _gauge_op(self, op: str) -> None:
         if op == "New gauge":

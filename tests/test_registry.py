@@ -1,0 +1,69 @@
+import numpy as np
+import pytest
+
+from datasets.store import Workspace
+from labeler.demo import open_demo_workspace
+from labeler.registry import RegistryError, estimate_type_layout, layout_text, save_type, spec_from_form
+
+
+def test_form_validation_names_the_field():
+    with pytest.raises(RegistryError, match="min_value must be < max_value"):
+        spec_from_form(name="a", unit="bar", min_value=5, max_value=5, direction="clockwise", sweep_deg=270)
+    with pytest.raises(RegistryError, match=r"^name"):
+        spec_from_form(name=" ", unit="", min_value=0, max_value=1, direction="clockwise", sweep_deg=None)
+    with pytest.raises(RegistryError, match=r"^sweep"):
+        spec_from_form(name="a", unit="", min_value=0, max_value=1, direction="clockwise", sweep_deg=400)
+    spec = spec_from_form(
+        name="Pump", unit="psi", min_value=0, max_value=100, direction="clockwise", sweep_deg=240
+    )
+    assert spec.layout.sweep_deg == pytest.approx(240)
+
+
+def test_duplicate_names_refused(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    with Workspace(root) as ws:
+        (tid,) = ws.gauge_types()
+        with pytest.raises(RegistryError, match="name: a gauge type named 'Boiler pressure'"):
+            save_type(ws, ws.gauge_types()[tid])
+
+
+def test_layout_estimated_from_labelled_skeletons_with_spread(tmp_path):
+    from conftest import face_skeleton, view_homography
+
+    from pipeline.geometry import warp_points
+    from pipeline.schema import DialLayout
+
+    rng = np.random.default_rng(0)
+    truth = DialLayout.symmetric(240)
+    with Workspace(tmp_path / "ws") as ws:
+        import cv2
+
+        cv2.imwrite(str(tmp_path / "blank.png"), np.zeros((960, 1280, 3), np.uint8))
+        ws.import_images([tmp_path / "blank.png"])
+        image_id = ws.images()[0].id
+        tid = save_type(
+            ws,
+            spec_from_form(
+                name="Pump", unit="psi", min_value=0, max_value=100, direction="clockwise", sweep_deg=None
+            ),
+        )
+        for _ in range(5):  # telephoto views from several directions, 0.5 px label noise
+            H = view_homography(
+                pitch=float(rng.uniform(-40, 40)),
+                yaw=float(rng.uniform(-40, 40)),
+                roll=float(rng.uniform(-30, 30)),
+                focal=1e6,
+            )
+            xy = warp_points(H, face_skeleton(truth, float(rng.uniform(0, 1)))) + rng.normal(0, 0.5, (5, 2))
+            ws.save_instance(image_id, np.column_stack([xy, np.full(5, 2.0)]), gauge_type_id=tid)
+        est = estimate_type_layout(ws, tid)
+        assert est.layout.sweep_deg == pytest.approx(240, abs=1.5)
+        assert est.n_used == 5 and max(est.spread_deg) < 1.5 and "sweep" in layout_text(est)
+        other = save_type(
+            ws,
+            spec_from_form(
+                name="Other", unit="", min_value=0, max_value=1, direction="clockwise", sweep_deg=None
+            ),
+        )
+        with pytest.raises(RegistryError, match="no fully labelled"):
+            estimate_type_layout(ws, other)
