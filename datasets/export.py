@@ -120,7 +120,7 @@ def _write_copy(
 ):
     h, w = img.shape[:2]
     (out / "images" / split).mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(out / "images" / split / f"{name}.png"), img)
+    cv2.imwrite(str(out / "images" / split / f"{name}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
     if fmt == "yolo-pose":
         (out / "labels" / split).mkdir(parents=True, exist_ok=True)
         text = "\n".join(format_pose_line(lb, (w, h)) for lb in labels)

@@ -252,6 +252,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from benchmarks.geometry import main as bench_geometry
 
         return bench_geometry(out_dir=Path(args.out), n=args.n, seed=args.seed)
+    if args.what == "augment":
+        from benchmarks.augment import main as bench_augment
+
+        return bench_augment(n=args.n if args.n != 200 else 60, seed=args.seed)
     if args.what == "model":
         from benchmarks.model import main as bench_model
 
@@ -508,7 +512,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.set_defaults(func=_cmd_train)
 
     bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")
-    bn.add_argument("what", choices=["geometry", "model"])
+    bn.add_argument("what", choices=["geometry", "model", "augment"])
     bn.add_argument("--model", action="append", help="ONNX model(s) for 'model' (default: the bundled one)")
     bn.add_argument("--real", help="real-needles folder for 'model' (e.g. ../shared/data/real-needles)")
     bn.add_argument("--out", default="bench-out", help="folder for the plot and CSV")

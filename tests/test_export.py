@@ -68,7 +68,7 @@ def test_augmented_copies_stay_in_their_split(demo, tmp_path):
         counts = export_workspace(ws, tmp_path / "out", augment_n=2, split=(0.5, 0.5, 0.0), seed=3)
     assert counts == {"train": 9, "val": 3, "test": 0}
     stems = {
-        s: {p.stem.split("_aug")[0] for p in (tmp_path / "out" / "images" / s).glob("*.png")}
+        s: {p.stem.split("_aug")[0] for p in (tmp_path / "out" / "images" / s).glob("*.jpg")}
         for s in ("train", "val")
     }
     assert not stems["train"] & stems["val"]
