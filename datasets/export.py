@@ -128,7 +128,7 @@ def _write_copy(
         return
     image_id = len(coco["images"]) + 1
     coco["images"].append(
-        {"id": image_id, "file_name": f"images/{split}/{name}.png", "width": w, "height": h}
+        {"id": image_id, "file_name": f"images/{split}/{name}.jpg", "width": w, "height": h}
     )
     for lb in labels:
         x0, y0, x1, y1 = (float(v) for v in np.clip(lb.box_xyxy, 0, [w, h, w, h]))
