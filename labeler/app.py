@@ -145,6 +145,8 @@ class ClientSession:
             self.type_pick.on_update(lambda _: self._set_type())
             ops = gui.add_button_group("Edit", options=("New gauge", "Delete gauge", "Copy previous image"))
             ops.on_click(lambda e: self._gauge_op(e.target.value))
+            view = gui.add_button_group("View", options=("Fit image", "Zoom to gauge"))
+            view.on_click(lambda e: self._view(e.target.value))
             pre = gui.add_button("Pre-label with the model")
             pre.on_click(lambda _: self._prelabel())
         with gui.add_folder("Gauge types", expand_by_default=False):
@@ -241,17 +243,29 @@ class ClientSession:
         self.title.content = f"**Image {self.index + 1} / {len(self.image_ids)}** — id {image_id}, {w} × {h}"
         self._redraw()
 
-    def _face_on_camera(self) -> None:
-        """Look at the image plane face-on with a narrow field of view (nearly orthographic)."""
+    def _face_on_camera(self, box_xyxy: np.ndarray | None = None) -> None:
+        """Look at the image plane face-on with a narrow field of view (nearly
+        orthographic), framing the whole image or ``box_xyxy`` (pixels)."""
         w, h = self.image_wh
-        rh = RENDER_WIDTH * h / w
+        box = np.array([0.0, 0.0, w, h]) if box_xyxy is None else np.asarray(box_xyxy, float)
+        cx, cy, _ = world_from_pixel((box[0] + box[2]) / 2, (box[1] + box[3]) / 2, self.image_wh)
+        half_h = max((box[3] - box[1]) / h, (box[2] - box[0]) / w * 0.6) * RENDER_WIDTH * h / w / 2
         cam = self.client.camera
-        d = (rh / 2 * 1.15) / np.tan(np.radians(FOV_DEG / 2))
+        d = (half_h * 1.15) / np.tan(np.radians(FOV_DEG / 2))
         # Order matters: position moves look_at, and up last keeps the view unrolled.
         cam.fov = np.radians(FOV_DEG)
-        cam.position = (0.0, 0.0, -d)
-        cam.look_at = (0.0, 0.0, 0.0)
+        cam.position = (cx, cy, -d)
+        cam.look_at = (cx, cy, 0.0)
         cam.up_direction = (0.0, -1.0, 0.0)
+
+    def _view(self, what: str) -> None:
+        g = self.state.active_gauge if self.state is not None else None
+        if what == "Zoom to gauge" and g is not None and g.labelled().any():
+            pts = g.keypoints[g.labelled(), :2]
+            pad = max(20.0, 0.35 * float(np.ptp(pts, axis=0).max()))
+            self._face_on_camera(np.array([*(pts.min(0) - pad), *(pts.max(0) + pad)]))
+        else:
+            self._face_on_camera()
 
     def _first_camera_report(self, _camera) -> None:
         # The browser reports its own initial camera once it is up; that report can
