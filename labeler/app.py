@@ -163,12 +163,17 @@ class ClientSession:
             )
             self.reg_sweep = gui.add_number("Sweep (deg, 0: none)", initial_value=270.0, min=0.0, max=359.0)
             self.reg_use_est = gui.add_checkbox("Use the estimated layout", initial_value=False)
+            self.reg_ticks = gui.add_text("Ticks (position=value, ...)", initial_value="")
+            self.reg_tick_value = gui.add_number("Value of the next clicked tick", initial_value=0.0)
+            tick_btn = gui.add_button("Click a tick on the image")
+            tick_btn.on_click(lambda _: self._arm_tick())
             est = gui.add_button("Estimate layout from labelled skeletons")
             est.on_click(lambda _: self._estimate_layout())
             save = gui.add_button("Save type")
             save.on_click(lambda _: self._save_type())
             self.reg_info = gui.add_markdown("")
         self._estimate = None
+        self._tick_armed = False
         self.reading = gui.add_markdown("")
         for label, key, fn in (
             ("Undo", "Z", st.undo),
@@ -291,9 +296,49 @@ class ClientSession:
                     "All labelled", "Every image has at least one gauge.", auto_close_seconds=3.0
                 )
 
+    def _arm_tick(self) -> None:
+        g = self.state.active_gauge if self.state is not None else None
+        if g is None or not g.labelled()[:4].all():
+            self.reg_info.content = (
+                "Label start, mid, end and center of a gauge first: ticks are placed on its scale."
+            )
+            return
+        self._tick_armed = True
+        self.reg_info.content = "Click the tick mark on the image."
+
+    def _place_tick(self, px: tuple[float, float]) -> None:
+        from .registry import RegistryError, format_ticks, parse_ticks, tick_position
+
+        self._tick_armed = False
+        g = self.state.active_gauge
+        specs = self.app.ws.gauge_types()
+        tid = self._reg_type_id()
+        spec = specs.get(tid) if tid is not None else None
+        try:
+            if g is None or spec is None:
+                raise RegistryError("ticks: pick the gauge type in 'Edit' and a labelled gauge first")
+            pos = tick_position(g.keypoints, spec, px)
+            current = list(parse_ticks(self.reg_ticks.value) or ())
+        except RegistryError as e:
+            self.reg_info.content = f"**{e}**"
+            return
+        from pipeline.schema import Tick
+
+        current = sorted(
+            [*current, Tick(position=round(pos, 4), value=float(self.reg_tick_value.value))],
+            key=lambda t: t.position,
+        )
+        self.reg_ticks.value = format_ticks(tuple(current))
+        self.reg_info.content = (
+            f"tick at position {pos:.4f} = {self.reg_tick_value.value:g}; Save type to keep it"
+        )
+
     def _on_click(self, event) -> None:
         px = pixel_from_ray(event.ray_origin, event.ray_direction, self.image_wh)
         if px is None:
+            return
+        if self._tick_armed:
+            self._place_tick(px)
             return
         self._do(lambda s: st.place(s, px[0], px[1]))
 
@@ -356,6 +401,9 @@ class ClientSession:
         self.reg_min.value, self.reg_max.value = spec.min_value, spec.max_value
         self.reg_dir.value = spec.direction.value
         self.reg_sweep.value = round(spec.layout.sweep_deg, 2) if spec.layout else 0.0
+        from .registry import format_ticks
+
+        self.reg_ticks.value = format_ticks(spec.ticks)
         self.reg_info.content = f"layout: {spec.layout}" if spec.layout else "no layout registered"
 
     def _estimate_layout(self) -> None:
@@ -373,11 +421,13 @@ class ClientSession:
         self.reg_info.content = layout_text(self._estimate)
 
     def _save_type(self) -> None:
-        from .registry import RegistryError, save_type, spec_from_form
+        from .registry import RegistryError, parse_ticks, save_type, spec_from_form
 
         layout = self._estimate.layout if (self.reg_use_est.value and self._estimate is not None) else None
         try:
+            ticks = parse_ticks(self.reg_ticks.value)
             spec = spec_from_form(
+                ticks=ticks,
                 name=self.reg_name.value,
                 unit=self.reg_unit.value,
                 min_value=float(self.reg_min.value),

@@ -15,7 +15,7 @@ from pydantic import ValidationError
 from datasets.store import Workspace, WorkspaceError
 from pipeline.errors import GaugeError, GeometryError
 from pipeline.layout import LayoutEstimate, estimate_layout
-from pipeline.schema import DialLayout, Direction, GaugeSpec
+from pipeline.schema import DialLayout, Direction, GaugeSpec, Tick
 
 
 class RegistryError(GaugeError):
@@ -31,6 +31,7 @@ def spec_from_form(
     direction: str,
     sweep_deg: float | None,
     layout: DialLayout | None = None,
+    ticks: tuple[Tick, ...] | None = None,
 ) -> GaugeSpec:
     """A validated GaugeSpec from the form; ``sweep_deg`` registers a symmetric layout
     unless an estimated ``layout`` is given."""
@@ -47,6 +48,7 @@ def spec_from_form(
             max_value=max_value,
             direction=d,
             layout=lay,
+            ticks=ticks,
         )
     except ValidationError as e:
         err = e.errors()[0]
@@ -54,6 +56,41 @@ def spec_from_form(
         raise RegistryError(f"{field}: {err['msg']}") from e
     except ValueError as e:
         raise RegistryError(f"sweep: {e}") from e
+
+
+def parse_ticks(text: str) -> tuple[Tick, ...] | None:
+    """``"0.25=5, 0.5=20"`` (position along the scale = printed value) -> ticks."""
+    items = [t.strip() for t in text.replace(";", ",").split(",") if t.strip()]
+    if not items:
+        return None
+    out = []
+    for item in items:
+        try:
+            pos, val = item.split("=")
+            out.append(Tick(position=float(pos), value=float(val)))
+        except (ValueError, ValidationError) as e:
+            raise RegistryError(f"ticks: {item!r} is not 'position=value' with position in [0, 1]") from e
+    return tuple(out)
+
+
+def format_ticks(ticks: tuple[Tick, ...] | None) -> str:
+    return ", ".join(f"{t.position:.4g}={t.value:g}" for t in ticks or ())
+
+
+def tick_position(keypoints: np.ndarray, spec: GaugeSpec, xy: tuple[float, float]) -> float:
+    """Position along the scale (0–1) of an image point, through the engine: the point is
+    read as if it were the needle tip of the labelled skeleton ``keypoints`` (5, 3)."""
+    from pipeline.reader import ValidityParams, read_skeleton
+    from pipeline.schema import Skeleton
+
+    kp = np.asarray(keypoints, float).copy()
+    kp[4, :2] = xy
+    unit_spec = spec.model_copy(update={"ticks": None, "min_value": 0.0, "max_value": 1.0})
+    lenient = ValidityParams(tip_radius_range=(0.0, 100.0), end_stop_tolerance=0.0)
+    r = read_skeleton(Skeleton.from_xy(kp[:, :2]), unit_spec, params=lenient)
+    if not r.ok or r.position is None:
+        raise RegistryError(f"ticks: cannot place that point on the scale ({r.reason.value}: {r.message})")
+    return float(r.position)
 
 
 def save_type(ws: Workspace, spec: GaugeSpec, type_id: int | None = None) -> int:

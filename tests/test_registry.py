@@ -67,3 +67,37 @@ def test_layout_estimated_from_labelled_skeletons_with_spread(tmp_path):
         )
         with pytest.raises(RegistryError, match="no fully labelled"):
             estimate_type_layout(ws, other)
+
+
+def test_ticks_parse_format_and_click_position():
+    from conftest import face_skeleton, view_homography
+
+    from labeler.registry import format_ticks, parse_ticks, tick_position
+    from pipeline.geometry import dial_point, warp_points
+    from pipeline.schema import DialLayout
+
+    ticks = parse_ticks("0.25=5; 0.5=20, 0.75=50")
+    assert format_ticks(ticks) == "0.25=5, 0.5=20, 0.75=50"
+    assert parse_ticks("  ") is None
+    with pytest.raises(RegistryError, match=r"^ticks"):
+        parse_ticks("0.5:20")
+    with pytest.raises(RegistryError, match=r"^ticks"):
+        parse_ticks("1.5=20")
+    lay = DialLayout.symmetric(270)
+    spec = spec_from_form(
+        name="t", unit="", min_value=0, max_value=100, direction="clockwise", sweep_deg=270, ticks=ticks
+    )
+    H = view_homography(pitch=30, yaw=-20)
+    kp = np.column_stack([warp_points(H, face_skeleton(lay, 0.5)), np.full(5, 2.0)])
+    click = warp_points(H, dial_point(-135 + 270 * 0.6, 0.93, np.zeros(2)))[0]  # a tick at 60 % of the sweep
+    assert tick_position(kp, spec, tuple(click)) == pytest.approx(0.6, abs=1e-6)
+    with pytest.raises(RegistryError, match="min_value"):
+        spec_from_form(
+            name="t",
+            unit="",
+            min_value=0,
+            max_value=10,
+            direction="clockwise",
+            sweep_deg=270,
+            ticks=parse_ticks("0.5=20"),
+        )
