@@ -128,6 +128,22 @@ def test_click_five_keypoints_then_reload(tmp_path):
             idx = sess2.image_ids.index(target_id)
             sess2.open_image(idx)
             assert np.abs(sess2.state.gauges[0].keypoints[:, :2] - np.array(TARGETS)).max() < 1.0
+            # A second tab on the same image: it sees the gauge, and its edit lands in the
+            # same row without disturbing the first tab's data.
+            old = set(app.sessions)
+            page2 = browser.new_page(viewport={"width": 1200, "height": 800})
+            page2.goto(f"http://127.0.0.1:{app.port}")
+            sess3 = _session(app, exclude=old)
+            sess3.open_image(idx)
+            assert len(sess3.state.gauges) == 1
+            from labeler import state as st
+
+            sess3._do(lambda s: st.move(s, 0, 4, 555.0, 310.0))
+            with Workspace(root) as ws:
+                (inst,) = ws.instances(target_id)
+                assert inst.keypoints[4].tolist() == [555.0, 310.0, 2.0]
+                assert np.abs(inst.keypoints[:4, :2] - np.array(TARGETS[:4])).max() < 1.0
+                assert ws.conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
             browser.close()
     finally:
         app.stop()
