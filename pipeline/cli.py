@@ -237,6 +237,8 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
 
 
 def _cmd_read(args: argparse.Namespace) -> int:
+    if args.store:
+        return _read_workspace(args)
     specs = _spec_from_args(args)
     if args.keypoints:
         if args.paths:
@@ -245,6 +247,36 @@ def _cmd_read(args: argparse.Namespace) -> int:
     if not args.paths:
         raise UsageError("nothing to read: give image files or folders, or --keypoints FILE.jsonl")
     return _read_images(args, specs)
+
+
+def _read_workspace(args: argparse.Namespace) -> int:
+    from .compat import require_our_datasets
+
+    require_our_datasets()
+    from datasets.patrol import read_workspace
+    from datasets.store import Workspace, WorkspaceError
+
+    from .detector import PoseModel
+
+    if len(args.paths) != 1:
+        raise UsageError("--store reads one workspace: gauge read WORKSPACE --store")
+    model_path = Path(args.model) if args.model else DEFAULT_MODEL
+    try:
+        model = PoseModel(model_path)
+    except ModelFileError as e:
+        raise UsageError(str(e)) from e
+
+    def progress(n: int, total: int) -> None:
+        print(f"\rreading: {n}/{total} images", end="", file=sys.stderr, flush=True)
+
+    try:
+        with Workspace(args.paths[0], create=False) as ws:
+            counts = read_workspace(ws, model, model_path=model_path, progress=progress)
+    except WorkspaceError as e:
+        raise UsageError(str(e)) from e
+    print(file=sys.stderr)
+    print(", ".join(f"{k} {v}" for k, v in counts.items()))
+    return 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -453,6 +485,11 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--no-refine", action="store_true", help="skip needle refinement in the image")
     rd.add_argument("--one-pass", action="store_true", help="skip the second, per-gauge detector pass")
     rd.add_argument("--json", action="store_true", help="one JSON object per line per gauge")
+    rd.add_argument(
+        "--store",
+        action="store_true",
+        help="PATH is a workspace: read its new images and store the readings (resumable)",
+    )
     rd.set_defaults(func=_cmd_read)
 
     sy = sub.add_parser("synth", help="render a synthetic YOLO-pose training set")

@@ -1,0 +1,86 @@
+"""Batch reading into the workspace: stored rows, resume without duplicates, bad images."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from datasets.patrol import model_id, read_workspace
+from datasets.store import Workspace
+from labeler.demo import open_demo_workspace
+from pipeline.detector import PoseModel
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "tests" / "fixtures" / "detector" / "tiny-pose.onnx"
+
+
+def test_reads_every_image_once_and_resumes(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    model = PoseModel(TINY, threads=1)
+    with Workspace(root) as ws:
+        first = read_workspace(ws, model, model_path=TINY)
+        assert first["images"] == 6 and first["readings"] >= 6
+        again = read_workspace(ws, model, model_path=TINY)
+        assert again["images"] == 0 and again["skipped"] == 6
+        rows = ws.conn.execute("SELECT image_id, model_id, status, reading_json FROM readings").fetchall()
+        assert {r["model_id"] for r in rows} == {model_id(TINY)}
+        assert {r["image_id"] for r in rows} == {im.id for im in ws.images()}
+
+
+def test_an_interrupted_run_resumes_without_duplicates(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    code = (
+        "import os\n"
+        "from pathlib import Path\n"
+        "from datasets.patrol import read_workspace\n"
+        "from datasets.store import Workspace\n"
+        "from pipeline.detector import PoseModel\n"
+        f"tiny = Path({str(TINY)!r})\n"
+        f"ws = Workspace({str(root)!r})\n"
+        "def stop(n, total):\n"
+        "    if n == 3:\n"
+        "        os._exit(7)  # killed after the third image\n"
+        "read_workspace(ws, PoseModel(tiny, threads=1), model_path=tiny, progress=stop)\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    assert proc.returncode == 7, proc.stderr
+    with Workspace(root) as ws:
+        done = {r[0] for r in ws.conn.execute("SELECT DISTINCT image_id FROM readings")}
+        assert len(done) == 3
+        rest = read_workspace(ws, PoseModel(TINY, threads=1), model_path=TINY)
+        assert rest["images"] == 3 and rest["skipped"] == 3
+        per_image = ws.conn.execute(
+            "SELECT image_id, COUNT(DISTINCT created_at) FROM readings GROUP BY image_id"
+        )
+        assert all(n == 1 for _, n in per_image.fetchall())
+
+
+def test_a_bad_image_is_stored_as_bad_image_and_the_rest_read(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    with Workspace(root) as ws:
+        victim = ws.images()[0]
+        ws.image_path(victim).write_bytes(b"\xff\xd8 broken")
+        counts = read_workspace(ws, PoseModel(TINY, threads=1), model_path=TINY)
+        assert counts["images"] == 6
+        (row,) = ws.conn.execute("SELECT reason FROM readings WHERE image_id = ?", (victim.id,)).fetchall()
+        assert row["reason"] == "bad_image"
+
+
+def test_gauge_read_store_command(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline.cli", "read", str(root), "--store", "--model", str(TINY)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "images 6" in proc.stdout and "reading: 6/6" in proc.stderr
