@@ -15,10 +15,10 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from pipeline.cli import reading_to_json
 from pipeline.detector import PoseModel
 from pipeline.errors import ImageFileError
 from pipeline.inference import read_image
+from pipeline.report import reading_to_json
 from pipeline.schema import GaugeSpec, Reading, Reason, unavailable
 
 from .store import Workspace, _now

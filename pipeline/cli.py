@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -26,7 +25,8 @@ from pydantic import ValidationError
 
 from .errors import AnnotationFileError, GaugeError, ImageFileError, ModelFileError
 from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
-from .schema import DialLayout, Direction, GaugeSpec, Method, Reading, Reason, Skeleton, unavailable
+from .report import reading_to_json
+from .schema import DialLayout, Direction, GaugeSpec, Method, Reason, Skeleton, unavailable
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 DEFAULT_MODEL = STATIC_DIR / "models" / "gauge-pose.onnx"
@@ -34,44 +34,6 @@ DEFAULT_MODEL = STATIC_DIR / "models" / "gauge-pose.onnx"
 
 class UsageError(GaugeError):
     """A command-line mistake: printed and exit status 2."""
-
-
-def _finite_or_none(v: float | None) -> float | None:
-    return None if v is None or not math.isfinite(v) else float(v)
-
-
-def reading_to_json(reading: Reading, **extra: Any) -> dict[str, Any]:
-    """The public JSON object for one reading (see the module docstring)."""
-    rect = reading.rectified_skeleton
-    out: dict[str, Any] = {
-        "image": None,
-        "id": None,
-        "gauge_index": None,
-        "status": reading.status.value,
-        "reason": None if reading.reason is None else reading.reason.value,
-        "message": reading.message,
-        "value": _finite_or_none(reading.value),
-        "normalized": _finite_or_none(reading.normalized),
-        "position": _finite_or_none(reading.position),
-        "unit": reading.unit,
-        "confidence": reading.confidence,
-        "quality": reading.quality,
-        "method": None if reading.method is None else reading.method.value,
-        "requested_method": reading.requested_method.value,
-        "keypoints": None,
-        "rectified_keypoints": None if rect is None else rect.as_dict(),
-        "homography": None if reading.homography is None else [list(r) for r in reading.homography],
-        "needle_angle_deg": reading.needle_angle_deg,
-        "needle_source": reading.needle_source,
-        "flags": list(reading.flags),
-        "spec": reading.spec_id,
-    }
-    if reading.skeleton is not None:
-        out["keypoints"] = {
-            k: [_finite_or_none(x), _finite_or_none(y)] for k, (x, y) in reading.skeleton.as_dict().items()
-        }
-    out.update(extra)
-    return out
 
 
 def _spec_from_args(args: argparse.Namespace) -> list[GaugeSpec]:
