@@ -24,11 +24,11 @@ import numpy as np
 
 from pipeline.errors import AnnotationFileError
 from pipeline.images import IMAGE_SUFFIXES, load_image
-from pipeline.schema import FLIP_IDX, KEYPOINT_NAMES
+from pipeline.schema import KEYPOINT_NAMES
 
 from .augment import augment
 from .store import Workspace
-from .training import KPT_OKS_SIGMAS
+from .training import data_yaml_text
 from .yolo_pose import PoseLabel, format_pose_line, read_label_file
 
 SPLITS = ("train", "val", "test")
@@ -107,7 +107,7 @@ def export_workspace(
             if progress is not None:
                 progress(done, total, f"{time.perf_counter() - t0:.0f} s")
     if fmt == "yolo-pose":
-        (out / "data.yaml").write_text(_data_yaml(out, names))
+        (out / "data.yaml").write_text(data_yaml_text(out, names, splits=SPLITS))
     else:
         (out / "annotations").mkdir(parents=True, exist_ok=True)
         for s in SPLITS:
@@ -155,24 +155,6 @@ def _coco_categories(names: dict[int, str]) -> list[dict]:
         {"id": k, "name": v, "keypoints": list(KEYPOINT_NAMES), "skeleton": skeleton}
         for k, v in names.items()
     ]
-
-
-def _data_yaml(root: Path, names: dict[int, str]) -> str:
-    lines = [
-        f"path: {root.resolve()}",
-        "train: images/train",
-        "val: images/val",
-        "test: images/test",
-        "names:",
-    ]
-    lines += [f"  {k}: {json.dumps(v)}" for k, v in names.items()]
-    lines += [
-        "kpt_shape: [5, 3]",
-        f"flip_idx: {list(FLIP_IDX)}",
-        f"kpt_names:\n  0: [{', '.join(KEYPOINT_NAMES)}]",
-        f"kpt_oks_sigmas: {list(KPT_OKS_SIGMAS)}",
-    ]
-    return "\n".join(lines) + "\n"
 
 
 def import_labels(ws: Workspace, root: Path, *, author: str = "import") -> dict[str, int]:

@@ -38,9 +38,10 @@ training from scratch stalls; centre and tip are sharper than the marks."""
 MODEL_YAMLS = {"p2": "yolo11n-pose-p2.yaml", "baseline": "yolo11n-pose.yaml"}
 
 
-def data_yaml_text(root: Path, names: dict[int, str]) -> str:
-    lines = [f"path: {root.resolve()}", "train: images/train", "val: images/val", "names:"]
-    lines += [f"  {k}: {v}" for k, v in names.items()]
+def data_yaml_text(root: Path, names: dict[int, str], *, splits: tuple[str, ...] = ("train", "val")) -> str:
+    """Ultralytics data.yaml for a YOLO-pose set under ``root`` (images/{split})."""
+    lines = [f"path: {root.resolve()}", *[f"{sp}: images/{sp}" for sp in splits], "names:"]
+    lines += [f"  {k}: {json.dumps(v)}" for k, v in names.items()]
     lines += [
         "kpt_shape: [5, 3]",
         f"flip_idx: {list(FLIP_IDX)}",
