@@ -96,6 +96,19 @@ MIGRATIONS: tuple[str, ...] = (
     CREATE INDEX readings_image ON readings(image_id);
     CREATE TABLE settings (key TEXT PRIMARY KEY, value_json TEXT NOT NULL);
     """,
+    # 2: review flags on readings, and review decisions.
+    """
+    ALTER TABLE readings ADD COLUMN flags_json TEXT NOT NULL DEFAULT '[]';
+    CREATE TABLE review_decisions (
+        id INTEGER PRIMARY KEY,
+        reading_id INTEGER NOT NULL REFERENCES readings(id) ON DELETE CASCADE,
+        action TEXT NOT NULL,
+        value REAL,
+        keypoints_json TEXT,
+        author TEXT NOT NULL DEFAULT '',
+        created_at TEXT NOT NULL
+    );
+    """,
 )
 SCHEMA_VERSION = len(MIGRATIONS)
 

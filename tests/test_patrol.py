@@ -22,8 +22,11 @@ def test_reads_every_image_once_and_resumes(tmp_path):
         assert first["images"] == 6 and first["readings"] >= 6
         again = read_workspace(ws, model, model_path=TINY)
         assert again["images"] == 0 and again["skipped"] == 6
-        rows = ws.conn.execute("SELECT image_id, model_id, status, reading_json FROM readings").fetchall()
+        rows = ws.conn.execute("SELECT image_id, model_id, status, flags_json FROM readings").fetchall()
         assert {r["model_id"] for r in rows} == {model_id(TINY)}
+        # The tiny test model reads nothing it can confirm: every row is flagged unavailable.
+        assert all(r["status"] == "ok" or "unavailable" in r["flags_json"] for r in rows)
+        assert first["flagged"] >= first["unavailable"]
         assert {r["image_id"] for r in rows} == {im.id for im in ws.images()}
 
 
