@@ -1,0 +1,63 @@
+"""The bundled default model loads and finds the gauges in the committed sample images.
+
+The bounds are loose on purpose (a sane skeleton, not a tuned score): every
+synthetic sample gauge is found (box IoU ≥ 0.5) with its centre keypoint within
+15 % of the dial radius, and on the two real photos the needle centre is found
+within a third of the needle length.  static/models/MODEL_CARD.md has the
+measured accuracy.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.cli import DEFAULT_MODEL
+from pipeline.detector import PoseModel
+from pipeline.images import load_image
+
+SAMPLES = Path(__file__).resolve().parents[1] / "static" / "samples"
+TRUTH = json.loads((SAMPLES / "truth.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def model():
+    return PoseModel(DEFAULT_MODEL)
+
+
+def _iou(a, b):
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+
+
+def test_metadata(model):
+    assert model.names == {0: "gauge"}
+    assert model.input_hw[0] == model.input_hw[1]
+
+
+@pytest.mark.parametrize("item", [t for t in TRUTH if "gauges" in t], ids=lambda t: t["image"])
+def test_finds_synthetic_sample_gauges(model, item):
+    img = load_image(SAMPLES / item["image"])
+    dets = model.predict_two_pass(img)
+    for g in item["gauges"]:
+        box = np.array(g["box_xyxy"])
+        kp = np.array(g["keypoints"])
+        radius = float(np.mean(np.linalg.norm(kp[:3] - kp[3], axis=1)))
+        best = max(dets, key=lambda d: _iou(d.box_xyxy, box), default=None)
+        assert best is not None and _iou(best.box_xyxy, box) >= 0.5, "gauge not found"
+        assert np.linalg.norm(best.keypoints_xy[3] - kp[3]) < 0.15 * radius
+
+
+@pytest.mark.parametrize("item", [t for t in TRUTH if "needles" in t], ids=lambda t: t["image"])
+def test_finds_the_needle_centre_in_real_photos(model, item):
+    img = load_image(SAMPLES / item["image"])
+    dets = model.predict_two_pass(img)
+    for needle in item["needles"]:
+        c, t = np.array(needle["center"]), np.array(needle["tip"])
+        length = float(np.linalg.norm(t - c))
+        assert dets, "no gauge found"
+        d = min(dets, key=lambda d: float(np.linalg.norm(d.keypoints_xy[3] - c)))
+        assert np.linalg.norm(d.keypoints_xy[3] - c) < length / 3
