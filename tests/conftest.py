@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -10,6 +15,30 @@ from pipeline.geometry import dial_point, warp_points
 from pipeline.schema import DialLayout, Skeleton
 
 IMAGE_WH = (1280, 960)
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_gauge(*args, timeout: float = 120) -> subprocess.CompletedProcess:
+    """``gauge ARGS...`` in a subprocess from the project root."""
+    return subprocess.run(
+        [sys.executable, "-m", "pipeline.cli", *map(str, args)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def run_python(code: str, *, timeout: float = 120) -> subprocess.CompletedProcess:
+    """Python ``code`` in a fresh interpreter (e.g. one that gets killed mid-way)."""
+    return subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
 
 
 def face_skeleton(layout: DialLayout, position: float, *, tip_radius: float = 0.85) -> np.ndarray:

@@ -1,12 +1,11 @@
 """Export / import round trip, split by source image, bad label files."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_gauge
 
 from datasets.export import assign_splits, export_workspace, import_labels
 from datasets.store import Workspace
@@ -116,21 +115,9 @@ def test_coco_paths_cannot_escape(tmp_path):
 
 def test_export_and_import_commands(demo, tmp_path):
     out = tmp_path / "cli-out"
-    proc = subprocess.run(
-        [sys.executable, "-m", "pipeline.cli", "export", str(demo), str(out), "--augment", "1"],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = run_gauge("export", demo, out, "--augment", 1)
     assert proc.returncode == 0, proc.stderr
     assert "export:" in proc.stderr and (out / "data.yaml").is_file()
-    proc = subprocess.run(
-        [sys.executable, "-m", "pipeline.cli", "import-labels", str(tmp_path / "ws2"), str(out)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = run_gauge("import-labels", tmp_path / "ws2", out)
     assert proc.returncode == 0, proc.stderr
     assert "imported" in proc.stdout

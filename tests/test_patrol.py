@@ -1,9 +1,8 @@
 """Batch reading into the workspace: stored rows, resume without duplicates, bad images."""
 
-import os
-import subprocess
-import sys
 from pathlib import Path
+
+from conftest import run_gauge, run_python
 
 from datasets.patrol import model_id, read_workspace
 from datasets.store import Workspace
@@ -45,14 +44,7 @@ def test_an_interrupted_run_resumes_without_duplicates(tmp_path):
         "        os._exit(7)  # killed after the third image\n"
         "read_workspace(ws, PoseModel(tiny, threads=1), model_path=tiny, progress=stop)\n"
     )
-    proc = subprocess.run(
-        [sys.executable, "-c", code],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
-    )
+    proc = run_python(code)
     assert proc.returncode == 7, proc.stderr
     with Workspace(root) as ws:
         done = {r[0] for r in ws.conn.execute("SELECT DISTINCT image_id FROM readings")}
@@ -78,12 +70,6 @@ def test_a_bad_image_is_stored_as_bad_image_and_the_rest_read(tmp_path):
 
 def test_gauge_read_store_command(tmp_path):
     root = open_demo_workspace(tmp_path)
-    proc = subprocess.run(
-        [sys.executable, "-m", "pipeline.cli", "read", str(root), "--store", "--model", str(TINY)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    proc = run_gauge("read", root, "--store", "--model", TINY)
     assert proc.returncode == 0, proc.stderr
     assert "images 6" in proc.stdout and "reading: 6/6" in proc.stderr

@@ -1,12 +1,10 @@
-import os
 import sqlite3
-import subprocess
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from conftest import run_gauge, run_python
 from test_images import _jpeg, with_exif_orientation
 
 from datasets.store import SCHEMA_VERSION, Workspace, WorkspaceError
@@ -101,14 +99,7 @@ def test_second_connection_sees_changes_and_a_killed_writer_loses_nothing(tmp_pa
         f"    ws.save_instance({image_id}, np.full((5, 3), i + 1.0))\n"
         "os._exit(9)  # killed: no close, no checkpoint\n"
     )
-    proc = subprocess.run(
-        [sys.executable, "-c", code],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
-    )
+    proc = run_python(code)
     assert proc.returncode == 9, proc.stderr
     with Workspace(ws_dir) as a, Workspace(ws_dir) as b:
         assert len(a.instances(image_id)) == 20
@@ -118,12 +109,6 @@ def test_second_connection_sees_changes_and_a_killed_writer_loses_nothing(tmp_pa
 
 
 def test_gauge_import_command(tmp_path, photos):
-    proc = subprocess.run(
-        [sys.executable, "-m", "pipeline.cli", "import", str(tmp_path / "ws"), str(photos)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
+    proc = run_gauge("import", tmp_path / "ws", photos)
     assert proc.returncode == 1  # one file could not be read
     assert "broken.jpg" in proc.stdout and "4 added, 1 duplicates skipped, 1 failed" in proc.stdout
