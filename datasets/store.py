@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 import sqlite3
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -388,12 +387,3 @@ def derive_box(keypoints: np.ndarray, image: ImageRow, *, margin: float = 0.35) 
     pad = margin * max(float(np.max(hi - lo)), 8.0)
     box = np.array([lo[0] - pad, lo[1] - pad, hi[0] + pad, hi[1] + pad])
     return np.clip(box, 0, [image.width, image.height, image.width, image.height])
-
-
-def copy_workspace(src: str | Path, dst: str | Path) -> Path:
-    """Copy a workspace folder (e.g. the bundled demo) to ``dst`` with a consistent database."""
-    src, dst = Path(src), Path(dst)
-    if dst.exists():
-        raise WorkspaceError(f"{dst} already exists")
-    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("*-wal", "*-shm"))
-    return dst

@@ -27,8 +27,6 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from .geometry import dial_point
-
 
 @dataclass(frozen=True)
 class NeedleParams:
@@ -271,8 +269,3 @@ def _needle_line_angle(
             return None
     s_tip = coef[0] + coef[1] * r_tip
     return float(angle_deg + np.degrees(np.arctan2(s_tip, r_tip)))
-
-
-def needle_ray_points(center_px: np.ndarray, angle_deg: float, radius_px: float) -> np.ndarray:
-    """End point (1, 2) of a ray from ``center_px`` at ``angle_deg``, for drawing."""
-    return dial_point(angle_deg, radius_px, center_px)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .geometry import as_points, dial_angle_deg, dial_point, find_homography_dlt, jacobian_det, warp_points
+from .geometry import as_points, dial_angle_deg, dial_point, find_homography_dlt, jacobian_det
 from .schema import DialLayout, Direction
 
 FRAME_SIZE_PX = 512
@@ -176,8 +176,3 @@ def unwarp_from_frame(frame: np.ndarray, H: np.ndarray, image_wh: tuple[int, int
     return cv2.warpPerspective(
         frame, H, image_wh, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT
     )
-
-
-def frame_to_source(H: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Map frame points (N, 2) back to source pixels."""
-    return warp_points(np.linalg.inv(H), points)
