@@ -462,7 +462,7 @@ class ClientSession:
         if model is None or self.image is None:
             self.client.add_notification("No model", "No ONNX model is available.", auto_close_seconds=4.0)
             return
-        dets = model.predict_two_pass(self.image)
+        dets = model.predict(self.image)
         drafts = [st.GaugeDraft(keypoints=np.column_stack([d.keypoints_xy, np.full(5, 2.0)])) for d in dets]
 
         def add(s: st.ImageState) -> st.ImageState:

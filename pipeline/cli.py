@@ -172,7 +172,7 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
             method=args.method,
             params=params,
             conf=args.conf,
-            two_pass=not args.one_pass,
+            two_pass=args.two_pass,
             aruco=args.aruco,
             aruco_dict=args.aruco_dict,
             marker_mm=args.marker_mm,
@@ -445,7 +445,11 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--marker-mm", type=float, default=30.0, help="ArUco marker side (mm)")
     rd.add_argument("--conf", type=float, default=0.25, help="detection confidence threshold")
     rd.add_argument("--no-refine", action="store_true", help="skip needle refinement in the image")
-    rd.add_argument("--one-pass", action="store_true", help="skip the second, per-gauge detector pass")
+    rd.add_argument(
+        "--two-pass",
+        action="store_true",
+        help="run the detector again on each gauge crop (see the model card)",
+    )
     rd.add_argument("--json", action="store_true", help="one JSON object per line per gauge")
     rd.add_argument(
         "--store",

@@ -44,7 +44,7 @@ def read_image(
     method: Method | str = Method.AUTO,
     params: ValidityParams = DEFAULT_PARAMS,
     conf: float = 0.25,
-    two_pass: bool = True,
+    two_pass: bool = False,
     aruco: bool = False,
     aruco_dict: str = "DICT_ARUCO_ORIGINAL",
     marker_mm: float = 30.0,
