@@ -40,9 +40,14 @@ def pixel_from_ray(origin, direction, image_wh: tuple[int, int]) -> tuple[float,
     if t <= 0:
         return None
     p = o + t * r
+    return pixel_from_world(p[0], p[1], image_wh)
+
+
+def pixel_from_world(x: float, y: float, image_wh: tuple[int, int]) -> tuple[float, float]:
+    """Inverse of :func:`world_from_pixel` on the image plane."""
     w, h = image_wh
     rh = RENDER_WIDTH * h / w
-    return float((p[0] / RENDER_WIDTH + 0.5) * w), float((p[1] / rh + 0.5) * h)
+    return float((x / RENDER_WIDTH + 0.5) * w), float((y / rh + 0.5) * h)
 
 
 def world_from_pixel(
@@ -347,8 +352,7 @@ class ClientSession:
             return
         p = event.end_position
         w, h = self.image_wh
-        rh = RENDER_WIDTH * h / w
-        u, v = (p[0] / RENDER_WIDTH + 0.5) * w, (p[1] / rh + 0.5) * h
+        u, v = pixel_from_world(p[0], p[1], self.image_wh)
         if not (0 <= u <= w and 0 <= v <= h):
             return
         if event.phase == "update":

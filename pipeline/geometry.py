@@ -63,6 +63,15 @@ def triangle_area_ratio(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
     return float(abs(cross) / longest)
 
 
+def collinear_triple(points: np.ndarray, *, min_area_ratio: float = 1e-3) -> tuple[int, int, int] | None:
+    """The first three of four points (4, 2) that are (nearly) collinear, by
+    :func:`triangle_area_ratio` below ``min_area_ratio``; None if there is none."""
+    for i, j, k in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)):
+        if triangle_area_ratio(points[i], points[j], points[k]) < min_area_ratio:
+            return i, j, k
+    return None
+
+
 def find_homography_dlt(src: np.ndarray, dst: np.ndarray, *, min_area_ratio: float = 1e-3) -> np.ndarray:
     """Homography ``H`` (3, 3) with ``dst ~ H @ src`` from N ≥ 4 correspondences (N, 2).
 
@@ -84,9 +93,9 @@ def find_homography_dlt(src: np.ndarray, dst: np.ndarray, *, min_area_ratio: flo
         raise GeometryError("non-finite point in homography input")
     if len(src) == 4:
         for pts, label in ((src, "source"), (dst, "target")):
-            for i, j, k in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)):
-                if triangle_area_ratio(pts[i], pts[j], pts[k]) < min_area_ratio:
-                    raise GeometryError(f"{label} points {i}, {j}, {k} are collinear")
+            triple = collinear_triple(pts, min_area_ratio=min_area_ratio)
+            if triple is not None:
+                raise GeometryError(f"{label} points {', '.join(map(str, triple))} are collinear")
     T_src, s = _normalize(src)
     T_dst, d = _normalize(dst)
     rows = []

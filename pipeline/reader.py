@@ -49,7 +49,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from .errors import GeometryError
-from .geometry import dial_angle_deg, dial_point, jacobian_det, triangle_area_ratio, warp_points
+from .geometry import collinear_triple, dial_angle_deg, dial_point, jacobian_det, warp_points
 from .needle import NeedleParams, refine_needle_sampled, source_sampler
 from .rectify import (
     Rectification,
@@ -368,11 +368,7 @@ def _rectify(
             frontal = np.vstack(
                 [dial_point([lay.start_deg, lay.mid_deg, lay.end_deg], 1.0, np.zeros(2)), np.zeros((1, 2))]
             )
-            layout_bad = any(
-                triangle_area_ratio(frontal[i], frontal[j], frontal[k]) < 1e-3
-                for i, j, k in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))
-            )
-            if layout_bad:
+            if collinear_triple(frontal) is not None:
                 return (
                     None,
                     None,

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from benchmarks.model import box_iou
 from pipeline.cli import DEFAULT_MODEL
 from pipeline.detector import PoseModel
 from pipeline.images import load_image
@@ -24,13 +25,6 @@ TRUTH = json.loads((SAMPLES / "truth.json").read_text())
 @pytest.fixture(scope="module")
 def model():
     return PoseModel(DEFAULT_MODEL)
-
-
-def _iou(a, b):
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
 
 
 def test_metadata(model):
@@ -46,8 +40,8 @@ def test_finds_synthetic_sample_gauges(model, item):
         box = np.array(g["box_xyxy"])
         kp = np.array(g["keypoints"])
         radius = float(np.mean(np.linalg.norm(kp[:3] - kp[3], axis=1)))
-        best = max(dets, key=lambda d: _iou(d.box_xyxy, box), default=None)
-        assert best is not None and _iou(best.box_xyxy, box) >= 0.5, "gauge not found"
+        best = max(dets, key=lambda d: box_iou(d.box_xyxy, box), default=None)
+        assert best is not None and box_iou(best.box_xyxy, box) >= 0.5, "gauge not found"
         assert np.linalg.norm(best.keypoints_xy[3] - kp[3]) < 0.15 * radius
 
 
