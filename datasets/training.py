@@ -69,12 +69,15 @@ def write_synthetic(
     split: str,
     params: SceneParams | None = None,
     start_index: int = 0,
+    crops_per_gauge: int = 0,
     progress: Callable[[int, int, float, str], None] | None = _progress,
 ) -> int:
     """Render ``n`` scenes into ``out/images/split`` and ``out/labels/split`` (YOLO-pose)
     and append their ground truth to ``out/gt_{split}.jsonl``.  Scene i uses seed
     (seed, i), so a dataset can be extended or resumed without changing what exists.
-    Returns the number of gauge instances written."""
+    ``crops_per_gauge`` adds that many gauge-centred crops of each scene (see
+    :func:`gauge_crops`), the view the second pass of two-pass inference sees.
+    Returns the number of gauge instances written (scenes only, not crops)."""
     (out / "images" / split).mkdir(parents=True, exist_ok=True)
     (out / "labels" / split).mkdir(parents=True, exist_ok=True)
     p = params or SceneParams()
@@ -98,6 +101,16 @@ def write_synthetic(
                 for g in scene.gauges
             ]
             (out / "labels" / split / f"{name}.txt").write_text("\n".join(lines) + ("\n" if lines else ""))
+            crop_rng = np.random.default_rng([seed, i, 1])
+            for k, (crop, labels) in enumerate(gauge_crops(scene, crop_rng, per_gauge=crops_per_gauge)):
+                ch, cw = crop.shape[:2]
+                cname = f"{name}_crop{k}"
+                cv2.imwrite(
+                    str(out / "images" / split / f"{cname}.jpg"), crop, [cv2.IMWRITE_JPEG_QUALITY, 95]
+                )
+                (out / "labels" / split / f"{cname}.txt").write_text(
+                    "".join(format_pose_line(lbl, (cw, ch)) + "\n" for lbl in labels)
+                )
             gt.write(
                 json.dumps(
                     {
@@ -112,6 +125,46 @@ def write_synthetic(
             if progress is not None:
                 progress(i - start_index + 1, n, t0, f"synthetic {split}")
     return count
+
+
+CROP_MARGIN = (0.1, 0.45)
+"""Margin around the gauge box of a training crop, as a fraction of its longer side
+(two-pass inference crops with 0.25)."""
+
+
+def gauge_crops(
+    scene, rng: np.random.Generator, *, per_gauge: int
+) -> list[tuple[np.ndarray, list[PoseLabel]]]:
+    """Square crops of ``scene`` centred (with jitter) on each gauge, margin drawn from
+    :data:`CROP_MARGIN`, with every gauge whose box overlaps the crop by at least half
+    labelled; keypoints outside the crop become not labelled (v = 0)."""
+    h, w = scene.image.shape[:2]
+    out = []
+    for g in scene.gauges:
+        x0, y0, x1, y1 = g.box_xyxy
+        side = max(x1 - x0, y1 - y0)
+        for _ in range(per_gauge):
+            half = side * (0.5 + rng.uniform(*CROP_MARGIN))
+            cx = (x0 + x1) / 2 + rng.uniform(-0.08, 0.08) * side
+            cy = (y0 + y1) / 2 + rng.uniform(-0.08, 0.08) * side
+            c0 = np.array([max(0, int(np.floor(cx - half))), max(0, int(np.floor(cy - half)))])
+            c1 = np.array([min(w, int(np.ceil(cx + half))), min(h, int(np.ceil(cy + half)))])
+            if np.any(c1 - c0 < 16):
+                continue
+            labels = []
+            for other in scene.gauges:
+                b = other.box_xyxy
+                inter = np.clip(np.minimum(b[2:], c1) - np.maximum(b[:2], c0), 0, None).prod()
+                if inter < 0.5 * max(float(np.prod(b[2:] - b[:2])), 1e-9):
+                    continue
+                kp = other.keypoints - c0
+                inside = np.all((kp >= 0) & (kp < c1 - c0), axis=1)
+                vis = np.where(inside, other.visibility, 0).astype(int)
+                labels.append(
+                    PoseLabel(class_id=0, box_xyxy=b - np.tile(c0, 2), keypoints=kp, visibility=vis)
+                )
+            out.append((scene.image[c0[1] : c1[1], c0[0] : c1[0]].copy(), labels))
+    return out
 
 
 def write_real_needles(
@@ -154,11 +207,14 @@ def train(
     device: str | None = None,
     lr0: float = 1e-3,
     init_weights: Path | None = None,
+    mosaic: float = 1.0,
 ) -> Path:
     """Train offline; returns the path of best.pt.  From scratch, or from
     ``init_weights`` (a .pt of ours, e.g. the bundled model, to train it further or
     fine-tune it on new gauge types).  ``resume`` continues an interrupted run from
     its last.pt with the same settings."""
+    if init_weights is not None and not Path(init_weights).is_file():
+        raise SystemExit(f"--weights: no such file: {init_weights}")
     os.environ.setdefault("YOLO_OFFLINE", "1")
     os.environ.setdefault("YOLO_AUTOINSTALL", "0")
     os.environ.setdefault("YOLO_CONFIG_DIR", str((out / ".ultralytics").resolve()))
@@ -201,7 +257,7 @@ def train(
         lr0=lr0,
         close_mosaic=min(10, max(epochs // 3, 1)),
         fliplr=0.0,
-        mosaic=1.0,
+        mosaic=mosaic,
         project=str(out.resolve()),
         name=name,
         exist_ok=True,

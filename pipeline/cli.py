@@ -277,7 +277,9 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     except ValueError as e:
         raise UsageError(f"--size must be WIDTHxHEIGHT, got {args.size!r}") from e
     params = SceneParams(image_wh=(w, h), family=args.family, max_gauges=args.max_gauges)
-    n_train = write_synthetic(out, n=args.train, seed=args.seed, split="train", params=params)
+    n_train = write_synthetic(
+        out, n=args.train, seed=args.seed, split="train", params=params, crops_per_gauge=args.crops
+    )
     n_val = (
         write_synthetic(out, n=args.val, seed=args.seed + 1, split="val", params=params) if args.val else 0
     )
@@ -410,6 +412,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
         name=args.name,
         resume=args.resume,
         device=args.device,
+        lr0=args.lr0,
+        init_weights=Path(args.weights) if args.weights else None,
+        mosaic=args.mosaic,
     )
     print(f"best weights: {best}")
     if args.export:
@@ -466,6 +471,9 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--family", choices=["train", "heldout"], default="train", help="style family")
     sy.add_argument("--size", default="640x480", help="scene size WIDTHxHEIGHT")
     sy.add_argument("--max-gauges", type=int, default=3)
+    sy.add_argument(
+        "--crops", type=int, default=0, help="gauge-centred crops per training gauge (for two-pass inference)"
+    )
     sy.add_argument("--real", action="append", metavar="DIR", help="add real needle photos (YOLO-seg folder)")
     sy.add_argument("--real-take", type=int, help="sample this many real images per split")
     sy.set_defaults(func=_cmd_synth)
@@ -510,6 +518,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--resume", action="store_true", help="continue an interrupted run from last.pt")
     tr.add_argument("--weights", help="start from these .pt weights (train further / fine-tune)")
     tr.add_argument("--lr0", type=float, default=1e-3, help="initial learning rate (AdamW)")
+    tr.add_argument("--mosaic", type=float, default=1.0, help="mosaic probability (crops: lower)")
     tr.add_argument("--device", help="cpu, or a CUDA device index (default: GPU when present)")
     tr.add_argument("--export", metavar="FILE.onnx", help="export the best weights to ONNX here")
     tr.set_defaults(func=_cmd_train)

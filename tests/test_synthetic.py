@@ -105,3 +105,46 @@ def test_random_specs_are_valid_and_never_180():
     for _ in range(200):
         spec, n_major = random_spec(rng, SceneParams(nonlinear_prob=0.5, ccw_prob=0.5))
         assert abs(spec.layout.sweep_deg - 180.0) >= 20 and n_major >= 5
+
+
+def test_gauge_crops_carry_the_scene_labels():
+    """Each crop holds its gauge with the scene's keypoints moved by the crop offset;
+    points outside the crop are not labelled, never clamped."""
+    from datasets.training import gauge_crops
+
+    rng = np.random.default_rng(11)
+    checked = 0
+    for _ in range(5):
+        scene = render_scene(rng, SceneParams(max_tilt_deg=60))
+        crops = gauge_crops(scene, np.random.default_rng(0), per_gauge=2)
+        assert len(crops) <= 2 * len(scene.gauges)
+        for crop, labels in crops:
+            h, w = crop.shape[:2]
+            assert labels
+            for lbl in labels:
+                seen = lbl.visibility > 0
+                assert np.all(lbl.keypoints[seen] >= 0) and np.all(lbl.keypoints[seen] < [w, h])
+                # The crop pixels around a labelled centre equal the scene's there.
+                match = [
+                    g
+                    for g in scene.gauges
+                    if np.allclose(g.box_xyxy[2:] - g.box_xyxy[:2], lbl.box_xyxy[2:] - lbl.box_xyxy[:2])
+                ]
+                assert match
+                off = match[0].keypoints - lbl.keypoints
+                assert np.allclose(off, off[0])
+                ox, oy = off[0].astype(int)
+                if seen[3]:
+                    x, y = lbl.keypoints[3].astype(int)
+                    assert np.array_equal(crop[y, x], scene.image[y + oy, x + ox])
+                checked += 1
+    assert checked >= 5
+
+
+def test_train_refuses_missing_weights_before_importing_torch(tmp_path):
+    from tests.conftest import run_gauge
+
+    (tmp_path / "data.yaml").write_text("path: .\n")
+    r = run_gauge("train", tmp_path / "data.yaml", "--weights", tmp_path / "nope.pt")
+    assert r.returncode != 0
+    assert "no such file" in r.stderr and "nope.pt" in r.stderr
