@@ -6,6 +6,11 @@ interrupted run is started again and skips the images that already have
 readings from the same model (the model id is a hash of the ONNX file); each
 image's rows are written in one transaction, so an image is either fully read
 or not at all.  One bad image never stops the run.
+
+Each gauge is also read through the ArUco marker nearest it when there is one (the
+review's third panel and the ``aruco_disagrees`` flag); a marker registered to an
+inspection point ties the reading to that point.  The ``jump`` flag compares with
+the previous ok reading of the same inspection point, else of the same gauge type.
 """
 
 from __future__ import annotations
@@ -30,12 +35,22 @@ def model_id(path: Path) -> str:
     return "onnx-" + hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12]
 
 
-def _row(image_id: int, mid: str, reading: Reading, extra: dict, time_ms: float, flags: list[str]) -> tuple:
+def _row(
+    image_id: int,
+    mid: str,
+    reading: Reading,
+    extra: dict,
+    time_ms: float,
+    flags: list[str],
+    *,
+    type_id: int | None = None,
+    point_id: int | None = None,
+) -> tuple:
     js = reading_to_json(reading, **extra)
     return (
         image_id,
         None,
-        None,
+        point_id,
         mid,
         js["status"],
         js["reason"],
@@ -47,6 +62,7 @@ def _row(image_id: int, mid: str, reading: Reading, extra: dict, time_ms: float,
         time_ms,
         _now(),
         json.dumps(flags),
+        type_id,
     )
 
 
@@ -60,21 +76,35 @@ def read_workspace(
 ) -> dict[str, int]:
     """Read every image of ``ws`` that has no reading from this model yet."""
     mid = model_id(model_path)
-    specs = list(ws.gauge_types().values()) or [default_spec or GaugeSpec()]
+    types = ws.gauge_types()
+    specs = list(types.values()) or [default_spec or GaugeSpec()]
+    type_of = {id(spec): tid for tid, spec in types.items()}
+    points_by_marker = {p.marker_id: p for p in ws.inspection_points() if p.marker_id is not None}
     done = {
         r[0] for r in ws.conn.execute("SELECT DISTINCT image_id FROM readings WHERE model_id = ?", (mid,))
     }
     todo = [im for im in ws.images() if im.id not in done]
     counts = {"images": 0, "readings": 0, "ok": 0, "unavailable": 0, "flagged": 0, "skipped": len(done)}
     settings = FlagSettings.from_workspace(ws)
-    last: dict[str | None, float] = {}  # previous ok normalized reading per gauge type
+    last: dict[tuple[str, int | None], float] = {}  # previous ok normalized reading per point / type
+    for key, norm in ws.conn.execute(
+        "SELECT COALESCE('p' || inspection_point_id, 't' || gauge_type_id), normalized FROM readings "
+        "WHERE status = 'ok' ORDER BY id"
+    ):
+        if key is not None:
+            last[(key[0], int(key[1:]))] = norm
 
-    def flags_for(reading: Reading) -> list[str]:
-        js = reading_to_json(reading)
-        out = flag_reading(js, previous_normalized=last.get(reading.spec_id), settings=settings)
+    def flags_for(reading: Reading, js: dict, type_id: int | None, point_id: int | None) -> list[str]:
+        key = ("p", point_id) if point_id is not None else ("t", type_id)
+        out = flag_reading(js, previous_normalized=last.get(key), settings=settings)
         if reading.ok and reading.normalized is not None:
-            last[reading.spec_id] = reading.normalized
+            last[key] = reading.normalized
         return out
+
+    def row(im, reading, extra, time_ms, *, type_id=None, point_id=None):
+        js = reading_to_json(reading, **extra)
+        flags = flags_for(reading, js, type_id, point_id)
+        return _row(im.id, mid, reading, extra, time_ms, flags, type_id=type_id, point_id=point_id)
 
     for n, im in enumerate(todo, 1):
         t0 = time.perf_counter()
@@ -82,27 +112,36 @@ def read_workspace(
         try:
             image = ws.load(im.id)
         except ImageFileError as e:
-            bad = unavailable(Reason.BAD_IMAGE, str(e))
-            rows.append(_row(im.id, mid, bad, {"image": im.file}, 0.0, flags_for(bad)))
+            rows.append(row(im, unavailable(Reason.BAD_IMAGE, str(e)), {"image": im.file}, 0.0))
         else:
-            results = read_image(image, model, specs)
+            results = read_image(image, model, specs, aruco=True)
             if not results:
                 r = unavailable(Reason.NO_GAUGE, "no gauge found", unit=specs[0].unit)
-                rows.append(
-                    _row(im.id, mid, r, {"image": im.file}, (time.perf_counter() - t0) * 1000, flags_for(r))
-                )
+                rows.append(row(im, r, {"image": im.file}, (time.perf_counter() - t0) * 1000))
             for i, res in enumerate(results):
                 extra = {
                     "image": im.file,
                     "gauge_index": i,
                     "box_xyxy": [float(v) for v in res.detection.box_xyxy],
+                    "aruco": None if res.aruco is None else res.aruco.to_json(),
                 }
-                rows.append(_row(im.id, mid, res.reading, extra, res.time_ms, flags_for(res.reading)))
+                marker = None if res.aruco is None or res.aruco.marker is None else res.aruco.marker.id
+                point = points_by_marker.get(marker)
+                rows.append(
+                    row(
+                        im,
+                        res.reading,
+                        extra,
+                        res.time_ms,
+                        type_id=type_of.get(id(res.spec)),
+                        point_id=None if point is None else point.id,
+                    )
+                )
         with ws.transaction() as c:
             c.executemany(
                 "INSERT INTO readings (image_id, instance_id, inspection_point_id, model_id, status, reason, "
-                "value, normalized, confidence, method, reading_json, time_ms, created_at, flags_json) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "value, normalized, confidence, method, reading_json, time_ms, created_at, flags_json, "
+                "gauge_type_id) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 rows,
             )
         counts["images"] += 1

@@ -9,11 +9,24 @@ A reading is flagged, with every reason that applies, when:
   ``max_aruco_difference`` normalized (the seed paper's 0.02);
 - ``jump``: it differs from the previous ok reading of the same inspection point
   (or gauge type) by more than ``max_jump`` normalized.
+
+The review queue is the flagged readings nobody has decided on; a decision
+(accept, correct, manual value, reject) is stored with who and when, and the
+latest one decides the reading's final value (:class:`ReviewItem`).
 """
 
 from __future__ import annotations
 
+import json
+import math
+from dataclasses import dataclass
+
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+
+from pipeline.schema import KEYPOINT_NAMES
+
+from .store import _now
 
 
 class FlagSettings(BaseModel):
@@ -53,3 +66,253 @@ def flag_reading(reading: dict, *, previous_normalized: float | None, settings: 
     ):
         flags.append("jump")
     return flags
+
+
+# -- the review queue and decisions ------------------------------------------------------------
+
+ACTIONS = ("accept", "correct", "manual", "reject")
+"""accept: the model's reading stands; correct: keypoints were corrected and the engine
+read them again (the corrected skeleton becomes a training label); manual: a person
+typed the value; reject: no value (e.g. not a gauge, unreadable)."""
+SORTS = ("newest", "oldest", "confidence", "flags")
+
+
+class ReviewError(ValueError):
+    """A review action that cannot be done (unknown reading, bad action or value)."""
+
+
+@dataclass(frozen=True)
+class Decision:
+    id: int
+    action: str
+    value: float | None
+    keypoints: np.ndarray | None
+    """(5, 3) corrected x, y, visibility, for ``correct``."""
+    author: str
+    created_at: str
+
+
+@dataclass(frozen=True)
+class ReviewItem:
+    reading_id: int
+    image_id: int
+    image_file: str
+    image_time: str
+    status: str
+    reason: str | None
+    value: float | None
+    unit: str
+    confidence: float | None
+    method: str | None
+    flags: tuple[str, ...]
+    gauge_type_id: int | None
+    gauge_type: str | None
+    point_id: int | None
+    point: str | None
+    reading: dict
+    """The stored public JSON of the model's reading."""
+    decision: Decision | None
+    """The latest decision, if any (earlier ones stay in the database)."""
+
+    @property
+    def keypoints(self) -> np.ndarray | None:
+        """(5, 3) skeleton to review: the corrected one if any, else the model's."""
+        if self.decision is not None and self.decision.keypoints is not None:
+            return self.decision.keypoints
+        kp = self.reading.get("keypoints")
+        if not kp:
+            return None
+        xy = np.array([kp[name] for name in KEYPOINT_NAMES], dtype=np.float64)
+        if not np.all(np.isfinite(xy)):
+            return None
+        return np.column_stack([xy, np.full(5, 2.0)])
+
+    @property
+    def final_status(self) -> str:
+        """``ok``, ``unavailable`` or ``rejected`` after review."""
+        d = self.decision
+        if d is None or d.action == "accept":
+            return self.status
+        if d.action == "reject":
+            return "rejected"
+        return "ok" if d.value is not None else "unavailable"
+
+    @property
+    def final_value(self) -> float | None:
+        d = self.decision
+        if d is None or d.action == "accept":
+            return self.value if self.status == "ok" else None
+        return d.value
+
+    @property
+    def source(self) -> str:
+        """Where the final value comes from: model, accepted, corrected, manual, rejected."""
+        return (
+            "model"
+            if self.decision is None
+            else {
+                "accept": "accepted",
+                "correct": "corrected",
+                "manual": "manual",
+                "reject": "rejected",
+            }[self.decision.action]
+        )
+
+
+def _decision(row) -> Decision:
+    kp = None if row["keypoints_json"] is None else np.array(json.loads(row["keypoints_json"]), np.float64)
+    return Decision(row["id"], row["action"], row["value"], kp, row["author"], row["created_at"])
+
+
+def reading_items(
+    ws,
+    *,
+    flagged_only: bool = False,
+    flag: str | None = None,
+    gauge_type_id: int | None = None,
+    point_id: int | None = None,
+    include_reviewed: bool = True,
+    sort: str = "oldest",
+) -> list[ReviewItem]:
+    """Stored readings with their latest decision, filtered and sorted."""
+    if sort not in SORTS:
+        raise ReviewError(f"sort must be one of {SORTS}, got {sort!r}")
+    types = {tid: spec.name for tid, spec in ws.gauge_types().items()}
+    points = {p.id: p.name for p in ws.inspection_points()}
+    latest: dict[int, Decision] = {}
+    for r in ws.conn.execute("SELECT * FROM review_decisions ORDER BY id"):
+        latest[r["reading_id"]] = _decision(r)
+    sql = (
+        "SELECT r.*, i.file AS image_file, i.imported_at AS image_time FROM readings r "
+        "JOIN images i ON i.id = r.image_id WHERE 1 = 1"
+    )
+    args: list = []
+    if gauge_type_id is not None:
+        sql += " AND r.gauge_type_id = ?"
+        args.append(gauge_type_id)
+    if point_id is not None:
+        sql += " AND r.inspection_point_id = ?"
+        args.append(point_id)
+    items = []
+    for r in ws.conn.execute(sql + " ORDER BY r.id", args):
+        flags = tuple(json.loads(r["flags_json"]))
+        if (flagged_only or flag) and not flags:
+            continue
+        if flag is not None and flag not in flags:
+            continue
+        decision = latest.get(r["id"])
+        if not include_reviewed and decision is not None:
+            continue
+        js = json.loads(r["reading_json"])
+        items.append(
+            ReviewItem(
+                reading_id=r["id"],
+                image_id=r["image_id"],
+                image_file=r["image_file"],
+                image_time=r["image_time"],
+                status=r["status"],
+                reason=r["reason"],
+                value=r["value"],
+                unit=js.get("unit") or "",
+                confidence=r["confidence"],
+                method=r["method"],
+                flags=flags,
+                gauge_type_id=r["gauge_type_id"],
+                gauge_type=types.get(r["gauge_type_id"]),
+                point_id=r["inspection_point_id"],
+                point=points.get(r["inspection_point_id"]),
+                reading=js,
+                decision=decision,
+            )
+        )
+    if sort == "newest":
+        items.reverse()
+    elif sort == "confidence":
+        items.sort(key=lambda it: (it.confidence if it.confidence is not None else -1.0, it.reading_id))
+    elif sort == "flags":
+        items.sort(key=lambda it: (-len(it.flags), it.reading_id))
+    return items
+
+
+def review_queue(ws, **filters) -> list[ReviewItem]:
+    """Flagged readings nobody has decided on yet (see :func:`reading_items`)."""
+    return reading_items(ws, flagged_only=True, include_reviewed=False, **filters)
+
+
+def item(ws, reading_id: int) -> ReviewItem:
+    for it in reading_items(ws):
+        if it.reading_id == reading_id:
+            return it
+    raise ReviewError(f"no reading with id {reading_id}")
+
+
+def reread(ws, it: ReviewItem, keypoints: np.ndarray, *, image: np.ndarray | None = None):
+    """The engine's reading of corrected ``keypoints`` (5, 3) on the item's image with its gauge type."""
+    from pipeline.reader import read_skeleton
+    from pipeline.schema import GaugeSpec, Skeleton, Visibility
+
+    specs = ws.gauge_types()
+    spec = specs.get(it.gauge_type_id) if it.gauge_type_id is not None else None
+    spec = spec or next(iter(specs.values()), GaugeSpec())
+    img = ws.load(it.image_id) if image is None else image
+    kp = np.asarray(keypoints, np.float64).reshape(5, 3)
+    sk = Skeleton.from_xy(kp[:, :2], visibility=[Visibility(int(v)) for v in kp[:, 2]])
+    h, w = img.shape[:2]
+    return read_skeleton(sk, spec, image=img, image_wh=(w, h))
+
+
+def decide(
+    ws,
+    reading_id: int,
+    action: str,
+    *,
+    author: str = "",
+    value: float | None = None,
+    keypoints: np.ndarray | None = None,
+) -> Decision:
+    """Store a review decision with who and when.  ``correct`` needs ``keypoints``: the
+    engine reads them again for the value, and they are saved as a gauge instance of
+    the image (source ``review``), so the next training export carries them.
+    ``manual`` needs a finite ``value``."""
+    if action not in ACTIONS:
+        raise ReviewError(f"action must be one of {ACTIONS}, got {action!r}")
+    it = item(ws, reading_id)
+    kp_json = None
+    instance_id = None
+    if action == "manual":
+        if value is None or not math.isfinite(value):
+            raise ReviewError("manual: type a finite value")
+    elif action == "correct":
+        if keypoints is None:
+            raise ReviewError("correct: no corrected keypoints")
+        kp = np.asarray(keypoints, np.float64).reshape(5, 3)
+        if not np.all(np.isfinite(kp)):
+            raise ReviewError("correct: keypoints must be finite")
+        r = reread(ws, it, kp)
+        value = r.value if r.ok else None
+        kp_json = json.dumps([[float(x), float(y), int(v)] for x, y, v in kp])
+        previous = ws.conn.execute("SELECT instance_id FROM readings WHERE id = ?", (reading_id,)).fetchone()[
+            0
+        ]
+        if previous is not None and previous not in {row.id for row in ws.instances(it.image_id)}:
+            previous = None
+        instance_id = ws.save_instance(
+            it.image_id,
+            kp,
+            instance_id=previous,
+            gauge_type_id=it.gauge_type_id,
+            source="review",
+            author=author,
+        )
+    else:
+        value = None
+    with ws.transaction() as c:
+        cur = c.execute(
+            "INSERT INTO review_decisions (reading_id, action, value, keypoints_json, author, created_at) "
+            "VALUES (?, ?, ?, ?, ?, ?)",
+            (reading_id, action, value, kp_json, author, _now()),
+        )
+        if instance_id is not None:
+            c.execute("UPDATE readings SET instance_id = ? WHERE id = ?", (instance_id, reading_id))
+        row = c.execute("SELECT * FROM review_decisions WHERE id = ?", (cur.lastrowid,)).fetchone()
+    return _decision(row)

@@ -108,6 +108,11 @@ MIGRATIONS: tuple[str, ...] = (
         created_at TEXT NOT NULL
     );
     """,
+    # 3: the gauge type each reading was read with (history per type).
+    """
+    ALTER TABLE readings ADD COLUMN gauge_type_id INTEGER REFERENCES gauge_types(id) ON DELETE SET NULL;
+    CREATE INDEX review_decisions_reading ON review_decisions(reading_id);
+    """,
 )
 SCHEMA_VERSION = len(MIGRATIONS)
 
@@ -142,6 +147,15 @@ class InstanceRow:
     source: str
     author: str
     updated_at: str
+
+
+@dataclass(frozen=True)
+class InspectionPoint:
+    id: int
+    name: str
+    place: str
+    gauge_type_id: int | None
+    marker_id: int | None
 
 
 @dataclass(frozen=True)
@@ -361,6 +375,33 @@ class Workspace:
         ]
 
     # -- settings -------------------------------------------------------------------------------
+    # -- inspection points ----------------------------------------------------------------------
+    def add_inspection_point(
+        self, name: str, *, place: str = "", gauge_type_id: int | None = None, marker_id: int | None = None
+    ) -> int:
+        if not name.strip():
+            raise WorkspaceError("name: an inspection point needs a name")
+        if gauge_type_id is not None and gauge_type_id not in self.gauge_types():
+            raise WorkspaceError(f"gauge type: no gauge type with id {gauge_type_id}")
+        try:
+            with self.transaction() as c:
+                cur = c.execute(
+                    "INSERT INTO inspection_points (name, place, gauge_type_id, marker_id) "
+                    "VALUES (?, ?, ?, ?)",
+                    (name.strip(), place, gauge_type_id, marker_id),
+                )
+                return int(cur.lastrowid)
+        except sqlite3.IntegrityError as e:
+            raise WorkspaceError(
+                f"an inspection point named {name!r} or with marker {marker_id} already exists"
+            ) from e
+
+    def inspection_points(self) -> list[InspectionPoint]:
+        rows = self.conn.execute("SELECT * FROM inspection_points ORDER BY id").fetchall()
+        return [
+            InspectionPoint(r["id"], r["name"], r["place"], r["gauge_type_id"], r["marker_id"]) for r in rows
+        ]
+
     def set_setting(self, key: str, value: object) -> None:
         with self.transaction() as c:
             c.execute(

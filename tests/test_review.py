@@ -41,6 +41,130 @@ def test_thresholds_come_from_the_workspace_and_migrations_upgrade_old_files(tmp
     (tmp_path / "old").mkdir()
     (tmp_path / "old.sqlite").rename(tmp_path / "old" / "workspace.sqlite")
     with Workspace(tmp_path / "old") as ws:
-        assert ws.schema_version() == SCHEMA_VERSION == 2
+        assert ws.schema_version() == SCHEMA_VERSION == 3
         cols = [r[1] for r in ws.conn.execute("PRAGMA table_info(readings)")]
-        assert "flags_json" in cols
+        assert "flags_json" in cols and "gauge_type_id" in cols
+
+
+# -- queue, decisions, history ------------------------------------------------------------------
+
+import json  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from datasets.export import export_workspace  # noqa: E402
+from datasets.history import FIELDS, history, to_csv, to_json, trend_plot  # noqa: E402
+from datasets.patrol import read_workspace  # noqa: E402
+from datasets.review import ReviewError, decide, item, reading_items, reread, review_queue  # noqa: E402
+from labeler.demo import DEMO_DIR, open_demo_workspace  # noqa: E402
+from pipeline.detector import PoseModel  # noqa: E402
+
+TINY = Path(__file__).resolve().parent / "fixtures" / "detector" / "tiny-pose.onnx"
+
+
+def _patrolled(tmp_path):
+    """The demo workspace read by the tiny test model: every reading flagged."""
+    root = open_demo_workspace(tmp_path)
+    ws = Workspace(root)
+    read_workspace(ws, PoseModel(TINY, threads=1), model_path=TINY)
+    return ws
+
+
+def test_queue_filters_sorts_and_empties_as_decisions_land(tmp_path):
+    with _patrolled(tmp_path) as ws:
+        queue = review_queue(ws)
+        assert queue and all(it.flags for it in queue)
+        n = len(queue)
+        assert {it.gauge_type for it in queue} == {"Boiler pressure"}
+        assert review_queue(ws, flag="aruco_disagrees") == []
+        assert len(review_queue(ws, flag="unavailable")) == n
+        assert [it.reading_id for it in review_queue(ws, sort="newest")] == sorted(
+            (it.reading_id for it in queue), reverse=True
+        )
+        with pytest.raises(ReviewError, match="sort"):
+            review_queue(ws, sort="sideways")
+        decide(ws, queue[0].reading_id, "reject", author="ana")
+        decide(ws, queue[1].reading_id, "manual", value=4.5, author="ana")
+        assert len(review_queue(ws)) == n - 2
+        assert len(reading_items(ws)) >= n  # decided readings stay, with their decision
+        rejected, manual = item(ws, queue[0].reading_id), item(ws, queue[1].reading_id)
+        assert (rejected.final_status, rejected.final_value, rejected.source) == (
+            "rejected",
+            None,
+            "rejected",
+        )
+        assert (manual.final_status, manual.final_value, manual.source) == ("ok", 4.5, "manual")
+        assert manual.decision.author == "ana" and manual.decision.created_at
+
+
+def test_bad_decisions_are_refused_and_nothing_is_stored(tmp_path):
+    with _patrolled(tmp_path) as ws:
+        rid = review_queue(ws)[0].reading_id
+        for kwargs, match in (
+            ({"action": "approve"}, "action"),
+            ({"action": "manual"}, "finite"),
+            ({"action": "manual", "value": float("nan")}, "finite"),
+            ({"action": "correct"}, "keypoints"),
+            ({"action": "correct", "keypoints": np.full((5, 3), np.nan)}, "finite"),
+        ):
+            with pytest.raises(ReviewError, match=match):
+                decide(ws, rid, **kwargs)
+        with pytest.raises(ReviewError, match="no reading"):
+            decide(ws, 10_000, "accept")
+        assert ws.conn.execute("SELECT COUNT(*) FROM review_decisions").fetchone()[0] == 0
+
+
+def test_a_correction_is_read_again_and_becomes_a_training_label(tmp_path):
+    manifest = json.loads((DEMO_DIR / "demo.json").read_text())
+    truth = {m["file"]: m for m in manifest["images"]}
+    with _patrolled(tmp_path) as ws:
+        files = {im.id: im.original_path for im in ws.images()}
+        # The demo labelled boiler-0; drop that label so only the review's correction is there.
+        it = next(q for q in review_queue(ws) if Path(files[q.image_id]).name == "boiler-0.jpg")
+        ws.conn.execute("DELETE FROM gauge_instances WHERE image_id = ?", (it.image_id,))
+        kp = np.array(truth["boiler-0.jpg"]["keypoints"], float)
+        expected = reread(ws, it, kp)
+        assert expected.ok and abs(expected.value - truth["boiler-0.jpg"]["true_value"]) < 0.02 * 16
+        d = decide(ws, it.reading_id, "correct", keypoints=kp, author="ben")
+        assert d.value == pytest.approx(expected.value)
+        done = item(ws, it.reading_id)
+        assert done.final_value == pytest.approx(expected.value) and done.source == "corrected"
+        np.testing.assert_allclose(done.keypoints, kp)
+        inst = ws.instances(it.image_id)
+        assert len(inst) == 1 and inst[0].source == "review" and inst[0].author == "ben"
+        np.testing.assert_allclose(inst[0].keypoints, kp)
+        # A second correction updates that label instead of adding another.
+        decide(ws, it.reading_id, "correct", keypoints=kp + [1, 0, 0], author="ben")
+        assert len(ws.instances(it.image_id)) == 1
+        counts = export_workspace(ws, tmp_path / "export", split=(1.0, 0.0, 0.0))
+        assert counts["train"] == len({i.image_id for i in ws.instances()})
+        im = ws.image(it.image_id)
+        line = (tmp_path / "export" / "labels" / "train" / f"{im.sha256[:16]}.txt").read_text().split()
+        assert float(line[5]) * im.width == pytest.approx(kp[0, 0] + 1, abs=1e-3)
+
+
+def test_history_rows_csv_json_and_plot(tmp_path):
+    with _patrolled(tmp_path) as ws:
+        queue = review_queue(ws)
+        decide(ws, queue[0].reading_id, "manual", value=3.0, author="ana")
+        decide(ws, queue[1].reading_id, "reject", author="ana")
+        type_id = next(iter(ws.gauge_types()))
+        rows = history(ws, gauge_type_id=type_id)
+        assert len(rows) == len(reading_items(ws))
+        assert all(set(r) == set(FIELDS) for r in rows)
+        by_id = {r["reading_id"]: r for r in rows}
+        assert (
+            by_id[queue[0].reading_id]["value"] == 3.0 and by_id[queue[0].reading_id]["decided_by"] == "ana"
+        )
+        assert by_id[queue[1].reading_id]["status"] == "rejected"
+        csv_text = to_csv(rows)
+        assert csv_text.splitlines()[0].split(",") == list(FIELDS)
+        assert len(csv_text.splitlines()) == len(rows) + 1
+        assert json.loads(to_json(rows)) == rows
+        img = trend_plot(rows, title="Boiler pressure", value_range=(0, 16))
+        blank = trend_plot([], title="Boiler pressure")
+        assert img.shape == blank.shape and not np.array_equal(img, blank)
+        # The manual value's green square is drawn.
+        assert np.any(np.all(img == (44, 160, 44), axis=2))
+        assert history(ws, gauge_type_id=type_id + 99) == []
