@@ -396,6 +396,82 @@ def _cmd_import_labels(args: argparse.Namespace) -> int:
     return 0
 
 
+def _type_id(ws, name: str | None) -> int | None:
+    if name is None:
+        return None
+    for tid, spec in ws.gauge_types().items():
+        if spec.name == name or str(tid) == name:
+            return tid
+    raise UsageError(f"no gauge type named {name!r} (have: {[s.name for s in ws.gauge_types().values()]})")
+
+
+def _point_id(ws, name: str | None) -> int | None:
+    if name is None:
+        return None
+    for p in ws.inspection_points():
+        if p.name == name or str(p.id) == name:
+            return p.id
+    raise UsageError(f"no inspection point named {name!r}")
+
+
+def _open_existing(path: str):
+    from datasets.store import Workspace, WorkspaceError
+
+    try:
+        return Workspace(path, create=False)
+    except WorkspaceError as e:
+        raise UsageError(str(e)) from e
+
+
+def _cmd_readings(args: argparse.Namespace) -> int:
+    from .compat import require_our_datasets
+
+    require_our_datasets()
+    from datasets.history import history, to_csv, to_json, trend_plot
+
+    with _open_existing(args.workspace) as ws:
+        tid, pid = _type_id(ws, args.type), _point_id(ws, args.point)
+        rows = history(ws, gauge_type_id=tid, point_id=pid)
+        spec = ws.gauge_types().get(tid) if tid is not None else None
+    outputs = 0
+    if args.csv:
+        Path(args.csv).write_text(to_csv(rows))
+        outputs += 1
+    if args.json:
+        Path(args.json).write_text(to_json(rows))
+        outputs += 1
+    if args.plot:
+        import cv2
+
+        title = args.point or args.type or "all readings"
+        rng = None if spec is None else (spec.min_value, spec.max_value)
+        if not cv2.imwrite(str(args.plot), trend_plot(rows, title=title, value_range=rng)):
+            raise UsageError(f"cannot write {args.plot!r} (use .png or .jpg)")
+        outputs += 1
+    if not outputs:
+        sys.stdout.write(to_csv(rows))
+    else:
+        print(f"{len(rows)} readings", file=sys.stderr)
+    return 0
+
+
+def _cmd_point(args: argparse.Namespace) -> int:
+    from .compat import require_our_datasets
+
+    require_our_datasets()
+    from datasets.store import WorkspaceError
+
+    with _open_existing(args.workspace) as ws:
+        try:
+            pid = ws.add_inspection_point(
+                args.name, place=args.place, gauge_type_id=_type_id(ws, args.type), marker_id=args.marker
+            )
+        except WorkspaceError as e:
+            raise UsageError(str(e)) from e
+    print(f"inspection point {pid}: {args.name}")
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from .compat import require_our_datasets
 
@@ -506,6 +582,23 @@ def build_parser() -> argparse.ArgumentParser:
     il.add_argument("workspace")
     il.add_argument("dir")
     il.set_defaults(func=_cmd_import_labels)
+
+    rg = sub.add_parser("readings", help="history of stored readings (after review): CSV, JSON, trend plot")
+    rg.add_argument("workspace")
+    rg.add_argument("--type", help="only this gauge type (name or id)")
+    rg.add_argument("--point", help="only this inspection point (name or id)")
+    rg.add_argument("--csv", help="write CSV here")
+    rg.add_argument("--json", help="write JSON here")
+    rg.add_argument("--plot", help="write a trend plot (PNG) here")
+    rg.set_defaults(func=_cmd_readings)
+
+    pt = sub.add_parser("point", help="register an inspection point (place, gauge type, ArUco marker id)")
+    pt.add_argument("workspace")
+    pt.add_argument("name")
+    pt.add_argument("--place", default="")
+    pt.add_argument("--type", help="gauge type (name or id)")
+    pt.add_argument("--marker", type=int, help="ArUco marker id beside the gauge")
+    pt.set_defaults(func=_cmd_point)
 
     tr = sub.add_parser("train", help="train a YOLO-pose model (needs the train extra)")
     tr.add_argument("data", help="data.yaml")

@@ -168,3 +168,41 @@ def test_history_rows_csv_json_and_plot(tmp_path):
         # The manual value's green square is drawn.
         assert np.any(np.all(img == (44, 160, 44), axis=2))
         assert history(ws, gauge_type_id=type_id + 99) == []
+
+
+def test_readings_and_point_commands(tmp_path):
+    from conftest import run_gauge
+
+    ws = _patrolled(tmp_path)
+    ws.close()
+    root = ws.root
+    r = run_gauge("point", root, "boiler room east", "--type", "Boiler pressure", "--marker", 7)
+    assert r.returncode == 0, r.stderr
+    r = run_gauge("point", root, "again", "--marker", 7)
+    assert r.returncode == 2 and "already exists" in r.stderr
+    r = run_gauge("point", root, "x", "--type", "Steam")
+    assert r.returncode == 2 and "no gauge type named 'Steam'" in r.stderr
+    out = tmp_path / "out"
+    out.mkdir()
+    r = run_gauge(
+        "readings",
+        root,
+        "--type",
+        "Boiler pressure",
+        "--csv",
+        out / "r.csv",
+        "--json",
+        out / "r.json",
+        "--plot",
+        out / "r.png",
+    )
+    assert r.returncode == 0, r.stderr
+    rows = json.loads((out / "r.json").read_text())
+    assert rows and len((out / "r.csv").read_text().splitlines()) == len(rows) + 1
+    import cv2
+
+    assert cv2.imread(str(out / "r.png")).shape == (360, 900, 3)
+    r = run_gauge("readings", root)
+    assert r.returncode == 0 and r.stdout.splitlines()[0].startswith("reading_id,time,")
+    r = run_gauge("readings", root, "--point", "nowhere")
+    assert r.returncode == 2 and "no inspection point" in r.stderr
