@@ -66,6 +66,40 @@ def _row(
     )
 
 
+def _insert(ws: Workspace, rows: list[tuple]) -> list[int]:
+    ids = []
+    with ws.transaction() as c:
+        for r in rows:
+            cur = c.execute(
+                "INSERT INTO readings (image_id, instance_id, inspection_point_id, model_id, status, reason, "
+                "value, normalized, confidence, method, reading_json, time_ms, created_at, flags_json, "
+                "gauge_type_id) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                r,
+            )
+            ids.append(int(cur.lastrowid))
+    return ids
+
+
+def store_reading(
+    ws: Workspace,
+    image_id: int,
+    reading: Reading,
+    *,
+    source: str,
+    type_id: int | None = None,
+    point_id: int | None = None,
+    extra: dict | None = None,
+    time_ms: float = 0.0,
+) -> int:
+    """Store one reading made elsewhere (e.g. from keypoints given by another tool),
+    flagged like the batch run's; ``source`` goes where the model id goes."""
+    extra = {"image": ws.image(image_id).file, **(extra or {})}
+    js = reading_to_json(reading, **extra)
+    flags = flag_reading(js, previous_normalized=None, settings=FlagSettings.from_workspace(ws))
+    row = _row(image_id, source, reading, extra, time_ms, flags, type_id=type_id, point_id=point_id)
+    return _insert(ws, [row])[0]
+
+
 def read_workspace(
     ws: Workspace,
     model: PoseModel,
@@ -137,13 +171,7 @@ def read_workspace(
                         point_id=None if point is None else point.id,
                     )
                 )
-        with ws.transaction() as c:
-            c.executemany(
-                "INSERT INTO readings (image_id, instance_id, inspection_point_id, model_id, status, reason, "
-                "value, normalized, confidence, method, reading_json, time_ms, created_at, flags_json, "
-                "gauge_type_id) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                rows,
-            )
+        _insert(ws, rows)
         counts["images"] += 1
         counts["readings"] += len(rows)
         counts["ok"] += sum(1 for r in rows if r[4] == "ok")

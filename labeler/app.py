@@ -29,6 +29,8 @@ FOV_DEG = 20.0
 KP_COLOURS = ((66, 135, 245), (250, 200, 30), (235, 64, 52), (40, 200, 200), (220, 60, 220))
 VIS_NAMES = {2: "visible", 1: "occluded", 0: "not labelled"}
 MAX_DISPLAY_SIDE = 2048
+GUI_FREE_FRACTION = 0.72
+"""Share of the view's width left of the control panel (viser's large control width)."""
 
 
 def pixel_from_ray(origin, direction, image_wh: tuple[int, int]) -> tuple[float, float] | None:
@@ -128,11 +130,15 @@ class ClientSession:
         self.point_handles: list = []
         client.scene.set_up_direction("-y")
         gui = client.gui
+        self.mode = "Label"
+        modes = gui.add_button_group("Mode", options=("Label", "Review"))
+        modes.on_click(lambda e: self.set_mode(e.target.value))
         self.title = gui.add_markdown("")
-        with gui.add_folder("Image"):
+        self._label_gui: list = [self.title]
+        with self._fold("Image"):
             row = gui.add_button_group("Go", options=("Previous", "Next", "Next unlabelled"))
             row.on_click(lambda e: self.go(e.target.value))
-        with gui.add_folder("Keypoints"):
+        with self._fold("Keypoints"):
             self.cursor = gui.add_dropdown("Next click places", options=KEYPOINT_NAMES, initial_value="start")
             self.cursor.on_update(
                 lambda _: self._do(lambda s: st.set_cursor(s, KEYPOINT_NAMES.index(self.cursor.value)))
@@ -141,7 +147,7 @@ class ClientSession:
                 "Visibility of it", options=("visible", "occluded", "not labelled")
             )
             self.vis.on_click(lambda e: self._set_vis(e.target.value))
-        with gui.add_folder("Gauges"):
+        with self._fold("Gauges"):
             self.gauge_pick = gui.add_dropdown("Active gauge", options=("none",), initial_value="none")
             self.gauge_pick.on_update(lambda _: self._pick_gauge())
             self.type_pick = gui.add_dropdown(
@@ -154,7 +160,7 @@ class ClientSession:
             view.on_click(lambda e: self._view(e.target.value))
             pre = gui.add_button("Pre-label with the model")
             pre.on_click(lambda _: self._prelabel())
-        with gui.add_folder("Gauge types", expand_by_default=False):
+        with self._fold("Gauge types", expand=False):
             self.reg_pick = gui.add_dropdown(
                 "Edit", options=("(new)", *self._type_options()[1:]), initial_value="(new)"
             )
@@ -180,6 +186,10 @@ class ClientSession:
         self._estimate = None
         self._tick_armed = False
         self.reading = gui.add_markdown("")
+        self._label_gui.append(self.reading)
+        from .review_view import ReviewView
+
+        self.review = ReviewView(self)
         for label, key, fn in (
             ("Undo", "Z", st.undo),
             ("Redo", "Y", st.redo),
@@ -205,6 +215,37 @@ class ClientSession:
         self.open_image(0)
 
     # -- helpers --------------------------------------------------------------------------------
+    def _fold(self, label: str, expand: bool = True):
+        f = self.client.gui.add_folder(label, expand_by_default=expand)
+        self._label_gui.append(f)
+        return f
+
+    def set_mode(self, mode: str) -> None:
+        """Switch between labeling and review (each draws its own scene)."""
+        with self.lock:
+            if mode == self.mode:
+                return
+            self.mode = mode
+            for h in self._label_gui:
+                h.visible = mode == "Label"
+            if mode == "Review":
+                self._clear_label_scene()
+                self.review.show()
+            else:
+                self.review.hide()
+                self.open_image(self.index)
+
+    def _clear_label_scene(self) -> None:
+        for hnd in self.point_handles:
+            if hnd is not None:
+                hnd.remove()
+        self.point_handles = []
+        for attr in ("image_handle", "skeleton_handle"):
+            hnd = getattr(self, attr)
+            if hnd is not None:
+                hnd.remove()
+                setattr(self, attr, None)
+
     def _type_options(self) -> tuple[str, ...]:
         return ("(none)", *[f"{i}: {s.name}" for i, s in self.app.ws.gauge_types().items()])
 
@@ -259,9 +300,19 @@ class ClientSession:
         w, h = self.image_wh
         box = np.array([0.0, 0.0, w, h]) if box_xyxy is None else np.asarray(box_xyxy, float)
         cx, cy, _ = world_from_pixel((box[0] + box[2]) / 2, (box[1] + box[3]) / 2, self.image_wh)
-        half_h = max((box[3] - box[1]) / h, (box[2] - box[0]) / w * 0.6) * RENDER_WIDTH * h / w / 2
         cam = self.client.camera
+        try:
+            aspect = float(cam.aspect)
+        except Exception:  # no report from the browser yet
+            aspect = 1.5
+        # The control panel covers about the right quarter of the view: fit the box in
+        # the rest and shift it left of the panel.
+        free = GUI_FREE_FRACTION
+        box_w = (box[2] - box[0]) / w * RENDER_WIDTH
+        box_h = (box[3] - box[1]) / w * RENDER_WIDTH
+        half_h = max(box_h / 2, box_w / 2 / (aspect * free))
         d = (half_h * 1.15) / np.tan(np.radians(FOV_DEG / 2))
+        cx += (1 - free) / 2 * 2 * half_h * 1.15 * aspect
         # Order matters: position moves look_at, and up last keeps the view unrolled.
         cam.fov = np.radians(FOV_DEG)
         cam.position = (cx, cy, -d)
@@ -282,7 +333,10 @@ class ClientSession:
         # overwrite the pose set at connect time, so set it again once.
         if not self._camera_fixed:
             self._camera_fixed = True
-            self._face_on_camera()
+            if self.mode == "Review":
+                self.review.frame()
+            else:
+                self._face_on_camera()
 
     def go(self, where: str) -> None:
         with self.lock:
@@ -341,6 +395,9 @@ class ClientSession:
     def _on_click(self, event) -> None:
         px = pixel_from_ray(event.ray_origin, event.ray_direction, self.image_wh)
         if px is None:
+            return
+        if self.mode == "Review":
+            self.review.click(px)
             return
         if self._tick_armed:
             self._place_tick(px)
