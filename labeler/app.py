@@ -60,6 +60,18 @@ def world_from_pixel(
     return ((u / w - 0.5) * RENDER_WIDTH, (v / h - 0.5) * rh, z)
 
 
+def export_folder(workspace_root: Path, name: str) -> Path:
+    """``workspace_root/exports/name``, refusing names that could leave that folder."""
+    name = name.strip()
+    if not name or name.startswith(".") or any(not (c.isalnum() or c in "-_.") for c in name):
+        raise ValueError(f"folder name {name!r}: use letters, digits, '-', '_' and '.' only")
+    base = (Path(workspace_root) / "exports").resolve()
+    out = (base / name).resolve()
+    if out.parent != base:
+        raise ValueError(f"folder name {name!r} leaves the exports folder")
+    return out
+
+
 def drafts_from_db(ws: Workspace, image_id: int) -> tuple[st.GaugeDraft, ...]:
     return tuple(
         st.GaugeDraft(keypoints=row.keypoints.copy(), instance_id=row.id, gauge_type_id=row.gauge_type_id)
@@ -185,6 +197,20 @@ class ClientSession:
             self.reg_info = gui.add_markdown("")
         self._estimate = None
         self._tick_armed = False
+        with self._fold("Export training set", expand=False):
+            self.ex_name = gui.add_text("Folder name (in exports/)", initial_value="dataset")
+            self.ex_format = gui.add_dropdown(
+                "Format", options=("yolo-pose", "coco"), initial_value="yolo-pose"
+            )
+            self.ex_augment = gui.add_number(
+                "Augmented copies per image", initial_value=0, min=0, max=100, step=1
+            )
+            self.ex_split = gui.add_text("Split train,val,test", initial_value="0.7,0.15,0.15")
+            ex_btn = gui.add_button("Export")
+            ex_btn.on_click(lambda _: self._export())
+            self.ex_bar = gui.add_progress_bar(0.0, visible=False)
+            self.ex_info = gui.add_markdown("")
+        self._exporting = False
         self.reading = gui.add_markdown("")
         self._label_gui.append(self.reading)
         from .review_view import ReviewView
@@ -517,6 +543,49 @@ class ClientSession:
         elif op == "Copy previous image" and self.index > 0:
             prev = drafts_from_db(self.app.ws, self.image_ids[self.index - 1])
             self._do(lambda s: st.copy_previous(s, prev))
+
+    def _export(self) -> None:
+        """Export the workspace's labels (with augmentation) in a worker thread, with a
+        progress bar; the folder is created under the workspace's ``exports/``."""
+        from datasets.export import export_workspace
+
+        if self._exporting:
+            return
+        try:
+            out = export_folder(self.app.ws.root, self.ex_name.value)
+            fractions = tuple(float(v) for v in self.ex_split.value.split(","))
+            if len(fractions) != 3:
+                raise ValueError
+        except ValueError as e:
+            msg = str(e) or f"split must be three fractions like 0.7,0.15,0.15, got {self.ex_split.value!r}"
+            self.ex_info.content = f"**Not exported:** {msg}"
+            return
+        self._exporting = True
+        self.ex_bar.value, self.ex_bar.visible = 0.0, True
+        self.ex_info.content = f"exporting to `{out}` …"
+        fmt, n_aug = self.ex_format.value, int(self.ex_augment.value)
+
+        def progress(done: int, total: int, elapsed: str) -> None:
+            self.ex_bar.value = 100.0 * done / max(total, 1)
+            self.ex_info.content = f"exporting to `{out}`: {done} / {total} images ({elapsed})"
+
+        def work() -> None:
+            try:
+                # Its own connection: SQLite objects stay in the thread that made them.
+                with Workspace(self.app.ws.root, create=False) as ws:
+                    counts = export_workspace(
+                        ws, out, fmt=fmt, augment_n=n_aug, split=fractions, progress=progress
+                    )
+                self.ex_bar.value = 100.0
+                self.ex_info.content = f"exported to `{out}`: " + ", ".join(
+                    f"{k} {v}" for k, v in counts.items()
+                )
+            except Exception as e:  # shown to the person; the app keeps running
+                self.ex_info.content = f"**Export failed:** {e}"
+            finally:
+                self._exporting = False
+
+        threading.Thread(target=work, daemon=True).start()
 
     def _prelabel(self) -> None:
         model = self.app.model()

@@ -20,10 +20,14 @@ DEMO_DIR = Path(__file__).resolve().parent.parent / "static" / "demo"
 DEFAULT_HOME = Path.home() / ".local" / "share" / "gauge-reader"
 
 
-def open_demo_workspace(home: Path | None = None) -> Path:
-    """Path of a ready demo workspace under ``home`` (built on first use)."""
+def open_demo_workspace(home: Path | None = None, *, model: Path | None = None) -> Path:
+    """Path of a ready demo workspace under ``home`` (built on first use).  With
+    ``model`` (an ONNX file) its photos are also read by that model once, so the
+    review tab has a queue to show."""
     root = (home or DEFAULT_HOME) / "demo-workspace"
     if (root / "workspace.sqlite").is_file():
+        if model is not None:
+            _read_once(root, model)
         return root
     manifest = json.loads((DEMO_DIR / "demo.json").read_text())
     with Workspace(root) as ws:
@@ -36,7 +40,20 @@ def open_demo_workspace(home: Path | None = None) -> Path:
             ws.save_instance(
                 image_id, np.array(item["keypoints"], float), gauge_type_id=type_id, author="demo"
             )
+    if model is not None:
+        _read_once(root, model)
     return root
+
+
+def _read_once(root: Path, model: Path) -> None:
+    """Read the demo photos with ``model`` unless that model already has (resumable)."""
+    from datasets.patrol import read_workspace
+    from pipeline.detector import PoseModel
+
+    if not Path(model).is_file():
+        return
+    with Workspace(root) as ws:
+        read_workspace(ws, PoseModel(model), model_path=Path(model))
 
 
 def write_demo_assets(dest: Path = DEMO_DIR, *, n: int = 6, labelled: int = 3) -> None:

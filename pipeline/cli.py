@@ -329,7 +329,11 @@ def _cmd_app(args: argparse.Namespace) -> int:
     from labeler.app import LabelerApp
     from labeler.demo import open_demo_workspace
 
-    workspace = Path(args.workspace) if args.workspace else open_demo_workspace()
+    workspace = (
+        Path(args.workspace)
+        if args.workspace
+        else open_demo_workspace(model=Path(args.model) if args.model else DEFAULT_MODEL)
+    )
     app = LabelerApp(
         workspace,
         host=args.host,

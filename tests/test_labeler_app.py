@@ -42,3 +42,17 @@ def test_app_binds_localhost_on_a_free_port(tmp_path):
         assert app.server.get_host() == "127.0.0.1"
     finally:
         app.stop()
+
+
+@pytest.mark.parametrize("name", ["", "  ", "../x", "a/b", ".hidden", "..", "x\\\\y", "名前?"])
+def test_export_folder_refuses_names_that_leave_exports(tmp_path, name):
+    from labeler.app import export_folder
+
+    with pytest.raises(ValueError, match="folder name"):
+        export_folder(tmp_path, name)
+
+
+def test_export_folder_stays_in_exports(tmp_path):
+    from labeler.app import export_folder
+
+    assert export_folder(tmp_path, "set-1.v2") == (tmp_path / "exports" / "set-1.v2").resolve()

@@ -147,3 +147,33 @@ def test_click_five_keypoints_then_reload(tmp_path):
             browser.close()
     finally:
         app.stop()
+
+
+def test_export_button_writes_the_dataset_with_progress(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    app = LabelerApp(root, port=0)
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(f"http://127.0.0.1:{app.port}")
+            sess = _session(app)
+            page.get_by_text("Export training set").click()
+            box = page.get_by_label("Augmented copies per image")
+            box.fill("2")
+            box.press("Enter")
+            _wait(lambda: sess.ex_augment.value == 2, what="the augment count")
+            page.get_by_role("button", name="Export", exact=True).click()
+            page.get_by_text("exported to").wait_for(timeout=60_000)
+            out = root / "exports" / "dataset"
+            assert sess.ex_bar.value == 100.0
+            assert (out / "data.yaml").is_file()
+            with Workspace(root) as ws:
+                n_labelled = len({i.image_id for i in ws.instances()})
+            n_images = sum(1 for _ in (out / "images").rglob("*.jpg"))
+            n_train = sum(1 for _ in (out / "images" / "train").glob("*.jpg"))
+            assert n_images > n_labelled  # augmented copies in train only
+            assert n_images - n_train + n_train // 3 == n_labelled
+            browser.close()
+    finally:
+        app.stop()
