@@ -6,6 +6,7 @@ Deterministic for a seed: ``render_scene(np.random.default_rng(seed), ...)``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -221,8 +222,27 @@ def _post(rng: np.random.Generator, img: np.ndarray) -> np.ndarray:
     return out
 
 
-def render_scene(rng: np.random.Generator, params: SceneParams | None = None) -> Scene:
-    """One scene with 1 to ``max_gauges`` gauges (boxes do not overlap by more than 20 %)."""
+FaceSource = Callable[[np.random.Generator], tuple[Face, GaugeSpec, float, float, str]]
+"""Draws one gauge: (face with its keypoints, spec, value, position, style family)."""
+
+
+def synthetic_face(rng: np.random.Generator, p: SceneParams) -> tuple[Face, GaugeSpec, float, float, str]:
+    """A procedural dial of a random style and scale (the default face source)."""
+    spec, n_major = random_spec(rng, p)
+    style = random_style(rng, p.family)
+    style = type(style)(**{**style.__dict__, "major_ticks": n_major})
+    position = float(rng.uniform(0.0, 1.0))
+    value = float(np.interp(position, spec.tick_table()[:, 0], spec.tick_table()[:, 1]))
+    face = render_face(layout=spec.layout, position=position, spec=spec, size_px=384, style=style)
+    return face, spec, value, position, p.family
+
+
+def render_scene(
+    rng: np.random.Generator, params: SceneParams | None = None, *, faces: FaceSource | None = None
+) -> Scene:
+    """One scene with 1 to ``max_gauges`` gauges (boxes do not overlap by more than 20 %).
+    ``faces`` draws each gauge (default: :func:`synthetic_face`); cameras, glare,
+    markers, shadows, backgrounds and the photo effects are the same for any source."""
     p = params or SceneParams()
     w, h = p.image_wh
     img = random_background(rng, p.image_wh).astype(np.float32)
@@ -233,13 +253,7 @@ def render_scene(rng: np.random.Generator, params: SceneParams | None = None) ->
     for _ in range(n * 4):
         if len(gauges) >= n:
             break
-        spec, n_major = random_spec(rng, p)
-        style = random_style(rng, p.family)
-        style = type(style)(**{**style.__dict__, "major_ticks": n_major})
-        position = float(rng.uniform(0.0, 1.0))
-        value = float(np.interp(position, spec.tick_table()[:, 0], spec.tick_table()[:, 1]))
-        face_size = 384
-        face = render_face(layout=spec.layout, position=position, spec=spec, size_px=face_size, style=style)
+        face, spec, value, position, family = faces(rng) if faces is not None else synthetic_face(rng, p)
         if rng.random() < 0.5:
             face = add_glare(face, rng, float(rng.uniform(0.2, 0.7)))
         marker_id = None
@@ -288,7 +302,7 @@ def render_scene(rng: np.random.Generator, params: SceneParams | None = None) ->
                 camera=cam,
                 marker_id=marker_id,
                 marker_corners=corners,
-                style_family=p.family,
+                style_family=family,
                 face_to_image=H @ np.linalg.inv(face_px_to_units(face)),
             )
         )
