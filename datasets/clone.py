@@ -266,3 +266,111 @@ def preview_grid(cf: ClonedFace, positions: list[float], *, tile: int = 160) -> 
     """BGR strip: the rectified photo, the clean face, then clones at ``positions``."""
     tiles = [cf.original, cf.clean, *[clone_face(cf, p).image for p in positions]]
     return np.hstack([cv2.resize(t, (tile, tile), interpolation=cv2.INTER_AREA) for t in tiles])
+
+
+@dataclass(frozen=True)
+class CloneReport:
+    faces: list[tuple[int, int, ClonedFace]]
+    """(image id, instance id, face) of every labelled gauge that gave a face."""
+    failed: list[tuple[int, int, str]]
+    """(image id, instance id, why) of those that did not."""
+    counts: dict[str, int]
+
+
+def faces_from_workspace(ws, type_ids: list[int]) -> tuple[list, list]:
+    """Clean faces of every fully labelled gauge of the given types."""
+    specs = ws.gauge_types()
+    ok, failed = [], []
+    for inst in ws.instances():
+        if inst.gauge_type_id not in type_ids:
+            continue
+        if not np.all(inst.keypoints[:, 2] > 0):
+            failed.append((inst.image_id, inst.id, "not all five keypoints are labelled"))
+            continue
+        try:
+            image = ws.load(inst.image_id)
+            ok.append(
+                (
+                    inst.image_id,
+                    inst.id,
+                    extract_face(image, inst.keypoints[:, :2], specs[inst.gauge_type_id]),
+                )
+            )
+        except (FaceError, GaugeError) as e:
+            failed.append((inst.image_id, inst.id, str(e)))
+    return ok, failed
+
+
+def make_clone_set(
+    ws,
+    out,
+    *,
+    type_ids: list[int],
+    n: int,
+    seed: int = 0,
+    val_frac: float = 0.1,
+    synthetic: int = 0,
+    include_photos: bool = True,
+    image_wh: tuple[int, int] = (640, 480),
+    max_gauges: int = 2,
+    progress=None,
+) -> CloneReport:
+    """A YOLO-pose training set (``out/images``, ``out/labels``, ``data.yaml``, one
+    class ``gauge`` like the bundled model) of ``n`` clone scenes of the given gauge
+    types, plus ``synthetic`` generic synthetic scenes and (``include_photos``) the
+    labelled source photos themselves in the training split."""
+    from pathlib import Path
+
+    from .scene import SceneParams
+    from .training import _progress, data_yaml_text, write_synthetic
+    from .yolo_pose import PoseLabel, format_pose_line
+
+    out = Path(out)
+    if n < 1:
+        raise FaceError("n: make at least one clone")
+    faces, failed = faces_from_workspace(ws, type_ids)
+    if not faces:
+        why = "; ".join(f"image {i} gauge {g}: {m}" for i, g, m in failed) or "no labelled gauge of that type"
+        raise FaceError(f"no face to clone ({why})")
+    src = clone_source([f for *_, f in faces])
+    params = SceneParams(image_wh=image_wh, max_gauges=max_gauges, max_tilt_deg=60.0, family="clone")
+    prog = progress if progress is not None else _progress
+    n_val = max(1, int(round(n * val_frac))) if n >= 2 and val_frac > 0 else 0
+    counts = {"clone_train": n - n_val, "clone_val": n_val, "synthetic": synthetic, "photos": 0}
+    write_synthetic(
+        out, n=n - n_val, seed=seed, split="train", params=params, faces=src, prefix="clone", progress=prog
+    )
+    if n_val:
+        write_synthetic(
+            out, n=n_val, seed=seed + 1, split="val", params=params, faces=src, prefix="clone", progress=prog
+        )
+    if synthetic:
+        write_synthetic(
+            out,
+            n=synthetic,
+            seed=seed + 2,
+            split="train",
+            params=SceneParams(image_wh=image_wh),
+            progress=prog,
+        )
+    if include_photos:
+        for image_id in sorted({i for i, _, _ in faces}):
+            im = ws.image(image_id)
+            img = ws.load(image_id)
+            labels = [
+                PoseLabel(0, inst.box_xyxy, inst.keypoints[:, :2], inst.keypoints[:, 2].astype(int))
+                for inst in ws.instances(image_id)
+            ]
+            name = f"photo_{im.sha256[:16]}"
+            cv2.imwrite(str(out / "images" / "train" / f"{name}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+            h, w = img.shape[:2]
+            (out / "labels" / "train" / f"{name}.txt").write_text(
+                "".join(format_pose_line(lb, (w, h)) + "\n" for lb in labels)
+            )
+            counts["photos"] += 1
+    splits = ("train", "val") if (out / "images" / "val").is_dir() else ("train",)
+    (out / "data.yaml").write_text(data_yaml_text(out, {0: "gauge"}, splits=splits))
+    cv2.imwrite(
+        str(out / "preview.jpg"), np.vstack([preview_grid(f, [0.1, 0.5, 0.9]) for *_, f in faces[:6]])
+    )
+    return CloneReport(faces=faces, failed=failed, counts=counts)

@@ -26,7 +26,7 @@ import numpy as np
 
 from pipeline.schema import FLIP_IDX, KEYPOINT_NAMES
 
-from .scene import SceneParams, render_scene
+from .scene import FaceSource, SceneParams, render_scene
 from .yolo_pose import PoseLabel, format_pose_line
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
@@ -71,12 +71,15 @@ def write_synthetic(
     start_index: int = 0,
     crops_per_gauge: int = 0,
     progress: Callable[[int, int, float, str], None] | None = _progress,
+    faces: FaceSource | None = None,
+    prefix: str = "syn",
 ) -> int:
     """Render ``n`` scenes into ``out/images/split`` and ``out/labels/split`` (YOLO-pose)
     and append their ground truth to ``out/gt_{split}.jsonl``.  Scene i uses seed
     (seed, i), so a dataset can be extended or resumed without changing what exists.
     ``crops_per_gauge`` adds that many gauge-centred crops of each scene (see
     :func:`gauge_crops`), the view the second pass of two-pass inference sees.
+    ``faces`` draws the gauges (default: procedural dials; see :mod:`datasets.clone`).
     Returns the number of gauge instances written (scenes only, not crops)."""
     (out / "images" / split).mkdir(parents=True, exist_ok=True)
     (out / "labels" / split).mkdir(parents=True, exist_ok=True)
@@ -85,8 +88,8 @@ def write_synthetic(
     t0 = time.perf_counter()
     with (out / f"gt_{split}.jsonl").open("a") as gt:
         for i in range(start_index, start_index + n):
-            name = f"syn_{seed}_{i:06d}"
-            scene = render_scene(np.random.default_rng([seed, i]), p)
+            name = f"{prefix}_{seed}_{i:06d}"
+            scene = render_scene(np.random.default_rng([seed, i]), p, faces=faces)
             h, w = scene.image.shape[:2]
             cv2.imwrite(
                 str(out / "images" / split / f"{name}.jpg"), scene.image, [cv2.IMWRITE_JPEG_QUALITY, 95]

@@ -476,6 +476,41 @@ def _cmd_point(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_clone(args: argparse.Namespace) -> int:
+    from .compat import require_our_datasets
+
+    require_our_datasets()
+    from datasets.clone import FaceError, make_clone_set
+
+    try:
+        w, h = (int(v) for v in args.size.lower().split("x"))
+    except ValueError as e:
+        raise UsageError(f"--size must be WIDTHxHEIGHT, got {args.size!r}") from e
+    with _open_existing(args.workspace) as ws:
+        type_ids = [_type_id(ws, name) for name in args.type]
+        try:
+            report = make_clone_set(
+                ws,
+                Path(args.out),
+                type_ids=type_ids,
+                n=args.n,
+                seed=args.seed,
+                synthetic=args.synthetic,
+                include_photos=not args.no_photos,
+                image_wh=(w, h),
+            )
+        except FaceError as e:
+            print(f"gauge: error: {e}", file=sys.stderr)
+            return 1
+    for image_id, inst, why in report.failed:
+        print(f"no face from image {image_id} gauge {inst}: {why}")
+    used = ", ".join(f"image {i} ({f.method}, needle {f.needle_source})" for i, _, f in report.faces)
+    print(f"faces: {used}")
+    print(f"wrote {args.out}: " + ", ".join(f"{k} {v}" for k, v in report.counts.items()))
+    print(f"train with: gauge train {Path(args.out) / 'data.yaml'} --weights static/models/gauge-pose.pt")
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from .compat import require_our_datasets
 
@@ -586,6 +621,17 @@ def build_parser() -> argparse.ArgumentParser:
     il.add_argument("workspace")
     il.add_argument("dir")
     il.set_defaults(func=_cmd_import_labels)
+
+    cl = sub.add_parser("clone", help="training scenes from one labelled photo per gauge type (onboarding)")
+    cl.add_argument("workspace")
+    cl.add_argument("out", help="output folder (YOLO-pose: images/, labels/, data.yaml, preview.jpg)")
+    cl.add_argument("--type", action="append", required=True, help="gauge type (name or id); repeat to mix")
+    cl.add_argument("--n", type=int, default=500, help="clone scenes (10 %% of them for validation)")
+    cl.add_argument("--seed", type=int, default=0)
+    cl.add_argument("--synthetic", type=int, default=0, help="also this many generic synthetic scenes")
+    cl.add_argument("--no-photos", action="store_true", help="leave the labelled source photos out")
+    cl.add_argument("--size", default="640x480", help="scene size WIDTHxHEIGHT")
+    cl.set_defaults(func=_cmd_clone)
 
     rg = sub.add_parser("readings", help="history of stored readings (after review): CSV, JSON, trend plot")
     rg.add_argument("workspace")

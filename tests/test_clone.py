@@ -103,3 +103,35 @@ def test_a_skeleton_that_does_not_read_gives_a_clear_error():
     collinear[1] = (kp[0] + kp[2]) / 2
     with pytest.raises(FaceError, match="does not read"):
         extract_face(img, collinear, SPEC)
+
+
+def test_clone_command_on_the_demo_workspace(tmp_path):
+    from conftest import run_gauge
+
+    from datasets.store import Workspace
+    from datasets.yolo_pose import read_label_file
+    from labeler.demo import open_demo_workspace
+
+    root = open_demo_workspace(tmp_path)
+    with Workspace(root) as ws:
+        # One labelled gauge with a broken skeleton: reported, the others still used.
+        inst = ws.instances()[0]
+        bad = inst.keypoints.copy()
+        bad[[0, 2]] = bad[[2, 0]]
+        ws.save_instance(inst.image_id, bad, instance_id=inst.id, gauge_type_id=inst.gauge_type_id)
+        ws.add_gauge_type(GaugeSpec(name="unlabelled", min_value=0, max_value=1))
+    out = tmp_path / "clones"
+    r = run_gauge("clone", root, out, "--type", "Boiler pressure", "--n", 12, "--synthetic", 2)
+    assert r.returncode == 0, r.stderr
+    assert f"no face from image {inst.image_id}" in r.stdout and "direction_mismatch" in r.stdout
+    assert "clone_train 11, clone_val 1, synthetic 2, photos 2" in r.stdout
+    assert (out / "data.yaml").is_file() and (out / "preview.jpg").is_file()
+    labels = sorted((out / "labels" / "train").glob("clone_*.txt"))
+    assert len(labels) == 11
+    for f in labels:
+        for lbl in read_label_file(f, (640, 480)):
+            assert lbl.class_id == 0
+    r = run_gauge("clone", root, tmp_path / "none", "--type", "unlabelled", "--n", 5)
+    assert r.returncode == 1 and "no face to clone" in r.stderr
+    r = run_gauge("clone", root, tmp_path / "none", "--type", "Steam", "--n", 5)
+    assert r.returncode == 2 and "no gauge type named 'Steam'" in r.stderr
