@@ -195,6 +195,15 @@ class ClientSession:
             save = gui.add_button("Save type")
             save.on_click(lambda _: self._save_type())
             self.reg_info = gui.add_markdown("")
+            self.clone_n = gui.add_number("Clones to render", initial_value=300, min=10, max=20000, step=10)
+            clone_btn = gui.add_button("Make training data from this type")
+            clone_btn.on_click(lambda _: self._make_clones())
+            self.clone_bar = gui.add_progress_bar(0.0, visible=False)
+            self.clone_info = gui.add_markdown("")
+            self.clone_preview = gui.add_image(
+                np.full((8, 8, 3), 255, np.uint8), label="clones", visible=False
+            )
+        self._cloning = False
         self._estimate = None
         self._tick_armed = False
         with self._fold("Export training set", expand=False):
@@ -584,6 +593,54 @@ class ClientSession:
                 self.ex_info.content = f"**Export failed:** {e}"
             finally:
                 self._exporting = False
+
+        threading.Thread(target=work, daemon=True).start()
+
+    def _make_clones(self) -> None:
+        """Clone scenes of the type picked in 'Edit' from its labelled photos, in a worker
+        thread with a progress bar; a preview of source photo, clean face and clones."""
+        from datasets.clone import FaceError, make_clone_set
+
+        tid = self._reg_type_id()
+        if tid is None:
+            self.clone_info.content = "Pick the gauge type in 'Edit' first (and label a photo of it)."
+            return
+        if self._cloning:
+            return
+        name = self.app.ws.gauge_types()[tid].name
+        safe = "".join(c if c.isalnum() or c in "-_" else "-" for c in name).strip("-") or str(tid)
+        out = export_folder(self.app.ws.root, f"clones-{safe}")
+        n = int(self.clone_n.value)
+        self._cloning = True
+        self.clone_bar.value, self.clone_bar.visible = 0.0, True
+        self.clone_info.content = f"rendering {n} clones of **{name}** …"
+
+        def progress(done: int, total: int, _t0: float, what: str) -> None:
+            self.clone_bar.value = 100.0 * done / max(total, 1)
+            self.clone_info.content = f"{what}: {done} / {total}"
+
+        def work() -> None:
+            try:
+                with Workspace(self.app.ws.root, create=False) as ws:
+                    rep = make_clone_set(ws, out, type_ids=[tid], n=n, progress=progress)
+                import cv2
+
+                grid = cv2.imread(str(out / "preview.jpg"))
+                if grid is not None:
+                    self.clone_preview.image = grid[:, :, ::-1]
+                    self.clone_preview.visible = True
+                failed = "".join(f"\n\nno face from image {i}: {why}" for i, _, why in rep.failed)
+                self.clone_bar.value = 100.0
+                self.clone_info.content = (
+                    f"wrote `{out}` ({', '.join(f'{k} {v}' for k, v in rep.counts.items())}); fine-tune with "
+                    f"`gauge train {out / 'data.yaml'} --weights static/models/gauge-pose.pt`" + failed
+                )
+            except FaceError as e:
+                self.clone_info.content = f"**No training data:** {e}"
+            except Exception as e:  # shown to the person; the app keeps running
+                self.clone_info.content = f"**Failed:** {e}"
+            finally:
+                self._cloning = False
 
         threading.Thread(target=work, daemon=True).start()
 

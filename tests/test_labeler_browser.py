@@ -177,3 +177,29 @@ def test_export_button_writes_the_dataset_with_progress(tmp_path):
             browser.close()
     finally:
         app.stop()
+
+
+def test_make_training_data_from_a_gauge_type(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    app = LabelerApp(root, port=0)
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(f"http://127.0.0.1:{app.port}")
+            sess = _session(app)
+            page.get_by_text("Gauge types").first.click()
+            sess.reg_pick.value = next(o for o in sess.reg_pick.options if o.endswith("Boiler pressure"))
+            box = page.get_by_label("Clones to render")
+            box.fill("20")
+            box.press("Enter")
+            _wait(lambda: sess.clone_n.value == 20, what="the clone count")
+            page.get_by_role("button", name="Make training data from this type").click()
+            page.get_by_text("wrote").first.wait_for(timeout=90_000)
+            out = root / "exports" / "clones-Boiler-pressure"
+            assert sess.clone_bar.value == 100.0 and sess.clone_preview.visible
+            assert len(list((out / "labels" / "train").glob("clone_*.txt"))) == 18
+            assert (out / "data.yaml").is_file()
+            browser.close()
+    finally:
+        app.stop()
