@@ -261,6 +261,24 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         return bench_model(
             models=models, out_dir=Path(args.out), n=args.n, seed=args.seed + 10_000, real_root=real
         )
+    if args.what == "clone":
+        from benchmarks.clone import main as bench_clone
+
+        model = Path(args.model[0]) if args.model else DEFAULT_MODEL
+        weights = Path(args.weights) if args.weights else DEFAULT_MODEL.with_suffix(".pt")
+        for f in (model, weights):
+            if not f.is_file():
+                raise UsageError(f"file not found: {f}")
+        return bench_clone(
+            weights=weights,
+            model=model,
+            out_dir=Path(args.out) / "clone",
+            types=args.types,
+            n=args.n if args.n != 200 else 300,
+            synthetic=args.synthetic,
+            test=args.test,
+            epochs=args.epochs,
+        )
     raise UsageError(f"unknown benchmark {args.what!r}")
 
 
@@ -667,7 +685,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.set_defaults(func=_cmd_train)
 
     bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")
-    bn.add_argument("what", choices=["geometry", "model", "augment"])
+    bn.add_argument("what", choices=["geometry", "model", "augment", "clone"])
     bn.add_argument("--model", action="append", help="ONNX model(s) for 'model' (default: the bundled one)")
     bn.add_argument("--real", help="real-needles folder for 'model' (e.g. ../shared/data/real-needles)")
     bn.add_argument("--out", default="bench-out", help="folder for the plot and CSV")
@@ -675,6 +693,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--n", type=int, default=200, help="readings per row (geometry) or scenes per set (model)"
     )
     bn.add_argument("--seed", type=int, default=0)
+    bn.add_argument("--weights", help="'clone': .pt weights to fine-tune (default: the bundled ones)")
+    bn.add_argument("--types", type=int, default=3, help="'clone': new gauge types")
+    bn.add_argument("--synthetic", type=int, default=150, help="'clone': generic scenes mixed in")
+    bn.add_argument("--test", type=int, default=40, help="'clone': test photos per type")
+    bn.add_argument("--epochs", type=int, default=8, help="'clone': fine-tune epochs")
     bn.set_defaults(func=_cmd_bench)
     return parser
 

@@ -1,0 +1,196 @@
+"""One-photo onboarding benchmark: does cloning one labelled photo per new gauge type
+teach the model those types, without losing the old ones?
+
+New types: ``--types`` dials in the held-out style family (styles the bundled model
+never saw), each with its own random scale, rendered as "photos" by the scene
+renderer (cameras, clutter, lighting) with exact labels.  From each type one photo
+(moderate tilt) is the labelled onboarding photo; ``--test`` other photos per type,
+with other needle positions and cameras, are the held-out test set.  The old types
+are generic synthetic scenes of the training styles (new seeds).
+
+Steps: measure the model on both test sets; extract a clean face from each
+onboarding photo; render ``--n`` clone scenes of them, mixed with ``--synthetic``
+generic scenes (so the old types are rehearsed) and the onboarding photos
+themselves; fine-tune the bundled weights for ``--epochs``; export; measure again.
+Prints the before / after table and the time each step took.
+
+Needs the ``train`` extra (torch, ultralytics) for the fine-tune.
+
+Run: ``gauge bench clone --weights static/models/gauge-pose.pt --model static/models/gauge-pose.onnx``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.model import evaluate_synthetic, print_synthetic
+from datasets.clone import clone_source, extract_face
+from datasets.scene import SceneParams, random_spec, render_scene
+from datasets.synthetic import random_style, render_face
+from pipeline.detector import PoseModel
+
+
+def type_source(seed: int, k: int):
+    """A fixed new gauge type (held-out style and its own scale): photos of it at any reading."""
+    rng = np.random.default_rng([seed, k, 99])
+    spec, n_major = random_spec(rng, SceneParams())
+    spec = spec.model_copy(update={"name": f"new-type-{k}"})
+    style = random_style(rng, "heldout")
+    style = type(style)(**{**style.__dict__, "major_ticks": n_major})
+
+    def draw(r: np.random.Generator):
+        position = float(r.uniform(0.0, 1.0))
+        value = float(np.interp(position, spec.tick_table()[:, 0], spec.tick_table()[:, 1]))
+        face = render_face(layout=spec.layout, position=position, spec=spec, size_px=384, style=style)
+        return face, spec, value, position, "new-type"
+
+    return draw, spec
+
+
+def _summary_row(name: str, res: dict) -> dict:
+    out = print_synthetic(name, res)
+    rows = res["rows"]
+    kpc = np.array([r["kerr_pct"] for r in rows]) if rows else np.zeros((0, 5))
+    out["kp_median_pct"] = float(np.nanmedian(kpc)) if kpc.size else None
+    out["tip_median_pct"] = float(np.nanmedian(kpc[:, 4])) if kpc.size else None
+    return out
+
+
+def main(
+    *,
+    weights: Path,
+    model: Path,
+    out_dir: Path,
+    types: int = 3,
+    n: int = 300,
+    synthetic: int = 150,
+    test: int = 40,
+    epochs: int = 8,
+    imgsz: int = 320,
+    seed: int = 20_000,
+) -> int:
+    from datasets.training import _progress, data_yaml_text, export_onnx, train, write_synthetic
+    from datasets.yolo_pose import PoseLabel, format_pose_line
+
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    sources = [type_source(seed, k) for k in range(types)]
+    photo_params = SceneParams(max_gauges=1, max_tilt_deg=35.0, radius_frac=(0.18, 0.35), marker_prob=0.0)
+    test_params = SceneParams(max_gauges=2, max_tilt_deg=60.0)
+    t0 = time.perf_counter()
+    photos = []
+    for k, (src, _) in enumerate(sources):
+        for attempt in range(20):
+            sc = render_scene(np.random.default_rng([seed, k, 0, attempt]), photo_params, faces=src)
+            if sc.gauges and np.all(sc.gauges[0].visibility == 2):
+                photos.append(sc)
+                break
+        else:
+            raise RuntimeError(f"no usable onboarding photo for type {k}")
+    new_test = [
+        render_scene(np.random.default_rng([seed, k, 1, i]), test_params, faces=src)
+        for k, (src, _) in enumerate(sources)
+        for i in range(test)
+    ]
+    old_test = [render_scene(np.random.default_rng([seed + 1, i]), test_params) for i in range(test * types)]
+    timings["render test sets"] = time.perf_counter() - t0
+
+    def measure(onnx: Path, label: str) -> dict:
+        m = PoseModel(onnx, threads=2)
+        return {
+            "new types": _summary_row(
+                f"{label} / new types", evaluate_synthetic(m, new_test, two_pass=False)
+            ),
+            "old types": _summary_row(
+                f"{label} / old types", evaluate_synthetic(m, old_test, two_pass=False)
+            ),
+        }
+
+    t0 = time.perf_counter()
+    before = measure(model, "before")
+    timings["measure before"] = time.perf_counter() - t0
+
+    # Onboarding: one labelled photo per type -> clean face -> clones.
+    t0 = time.perf_counter()
+    faces = []
+    for sc in photos:
+        g = sc.gauges[0]
+        faces.append(extract_face(sc.image, g.keypoints, g.spec))
+    timings["extract faces"] = time.perf_counter() - t0
+    ds = out_dir / "clone-set"
+    t0 = time.perf_counter()
+    src = clone_source(faces)
+    clone_params = SceneParams(max_gauges=2, max_tilt_deg=60.0, family="clone")
+    n_val = max(1, n // 10)
+    write_synthetic(
+        ds, n=n - n_val, seed=seed + 5, split="train", params=clone_params, faces=src, prefix="clone"
+    )
+    write_synthetic(ds, n=n_val, seed=seed + 6, split="val", params=clone_params, faces=src, prefix="clone")
+    if synthetic:
+        write_synthetic(
+            ds, n=synthetic, seed=seed + 7, split="train", params=SceneParams(), progress=_progress
+        )
+    import cv2
+
+    for k, sc in enumerate(photos):
+        name = f"photo_{k}"
+        cv2.imwrite(str(ds / "images" / "train" / f"{name}.jpg"), sc.image)
+        h, w = sc.image.shape[:2]
+        g = sc.gauges[0]
+        lbl = PoseLabel(0, g.box_xyxy, g.keypoints, g.visibility)
+        (ds / "labels" / "train" / f"{name}.txt").write_text(format_pose_line(lbl, (w, h)) + "\n")
+    (ds / "data.yaml").write_text(data_yaml_text(ds, {0: "gauge"}))
+    timings["render clones"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    best = train(
+        ds / "data.yaml",
+        imgsz=imgsz,
+        epochs=epochs,
+        out=out_dir / "runs",
+        name="clone-finetune",
+        init_weights=weights,
+        lr0=5e-4,
+        mosaic=0.5,
+    )
+    tuned = export_onnx(best, out_dir / "clone-finetuned.onnx", imgsz=imgsz)
+    timings["fine-tune + export"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    after = measure(tuned, "after")
+    timings["measure after"] = time.perf_counter() - t0
+
+    print(
+        f"\n## One-photo onboarding: {types} new types, 1 photo each, {n} clones + {synthetic} "
+        f"generic scenes, {epochs} epochs from {weights.name}"
+    )
+    print(
+        "| test set | model | keypoint median err (% radius) | tip median | median % FS | p90 % FS | "
+        "unavailable | confident-but-wrong | det. recall |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for set_name in ("new types", "old types"):
+        for label, res in (("before", before), ("after", after)):
+            r = res[set_name]
+
+            def f(v, unit=""):
+                return "–" if v is None else f"{v:.2f}{unit}"
+
+            print(
+                f"| {set_name} | {label} | {f(r['kp_median_pct'])} | {f(r['tip_median_pct'])} | "
+                f"{f(r['median_fs'])} | {f(r['p90_fs'])} | {r['unavailable_pct']:.1f} % | "
+                f"{r['confident_but_wrong_pct']:.1f} % | {r['recall'] * 100:.1f} % |"
+            )
+    print("\n| step | seconds |\n|---|---|")
+    for k, v in timings.items():
+        print(f"| {k} | {v:.0f} |")
+    print(f"| **total** | {time.perf_counter() - t_start:.0f} |")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "clone_bench.json").write_text(
+        json.dumps({"before": before, "after": after, "timings_s": timings}, indent=1, default=float)
+    )
+    return 0
