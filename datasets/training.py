@@ -6,8 +6,9 @@ Nothing here is imported to read gauges; ultralytics is imported inside
 Recipe (seed paper, adapted to CPU): YOLO11-pose with a P2 head and no P5 head
 (``models/yolo11-pose-p2.yaml``) or the standard P3–P5 model for the ablation;
 AdamW at lr0 1e-3; close_mosaic 10; fliplr 0 (a mirrored dial runs the other
-way); explicit kpt_oks_sigmas; fully offline (no downloads, no pretrained
-weights, amp off); ONNX export at opset 17 with the keypoint names in the
+way); explicit kpt_oks_sigmas (wide ones for the loss, see
+:data:`TRAIN_KPT_SIGMAS`); fully offline (no downloads, no pretrained weights,
+amp off); ONNX export at opset 17 with the keypoint names in the
 metadata.
 """
 
@@ -31,10 +32,15 @@ from .yolo_pose import PoseLabel, format_pose_line
 
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 KPT_OKS_SIGMAS = (0.07, 0.07, 0.07, 0.05, 0.05)
-"""Per-keypoint OKS sigmas (COCO uses 0.025–0.107; Ultralytics' default for 5 points is
-0.2).  They shape the keypoint loss, 1 − exp(−d² / (8 σ² area)): much tighter values
-(0.035 / 0.03 were tried first) saturate it while the points are still far off and
-training from scratch stalls; centre and tip are sharper than the marks."""
+"""Per-keypoint OKS sigmas for *evaluation* (OKS-AP in ``gauge bench model``; COCO uses
+0.025–0.107): centre and tip are sharper than the marks."""
+TRAIN_KPT_SIGMAS = (0.2, 0.2, 0.2, 0.2, 0.2)
+"""The ``kpt_oks_sigmas`` written to data.yaml, which shape Ultralytics' keypoint loss
+1 − exp(−d² / (8 σ² area)) (0.2 is its own default for a non-COCO skeleton).  With
+the evaluation sigmas in the loss, a mark or tip predicted near the box centre, d ≈
+0.45 of the box side, gives e ≈ 5: the loss is saturated and its gradient ≈ 0, so the
+far points never move — model v1 was trained that way and learnt the centre (near
+its anchor) but not the marks or the tip.  At 0.2, e ≈ 0.6 there."""
 MODEL_YAMLS = {"p2": "yolo11n-pose-p2.yaml", "baseline": "yolo11n-pose.yaml"}
 
 
@@ -46,7 +52,7 @@ def data_yaml_text(root: Path, names: dict[int, str], *, splits: tuple[str, ...]
         "kpt_shape: [5, 3]",
         f"flip_idx: {list(FLIP_IDX)}",
         f"kpt_names:\n  0: [{', '.join(KEYPOINT_NAMES)}]",
-        f"kpt_oks_sigmas: {list(KPT_OKS_SIGMAS)}",
+        f"kpt_oks_sigmas: {list(TRAIN_KPT_SIGMAS)}",
     ]
     return "\n".join(lines) + "\n"
 
