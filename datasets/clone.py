@@ -313,12 +313,14 @@ def make_clone_set(
     include_photos: bool = True,
     image_wh: tuple[int, int] = (640, 480),
     max_gauges: int = 2,
+    augment_prob: float = 0.5,
     progress=None,
 ) -> CloneReport:
     """A YOLO-pose training set (``out/images``, ``out/labels``, ``data.yaml``, one
     class ``gauge`` like the bundled model) of ``n`` clone scenes of the given gauge
     types, plus ``synthetic`` generic synthetic scenes and (``include_photos``) the
-    labelled source photos themselves in the training split."""
+    labelled source photos themselves in the training split.  ``augment_prob`` of the
+    training clones also go through the shared augmentation recipe (occlusion included)."""
     from pathlib import Path
 
     from .scene import SceneParams
@@ -338,7 +340,15 @@ def make_clone_set(
     n_val = max(1, int(round(n * val_frac))) if n >= 2 and val_frac > 0 else 0
     counts = {"clone_train": n - n_val, "clone_val": n_val, "synthetic": synthetic, "photos": 0}
     write_synthetic(
-        out, n=n - n_val, seed=seed, split="train", params=params, faces=src, prefix="clone", progress=prog
+        out,
+        n=n - n_val,
+        seed=seed,
+        split="train",
+        params=params,
+        faces=src,
+        prefix="clone",
+        progress=prog,
+        augment_prob=augment_prob,
     )
     if n_val:
         write_synthetic(

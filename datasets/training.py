@@ -79,6 +79,7 @@ def write_synthetic(
     progress: Callable[[int, int, float, str], None] | None = _progress,
     faces: FaceSource | None = None,
     prefix: str = "syn",
+    augment_prob: float = 0.0,
 ) -> int:
     """Render ``n`` scenes into ``out/images/split`` and ``out/labels/split`` (YOLO-pose)
     and append their ground truth to ``out/gt_{split}.jsonl``.  Scene i uses seed
@@ -86,6 +87,9 @@ def write_synthetic(
     ``crops_per_gauge`` adds that many gauge-centred crops of each scene (see
     :func:`gauge_crops`), the view the second pass of two-pass inference sees.
     ``faces`` draws the gauges (default: procedural dials; see :mod:`datasets.clone`).
+    ``augment_prob``: share of scenes also passed through the shared augmentation
+    recipe (perspective, colour, blur, noise, occlusion); their label files follow
+    the augmented image, their ground-truth line stays the rendered scene's.
     Returns the number of gauge instances written (scenes only, not crops)."""
     (out / "images" / split).mkdir(parents=True, exist_ok=True)
     (out / "labels" / split).mkdir(parents=True, exist_ok=True)
@@ -96,19 +100,19 @@ def write_synthetic(
         for i in range(start_index, start_index + n):
             name = f"{prefix}_{seed}_{i:06d}"
             scene = render_scene(np.random.default_rng([seed, i]), p, faces=faces)
-            h, w = scene.image.shape[:2]
-            cv2.imwrite(
-                str(out / "images" / split / f"{name}.jpg"), scene.image, [cv2.IMWRITE_JPEG_QUALITY, 95]
-            )
-            lines = [
-                format_pose_line(
-                    PoseLabel(
-                        class_id=0, box_xyxy=g.box_xyxy, keypoints=g.keypoints, visibility=g.visibility
-                    ),
-                    (w, h),
-                )
+            labels = [
+                PoseLabel(class_id=0, box_xyxy=g.box_xyxy, keypoints=g.keypoints, visibility=g.visibility)
                 for g in scene.gauges
             ]
+            image = scene.image
+            aug_rng = np.random.default_rng([seed, i, 2])
+            if augment_prob > 0 and aug_rng.random() < augment_prob:
+                from .augment import augment
+
+                image, labels = augment(image, labels, aug_rng)
+            h, w = image.shape[:2]
+            cv2.imwrite(str(out / "images" / split / f"{name}.jpg"), image, [cv2.IMWRITE_JPEG_QUALITY, 95])
+            lines = [format_pose_line(lbl, (w, h)) for lbl in labels]
             (out / "labels" / split / f"{name}.txt").write_text("\n".join(lines) + ("\n" if lines else ""))
             crop_rng = np.random.default_rng([seed, i, 1])
             for k, (crop, labels) in enumerate(gauge_crops(scene, crop_rng, per_gauge=crops_per_gauge)):

@@ -135,3 +135,28 @@ def test_clone_command_on_the_demo_workspace(tmp_path):
     assert r.returncode == 1 and "no face to clone" in r.stderr
     r = run_gauge("clone", root, tmp_path / "none", "--type", "Steam", "--n", 5)
     assert r.returncode == 2 and "no gauge type named 'Steam'" in r.stderr
+
+
+def test_augmented_clones_keep_labels_inside_the_image(tmp_path):
+    from datasets.training import write_synthetic
+    from datasets.yolo_pose import read_label_file
+
+    style = random_style(np.random.default_rng(7), "heldout")
+    img, kp, *_ = _photo(style, 0.5)
+    src = clone_source([extract_face(img, kp, SPEC)])
+    write_synthetic(
+        tmp_path, n=6, seed=3, split="train", faces=src, prefix="clone", augment_prob=1.0, progress=None
+    )
+    plain = tmp_path / "plain"
+    write_synthetic(plain, n=6, seed=3, split="train", faces=src, prefix="clone", progress=None)
+    changed = 0
+    for f in sorted((tmp_path / "labels" / "train").glob("*.txt")):
+        import cv2
+
+        im = cv2.imread(str(tmp_path / "images" / "train" / f"{f.stem}.jpg"))
+        h, w = im.shape[:2]
+        for lbl in read_label_file(f, (w, h)):
+            seen = lbl.visibility > 0
+            assert np.all(lbl.keypoints[seen] >= 0) and np.all(lbl.keypoints[seen] <= [w, h])
+        changed += f.read_text() != (plain / "labels" / "train" / f.name).read_text()
+    assert changed >= 4  # the recipe moved the points of (nearly) every scene
