@@ -3,6 +3,8 @@
 A reading is flagged, with every reason that applies, when:
 
 - ``unavailable``: it has no value;
+- ``preview_model``: it comes from a model marked preview (too weak to trust
+  unreviewed: see its model card);
 - ``low_confidence`` / ``low_quality``: its confidence or quality score is under
   the threshold;
 - ``aruco_disagrees``: keypoint and ArUco rectification differ by more than
@@ -48,6 +50,8 @@ def flag_reading(reading: dict, *, previous_normalized: float | None, settings: 
     if reading.get("status") != "ok":
         flags.append("unavailable")
         return flags
+    if "preview_model" in (reading.get("flags") or ()):
+        flags.append("preview_model")
     conf = reading.get("confidence")
     if conf is not None and conf < settings.min_confidence:
         flags.append("low_confidence")

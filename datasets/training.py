@@ -282,11 +282,31 @@ def train(
     return run_dir / "weights" / "best.pt"
 
 
-def export_onnx(weights: Path, dest: Path, *, imgsz: int) -> Path:
-    """Export ``weights`` to ONNX (opset 17, raw output layout) at ``dest``."""
+def export_onnx(weights: Path, dest: Path, *, imgsz: int, status: str = "") -> Path:
+    """Export ``weights`` to ONNX (opset 17, raw output layout) at ``dest``; ``status``
+    (e.g. ``preview``) goes into the metadata (see :func:`set_model_status`)."""
     from ultralytics import YOLO
 
     path = YOLO(str(weights), task="pose").export(format="onnx", imgsz=imgsz, opset=17, simplify=True)
     dest.parent.mkdir(parents=True, exist_ok=True)
     shutil.copy(path, dest)
+    if status:
+        set_model_status(dest, status)
     return dest
+
+
+def set_model_status(onnx_path: Path, status: str) -> None:
+    """Write ``gauge_reader_status`` into an ONNX file's metadata (needs the ``onnx``
+    package of the train extra).  ``preview``: every reading of the model is flagged
+    ``preview_model`` for review."""
+    import onnx
+
+    from pipeline.detector import STATUS_KEY
+
+    m = onnx.load(str(onnx_path))
+    props = {p.key: p.value for p in m.metadata_props}
+    props[STATUS_KEY] = status
+    del m.metadata_props[:]
+    for k, v in props.items():
+        m.metadata_props.add(key=k, value=v)
+    onnx.save(m, str(onnx_path))

@@ -25,7 +25,7 @@ from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Reading, Skeleton, Visibi
 if TYPE_CHECKING:
     from .app import ClientSession
 
-FLAG_NAMES = ("unavailable", "low_confidence", "low_quality", "aruco_disagrees", "jump")
+FLAG_NAMES = ("unavailable", "preview_model", "low_confidence", "low_quality", "aruco_disagrees", "jump")
 PANEL_GAP = 0.05
 """World units between panels (the raw image is RENDER_WIDTH wide)."""
 

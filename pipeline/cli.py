@@ -551,7 +551,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     )
     print(f"best weights: {best}")
     if args.export:
-        print(f"exported: {export_onnx(best, Path(args.export), imgsz=args.imgsz)}")
+        print(f"exported: {export_onnx(best, Path(args.export), imgsz=args.imgsz, status=args.status)}")
     return 0
 
 
@@ -682,6 +682,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--mosaic", type=float, default=1.0, help="mosaic probability (crops: lower)")
     tr.add_argument("--device", help="cpu, or a CUDA device index (default: GPU when present)")
     tr.add_argument("--export", metavar="FILE.onnx", help="export the best weights to ONNX here")
+    tr.add_argument(
+        "--status", default="", help="model status in the ONNX metadata ('preview': every reading flagged)"
+    )
     tr.set_defaults(func=_cmd_train)
 
     bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")

@@ -148,6 +148,10 @@ def _literal(meta: dict[str, str], key: str, path: Path):
         raise ModelFileError(f"{path}: metadata {key!r} is not a Python literal: {meta[key]!r}") from e
 
 
+STATUS_KEY = "gauge_reader_status"
+"""ONNX metadata key: ``preview`` marks a model measured too weak to trust unreviewed."""
+
+
 class PoseModel:
     """A YOLO-pose ONNX model with five keypoints.
 
@@ -186,6 +190,9 @@ class PoseModel:
             raise ModelFileError(f"{self.path}: imgsz must be [h, w], got {imgsz}")
         self.input_hw: tuple[int, int] = (int(imgsz[0]), int(imgsz[1]))
         self.stride = int(_literal(meta, "stride", self.path)) if "stride" in meta else None
+        self.status = meta.get(STATUS_KEY, "")
+        """``preview`` for a model whose readings are not to be trusted unreviewed
+        (metadata key :data:`STATUS_KEY`); every reading it gives is flagged ``preview_model``."""
         self.input_name = self.session.get_inputs()[0].name
         out = self.session.get_outputs()[0].shape
         self.nc = len(self.names)

@@ -70,6 +70,8 @@ def read_image(
             detection_confidence=det.score,
             image=image,
         )
+        if model.status == "preview":
+            reading = reading.model_copy(update={"flags": (*reading.flags, "preview_model")})
         ref = None
         if aruco:
             ref = read_with_marker(

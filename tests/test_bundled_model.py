@@ -55,3 +55,22 @@ def test_finds_the_needle_centre_in_real_photos(model, item):
         assert dets, "no gauge found"
         d = min(dets, key=lambda d: float(np.linalg.norm(d.keypoints_xy[3] - c)))
         assert np.linalg.norm(d.keypoints_xy[3] - c) < length / 3
+
+
+def test_a_preview_model_flags_every_reading_for_review(model):
+    """The bundled model is marked preview in its metadata (its card says why): every
+    reading it gives carries the preview_model flag, and the review queue takes it."""
+    from datasets.review import FlagSettings, flag_reading
+    from pipeline.inference import read_image
+    from pipeline.report import reading_to_json
+    from pipeline.schema import DialLayout, GaugeSpec
+
+    assert model.status == "preview"
+    spec = GaugeSpec(min_value=0, max_value=16, layout=DialLayout.symmetric(270))
+    results = [r for item in TRUTH for r in read_image(load_image(SAMPLES / item["image"]), model, [spec])]
+    assert results
+    for res in results:
+        assert "preview_model" in res.reading.flags
+        js = reading_to_json(res.reading)
+        if js["status"] == "ok":
+            assert "preview_model" in flag_reading(js, previous_normalized=None, settings=FlagSettings())

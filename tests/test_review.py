@@ -206,3 +206,8 @@ def test_readings_and_point_commands(tmp_path):
     assert r.returncode == 0 and r.stdout.splitlines()[0].startswith("reading_id,time,")
     r = run_gauge("readings", root, "--point", "nowhere")
     assert r.returncode == 2 and "no inspection point" in r.stderr
+
+
+def test_preview_model_readings_are_flagged_even_when_ok():
+    r = {**OK, "flags": ["preview_model"]}
+    assert flag_reading(r, previous_normalized=None, settings=FlagSettings()) == ["preview_model"]
