@@ -578,23 +578,11 @@ class ClientSession:
             self.ex_bar.value = 100.0 * done / max(total, 1)
             self.ex_info.content = f"exporting to `{out}`: {done} / {total} images ({elapsed})"
 
-        def work() -> None:
-            try:
-                # Its own connection: SQLite objects stay in the thread that made them.
-                with Workspace(self.app.ws.root, create=False) as ws:
-                    counts = export_workspace(
-                        ws, out, fmt=fmt, augment_n=n_aug, split=fractions, progress=progress
-                    )
-                self.ex_bar.value = 100.0
-                self.ex_info.content = f"exported to `{out}`: " + ", ".join(
-                    f"{k} {v}" for k, v in counts.items()
-                )
-            except Exception as e:  # shown to the person; the app keeps running
-                self.ex_info.content = f"**Export failed:** {e}"
-            finally:
-                self._exporting = False
+        def work(ws: Workspace) -> str:
+            counts = export_workspace(ws, out, fmt=fmt, augment_n=n_aug, split=fractions, progress=progress)
+            return f"exported to `{out}`: " + ", ".join(f"{k} {v}" for k, v in counts.items())
 
-        threading.Thread(target=work, daemon=True).start()
+        self._background(work, self.ex_bar, self.ex_info, "_exporting", failed="Export failed")
 
     def _make_clones(self) -> None:
         """Clone scenes of the type picked in 'Edit' from its labelled photos, in a worker
@@ -619,30 +607,41 @@ class ClientSession:
             self.clone_bar.value = 100.0 * done / max(total, 1)
             self.clone_info.content = f"{what}: {done} / {total}"
 
-        def work() -> None:
+        def work(ws: Workspace) -> str:
+            try:
+                rep = make_clone_set(ws, out, type_ids=[tid], n=n, progress=progress)
+            except FaceError as e:
+                return f"**No training data:** {e}"
+            import cv2
+
+            grid = cv2.imread(str(out / "preview.jpg"))
+            if grid is not None:
+                self.clone_preview.image = grid[:, :, ::-1]
+                self.clone_preview.visible = True
+            failed = "".join(f"\n\nno face from image {i}: {why}" for i, _, why in rep.failed)
+            return (
+                f"wrote `{out}` ({', '.join(f'{k} {v}' for k, v in rep.counts.items())}); fine-tune with "
+                f"`gauge train {out / 'data.yaml'} --weights static/models/gauge-pose.pt`" + failed
+            )
+
+        self._background(work, self.clone_bar, self.clone_info, "_cloning", failed="Failed")
+
+    def _background(self, work, bar, info, busy_attr: str, *, failed: str) -> None:
+        """Run ``work(ws)`` in a worker thread with its own workspace connection (SQLite
+        objects stay in the thread that made them); its returned text, or the error,
+        goes to ``info``; ``bar`` ends at 100 %; ``busy_attr`` is cleared at the end."""
+
+        def run() -> None:
             try:
                 with Workspace(self.app.ws.root, create=False) as ws:
-                    rep = make_clone_set(ws, out, type_ids=[tid], n=n, progress=progress)
-                import cv2
-
-                grid = cv2.imread(str(out / "preview.jpg"))
-                if grid is not None:
-                    self.clone_preview.image = grid[:, :, ::-1]
-                    self.clone_preview.visible = True
-                failed = "".join(f"\n\nno face from image {i}: {why}" for i, _, why in rep.failed)
-                self.clone_bar.value = 100.0
-                self.clone_info.content = (
-                    f"wrote `{out}` ({', '.join(f'{k} {v}' for k, v in rep.counts.items())}); fine-tune with "
-                    f"`gauge train {out / 'data.yaml'} --weights static/models/gauge-pose.pt`" + failed
-                )
-            except FaceError as e:
-                self.clone_info.content = f"**No training data:** {e}"
+                    info.content = work(ws)
+                bar.value = 100.0
             except Exception as e:  # shown to the person; the app keeps running
-                self.clone_info.content = f"**Failed:** {e}"
+                info.content = f"**{failed}:** {e}"
             finally:
-                self._cloning = False
+                setattr(self, busy_attr, False)
 
-        threading.Thread(target=work, daemon=True).start()
+        threading.Thread(target=run, daemon=True).start()
 
     def _prelabel(self) -> None:
         model = self.app.model()

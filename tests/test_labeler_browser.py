@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -76,130 +77,121 @@ def _session(app, exclude=()):
     )
 
 
+@contextmanager
+def app_in_browser(root, **app_kwargs):
+    """The app on ``root`` with one headless-chromium tab open on it:
+    yields (app, browser, page, session of that tab)."""
+    app = LabelerApp(root, port=0, **app_kwargs)
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
+            try:
+                page = browser.new_page(viewport={"width": 1400, "height": 900})
+                page.goto(f"http://127.0.0.1:{app.port}")
+                yield app, browser, page, _session(app)
+            finally:
+                browser.close()
+    finally:
+        app.stop()
+
+
 def test_click_five_keypoints_then_reload(tmp_path):
     root = open_demo_workspace(tmp_path)
     with Workspace(root) as ws:
         labelled = {row.image_id for row in ws.instances()}
         target_id = next(im.id for im in ws.images() if im.id not in labelled)
-    app = LabelerApp(root, port=0)
-    try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
-            page.goto(f"http://127.0.0.1:{app.port}")
-            sess = _session(app)
-            sess.go("Next unlabelled")
-            assert sess.state.image_id == target_id
-            _wait(lambda: sess._camera_fixed, what="the browser's first camera report")
-            _wait(
-                lambda: np.allclose(sess.client.camera.wxyz, [1, 0, 0, 0], atol=1e-3),
-                what="the face-on camera",
-            )
-            page.wait_for_timeout(2500)  # texture upload in software WebGL
-            for i, (u, v) in enumerate(TARGETS):
-                x, y = _screen(sess.client.camera, world_from_pixel(u, v, sess.image_wh))
-                before = sess.redraws
-                # Software WebGL can drop a click that lands mid-frame; a person clicks
-                # again, and so does the test (a late first click would show up as a
-                # misplaced point below).
-                for _attempt in range(3):
-                    page.mouse.click(x, y, delay=60)
-                    try:
-                        _wait(
-                            lambda i=i: sess.state.gauges and sess.state.gauges[0].labelled().sum() == i + 1,
-                            timeout=5.0,
-                            what=f"keypoint {i + 1}",
-                        )
-                        break
-                    except AssertionError:
-                        continue
-                assert sess.state.gauges[0].labelled().sum() == i + 1, f"keypoint {i + 1} never registered"
-                _wait(lambda b=before: sess.redraws > b, what="the redraw")
-                page.wait_for_timeout(800)
-            with Workspace(root) as ws:
-                (inst,) = ws.instances(target_id)
-                assert np.abs(inst.keypoints[:, :2] - np.array(TARGETS)).max() < 1.0
-                assert inst.keypoints[:, 2].tolist() == [2, 2, 2, 2, 2]
-            old = set(app.sessions)
-            page.reload()
-            sess2 = _session(app, exclude=old)
-            sess2.go("Next unlabelled")  # the target is labelled now: it must not come up again
-            assert sess2.state.image_id != target_id
-            idx = sess2.image_ids.index(target_id)
-            sess2.open_image(idx)
-            assert np.abs(sess2.state.gauges[0].keypoints[:, :2] - np.array(TARGETS)).max() < 1.0
-            # A second tab on the same image: it sees the gauge, and its edit lands in the
-            # same row without disturbing the first tab's data.
-            old = set(app.sessions)
-            page2 = browser.new_page(viewport={"width": 1200, "height": 800})
-            page2.goto(f"http://127.0.0.1:{app.port}")
-            sess3 = _session(app, exclude=old)
-            sess3.open_image(idx)
-            assert len(sess3.state.gauges) == 1
-            from labeler import state as st
+    with app_in_browser(root) as (app, browser, page, sess):
+        sess.go("Next unlabelled")
+        assert sess.state.image_id == target_id
+        _wait(lambda: sess._camera_fixed, what="the browser's first camera report")
+        _wait(
+            lambda: np.allclose(sess.client.camera.wxyz, [1, 0, 0, 0], atol=1e-3),
+            what="the face-on camera",
+        )
+        page.wait_for_timeout(2500)  # texture upload in software WebGL
+        for i, (u, v) in enumerate(TARGETS):
+            x, y = _screen(sess.client.camera, world_from_pixel(u, v, sess.image_wh))
+            before = sess.redraws
+            # Software WebGL can drop a click that lands mid-frame; a person clicks
+            # again, and so does the test (a late first click would show up as a
+            # misplaced point below).
+            for _attempt in range(3):
+                page.mouse.click(x, y, delay=60)
+                try:
+                    _wait(
+                        lambda i=i: sess.state.gauges and sess.state.gauges[0].labelled().sum() == i + 1,
+                        timeout=5.0,
+                        what=f"keypoint {i + 1}",
+                    )
+                    break
+                except AssertionError:
+                    continue
+            assert sess.state.gauges[0].labelled().sum() == i + 1, f"keypoint {i + 1} never registered"
+            _wait(lambda b=before: sess.redraws > b, what="the redraw")
+            page.wait_for_timeout(800)
+        with Workspace(root) as ws:
+            (inst,) = ws.instances(target_id)
+            assert np.abs(inst.keypoints[:, :2] - np.array(TARGETS)).max() < 1.0
+            assert inst.keypoints[:, 2].tolist() == [2, 2, 2, 2, 2]
+        old = set(app.sessions)
+        page.reload()
+        sess2 = _session(app, exclude=old)
+        sess2.go("Next unlabelled")  # the target is labelled now: it must not come up again
+        assert sess2.state.image_id != target_id
+        idx = sess2.image_ids.index(target_id)
+        sess2.open_image(idx)
+        assert np.abs(sess2.state.gauges[0].keypoints[:, :2] - np.array(TARGETS)).max() < 1.0
+        # A second tab on the same image: it sees the gauge, and its edit lands in the
+        # same row without disturbing the first tab's data.
+        old = set(app.sessions)
+        page2 = browser.new_page(viewport={"width": 1200, "height": 800})
+        page2.goto(f"http://127.0.0.1:{app.port}")
+        sess3 = _session(app, exclude=old)
+        sess3.open_image(idx)
+        assert len(sess3.state.gauges) == 1
+        from labeler import state as st
 
-            sess3._do(lambda s: st.move(s, 0, 4, 555.0, 310.0))
-            with Workspace(root) as ws:
-                (inst,) = ws.instances(target_id)
-                assert inst.keypoints[4].tolist() == [555.0, 310.0, 2.0]
-                assert np.abs(inst.keypoints[:4, :2] - np.array(TARGETS[:4])).max() < 1.0
-                assert ws.conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
-            browser.close()
-    finally:
-        app.stop()
+        sess3._do(lambda s: st.move(s, 0, 4, 555.0, 310.0))
+        with Workspace(root) as ws:
+            (inst,) = ws.instances(target_id)
+            assert inst.keypoints[4].tolist() == [555.0, 310.0, 2.0]
+            assert np.abs(inst.keypoints[:4, :2] - np.array(TARGETS[:4])).max() < 1.0
+            assert ws.conn.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
 
 
 def test_export_button_writes_the_dataset_with_progress(tmp_path):
     root = open_demo_workspace(tmp_path)
-    app = LabelerApp(root, port=0)
-    try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
-            page.goto(f"http://127.0.0.1:{app.port}")
-            sess = _session(app)
-            page.get_by_text("Export training set").click()
-            box = page.get_by_label("Augmented copies per image")
-            box.fill("2")
-            box.press("Enter")
-            _wait(lambda: sess.ex_augment.value == 2, what="the augment count")
-            page.get_by_role("button", name="Export", exact=True).click()
-            page.get_by_text("exported to").wait_for(timeout=60_000)
-            out = root / "exports" / "dataset"
-            assert sess.ex_bar.value == 100.0
-            assert (out / "data.yaml").is_file()
-            with Workspace(root) as ws:
-                n_labelled = len({i.image_id for i in ws.instances()})
-            n_images = sum(1 for _ in (out / "images").rglob("*.jpg"))
-            n_train = sum(1 for _ in (out / "images" / "train").glob("*.jpg"))
-            assert n_images > n_labelled  # augmented copies in train only
-            assert n_images - n_train + n_train // 3 == n_labelled
-            browser.close()
-    finally:
-        app.stop()
+    with app_in_browser(root) as (_app, _browser, page, sess):
+        page.get_by_text("Export training set").click()
+        box = page.get_by_label("Augmented copies per image")
+        box.fill("2")
+        box.press("Enter")
+        _wait(lambda: sess.ex_augment.value == 2, what="the augment count")
+        page.get_by_role("button", name="Export", exact=True).click()
+        page.get_by_text("exported to").wait_for(timeout=60_000)
+        out = root / "exports" / "dataset"
+        assert sess.ex_bar.value == 100.0
+        assert (out / "data.yaml").is_file()
+        with Workspace(root) as ws:
+            n_labelled = len({i.image_id for i in ws.instances()})
+        n_images = sum(1 for _ in (out / "images").rglob("*.jpg"))
+        n_train = sum(1 for _ in (out / "images" / "train").glob("*.jpg"))
+        assert n_images > n_labelled  # augmented copies in train only
+        assert n_images - n_train + n_train // 3 == n_labelled
 
 
 def test_make_training_data_from_a_gauge_type(tmp_path):
     root = open_demo_workspace(tmp_path)
-    app = LabelerApp(root, port=0)
-    try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
-            page.goto(f"http://127.0.0.1:{app.port}")
-            sess = _session(app)
-            page.get_by_text("Gauge types").first.click()
-            sess.reg_pick.value = next(o for o in sess.reg_pick.options if o.endswith("Boiler pressure"))
-            box = page.get_by_label("Clones to render")
-            box.fill("20")
-            box.press("Enter")
-            _wait(lambda: sess.clone_n.value == 20, what="the clone count")
-            page.get_by_role("button", name="Make training data from this type").click()
-            page.get_by_text("wrote").first.wait_for(timeout=90_000)
-            out = root / "exports" / "clones-Boiler-pressure"
-            assert sess.clone_bar.value == 100.0 and sess.clone_preview.visible
-            assert len(list((out / "labels" / "train").glob("clone_*.txt"))) == 18
-            assert (out / "data.yaml").is_file()
-            browser.close()
-    finally:
-        app.stop()
+    with app_in_browser(root) as (_app, _browser, page, sess):
+        page.get_by_text("Gauge types").first.click()
+        sess.reg_pick.value = next(o for o in sess.reg_pick.options if o.endswith("Boiler pressure"))
+        box = page.get_by_label("Clones to render")
+        box.fill("20")
+        box.press("Enter")
+        _wait(lambda: sess.clone_n.value == 20, what="the clone count")
+        page.get_by_role("button", name="Make training data from this type").click()
+        page.get_by_text("wrote").first.wait_for(timeout=90_000)
+        out = root / "exports" / "clones-Boiler-pressure"
+        assert sess.clone_bar.value == 100.0 and sess.clone_preview.visible
+        assert len(list((out / "labels" / "train").glob("clone_*.txt"))) == 18
+        assert (out / "data.yaml").is_file()

@@ -8,18 +8,16 @@ import json
 
 import numpy as np
 import pytest
-from test_labeler_browser import ARGS, CHROMIUM, _screen, _session, _wait
+from test_labeler_browser import _screen, _wait, app_in_browser
 
 from datasets.export import export_workspace
 from datasets.patrol import store_reading
 from datasets.review import review_queue
 from datasets.store import Workspace
-from labeler.app import LabelerApp, world_from_pixel
+from labeler.app import world_from_pixel
 from labeler.demo import DEMO_DIR, open_demo_workspace
 from pipeline.reader import read_skeleton
 from pipeline.schema import Skeleton
-
-sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
 
 
 def _flagged_reading(root):
@@ -51,58 +49,45 @@ def _flagged_reading(root):
 def test_correct_one_keypoint_and_accept(tmp_path):
     root = open_demo_workspace(tmp_path)
     rid, image_id, kp, true_value = _flagged_reading(root)
-    app = LabelerApp(root, port=0, author="reviewer-1")
-    try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
-            page = browser.new_page(viewport={"width": 1400, "height": 900})
-            page.goto(f"http://127.0.0.1:{app.port}")
-            sess = _session(app)
-            _wait(lambda: sess._camera_fixed, what="the browser's first camera report")
-            page.get_by_role("button", name="Review", exact=True).click()
-            _wait(lambda: sess.mode == "Review" and sess.review.current is not None, what="the review tab")
-            rv = sess.review
-            assert rv.current.reading_id == rid
-            page.get_by_text("flagged readings to review").wait_for()
-            assert rv.click_moves.value == "tip"
-            page.wait_for_timeout(2500)  # camera move and texture upload in software WebGL
-            _wait(
-                lambda: np.allclose(sess.client.camera.wxyz, [1, 0, 0, 0], atol=1e-3), what="face-on camera"
+    with app_in_browser(root, author="reviewer-1") as (_app, _browser, page, sess):
+        _wait(lambda: sess._camera_fixed, what="the browser's first camera report")
+        page.get_by_role("button", name="Review", exact=True).click()
+        _wait(lambda: sess.mode == "Review" and sess.review.current is not None, what="the review tab")
+        rv = sess.review
+        assert rv.current.reading_id == rid
+        page.get_by_text("flagged readings to review").wait_for()
+        assert rv.click_moves.value == "tip"
+        page.wait_for_timeout(2500)  # camera move and texture upload in software WebGL
+        _wait(lambda: np.allclose(sess.client.camera.wxyz, [1, 0, 0, 0], atol=1e-3), what="face-on camera")
+        tip = kp[4, :2]
+        for _attempt in range(3):
+            x, y = _screen(sess.client.camera, world_from_pixel(*tip, sess.image_wh))
+            page.mouse.click(x, y, delay=60)
+            try:
+                _wait(lambda: np.abs(rv.kp[4, :2] - tip).max() < 1.0, timeout=5.0, what="the moved tip")
+                break
+            except AssertionError:
+                continue
+        assert np.abs(rv.kp[4, :2] - tip).max() < 1.0, rv.kp[4]
+        # The reading is recomputed live from the corrected skeleton.
+        page.get_by_text(f"{true_value:.4g} bar").first.wait_for(timeout=10_000)
+        page.get_by_role("button", name="Accept", exact=True).click()
+        with Workspace(root) as ws:
+            row = _wait(
+                lambda: ws.conn.execute(
+                    "SELECT * FROM review_decisions WHERE reading_id = ?", (rid,)
+                ).fetchone(),
+                what="the stored decision",
             )
-            tip = kp[4, :2]
-            for _attempt in range(3):
-                x, y = _screen(sess.client.camera, world_from_pixel(*tip, sess.image_wh))
-                page.mouse.click(x, y, delay=60)
-                try:
-                    _wait(lambda: np.abs(rv.kp[4, :2] - tip).max() < 1.0, timeout=5.0, what="the moved tip")
-                    break
-                except AssertionError:
-                    continue
-            assert np.abs(rv.kp[4, :2] - tip).max() < 1.0, rv.kp[4]
-            # The reading is recomputed live from the corrected skeleton.
-            page.get_by_text(f"{true_value:.4g} bar").first.wait_for(timeout=10_000)
-            page.get_by_role("button", name="Accept", exact=True).click()
-            with Workspace(root) as ws:
-                row = _wait(
-                    lambda: ws.conn.execute(
-                        "SELECT * FROM review_decisions WHERE reading_id = ?", (rid,)
-                    ).fetchone(),
-                    what="the stored decision",
-                )
-                assert row["action"] == "correct" and row["author"] == "reviewer-1" and row["created_at"]
-                assert row["value"] == pytest.approx(true_value, abs=1e-6)
-                (inst,) = ws.instances(image_id)
-                assert inst.source == "review"
-                assert np.abs(inst.keypoints[:4, :2] - kp[:4, :2]).max() < 1e-9
-                assert np.abs(inst.keypoints[4, :2] - tip).max() < 1.0
-                assert review_queue(ws) == []
-                export_workspace(ws, tmp_path / "export", split=(1.0, 0.0, 0.0))
-                im = ws.image(image_id)
-                line = (
-                    (tmp_path / "export" / "labels" / "train" / f"{im.sha256[:16]}.txt").read_text().split()
-                )
-                assert float(line[5 + 12]) * im.width == pytest.approx(tip[0], abs=1.0)
-                assert float(line[5 + 13]) * im.height == pytest.approx(tip[1], abs=1.0)
-            browser.close()
-    finally:
-        app.stop()
+            assert row["action"] == "correct" and row["author"] == "reviewer-1" and row["created_at"]
+            assert row["value"] == pytest.approx(true_value, abs=1e-6)
+            (inst,) = ws.instances(image_id)
+            assert inst.source == "review"
+            assert np.abs(inst.keypoints[:4, :2] - kp[:4, :2]).max() < 1e-9
+            assert np.abs(inst.keypoints[4, :2] - tip).max() < 1.0
+            assert review_queue(ws) == []
+            export_workspace(ws, tmp_path / "export", split=(1.0, 0.0, 0.0))
+            im = ws.image(image_id)
+            line = (tmp_path / "export" / "labels" / "train" / f"{im.sha256[:16]}.txt").read_text().split()
+            assert float(line[5 + 12]) * im.width == pytest.approx(tip[0], abs=1.0)
+            assert float(line[5 + 13]) * im.height == pytest.approx(tip[1], abs=1.0)
