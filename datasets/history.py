@@ -1,8 +1,9 @@
 """Reading history: the final value of every stored reading (after review), as rows
 for CSV / JSON export and as a trend plot per inspection point or gauge type.
 
-Time is when the photo was imported into the workspace (``images.imported_at``):
-a patrol imports its photos as it goes.  Rows are in that order.
+Time is when the photo was taken (its EXIF capture time, camera local time), else
+when it was imported into the workspace; ``time_source`` says which.  Rows are in
+that order.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ FIELDS = (
     "decision",
     "decided_by",
     "decided_at",
+    "time_source",
 )
 """Columns of the CSV / keys of the JSON export (a contract: add, never rename or drop)."""
 
@@ -61,6 +63,7 @@ def history_row(it: ReviewItem) -> dict:
         "decision": None if d is None else d.action,
         "decided_by": None if d is None else d.author,
         "decided_at": None if d is None else d.created_at,
+        "time_source": it.time_source,
     }
 
 

@@ -102,6 +102,7 @@ class ReviewItem:
     image_id: int
     image_file: str
     image_time: str
+    """When the photo was taken (EXIF), else when it was imported."""
     status: str
     reason: str | None
     value: float | None
@@ -117,6 +118,8 @@ class ReviewItem:
     """The stored public JSON of the model's reading."""
     decision: Decision | None
     """The latest decision, if any (earlier ones stay in the database)."""
+    time_source: str = "import"
+    """``exif`` (capture time) or ``import``."""
 
     @property
     def keypoints(self) -> np.ndarray | None:
@@ -187,7 +190,8 @@ def reading_items(
     for r in ws.conn.execute("SELECT * FROM review_decisions ORDER BY id"):
         latest[r["reading_id"]] = _decision(r)
     sql = (
-        "SELECT r.*, i.file AS image_file, i.imported_at AS image_time FROM readings r "
+        "SELECT r.*, i.file AS image_file, COALESCE(i.captured_at, i.imported_at) AS image_time, "
+        "i.captured_at IS NOT NULL AS captured FROM readings r "
         "JOIN images i ON i.id = r.image_id WHERE 1 = 1"
     )
     args: list = []
@@ -214,6 +218,7 @@ def reading_items(
                 image_id=r["image_id"],
                 image_file=r["image_file"],
                 image_time=r["image_time"],
+                time_source="exif" if r["captured"] else "import",
                 status=r["status"],
                 reason=r["reason"],
                 value=r["value"],

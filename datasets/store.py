@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import GaugeError, ImageFileError
-from pipeline.images import iter_image_paths, load_image
+from pipeline.images import exif_capture_time, iter_image_paths, load_image
 from pipeline.schema import GaugeSpec
 
 DB_NAME = "workspace.sqlite"
@@ -112,6 +112,10 @@ MIGRATIONS: tuple[str, ...] = (
     """
     ALTER TABLE readings ADD COLUMN gauge_type_id INTEGER REFERENCES gauge_types(id) ON DELETE SET NULL;
     CREATE INDEX review_decisions_reading ON review_decisions(reading_id);
+    """,
+    # 4: when each photo was taken (EXIF), for the reading history.
+    """
+    ALTER TABLE images ADD COLUMN captured_at TEXT;
     """,
 )
 SCHEMA_VERSION = len(MIGRATIONS)
@@ -261,9 +265,9 @@ class Workspace:
             h, w = img.shape[:2]
             with self.transaction() as c:
                 c.execute(
-                    "INSERT INTO images (sha256, file, original_path, width, height, imported_at) "
-                    "VALUES (?, ?, ?, ?, ?, ?)",
-                    (digest, name, str(Path(p).resolve()), w, h, _now()),
+                    "INSERT INTO images (sha256, file, original_path, width, height, imported_at, "
+                    "captured_at) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                    (digest, name, str(Path(p).resolve()), w, h, _now(), exif_capture_time(data)),
                 )
             added.append(Path(p))
         return ImportReport(added, dups, failed)

@@ -116,6 +116,68 @@ def load_image(path: str | os.PathLike, *, max_pixels: int = MAX_IMAGE_PIXELS) -
     return decode_image(data, name=str(p), max_pixels=max_pixels)
 
 
+def exif_capture_time(data: bytes) -> str | None:
+    """The EXIF capture time of JPEG bytes as ``YYYY-MM-DDTHH:MM:SS`` (camera local
+    time): DateTimeOriginal, else DateTime; None when absent or malformed."""
+    import struct
+
+    if data[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 4 <= len(data) and data[i] == 0xFF:
+        marker, seg_len = data[i + 1], struct.unpack(">H", data[i + 2 : i + 4])[0]
+        if marker == 0xE1 and data[i + 4 : i + 10] == b"Exif\x00\x00":
+            return _exif_time(data[i + 10 : i + 2 + seg_len])
+        if marker in (0xDA, 0xD9):  # start of scan / end: no EXIF before the pixels
+            return None
+        i += 2 + seg_len
+    return None
+
+
+def _exif_time(tiff: bytes) -> str | None:
+    import struct
+
+    if tiff[:2] not in (b"II", b"MM"):
+        return None
+    end = "<" if tiff[:2] == b"II" else ">"
+    try:
+
+        def ifd(offset: int) -> dict[int, tuple[int, int, int]]:
+            (n,) = struct.unpack(end + "H", tiff[offset : offset + 2])
+            out = {}
+            for k in range(min(n, 512)):
+                e = offset + 2 + 12 * k
+                tag, typ, count = struct.unpack(end + "HHI", tiff[e : e + 8])
+                out[tag] = (typ, count, e + 8)
+            return out
+
+        def text(entry: tuple[int, int, int]) -> str | None:
+            typ, count, at = entry
+            if typ != 2 or count < 19:
+                return None
+            (off,) = struct.unpack(end + "I", tiff[at : at + 4])
+            raw = tiff[off : off + 19].decode("ascii")
+            d, t = raw.split(" ")
+            y, mo, da = (int(v) for v in d.split(":"))
+            hh, mi, ss = (int(v) for v in t.split(":"))
+            if not (1900 < y < 2200 and 1 <= mo <= 12 and 1 <= da <= 31 and hh < 24 and mi < 60 and ss < 61):
+                return None
+            return f"{y:04d}-{mo:02d}-{da:02d}T{hh:02d}:{mi:02d}:{ss:02d}"
+
+        (first,) = struct.unpack(end + "I", tiff[4:8])
+        ifd0 = ifd(first)
+        if 0x8769 in ifd0:
+            (exif_off,) = struct.unpack(end + "I", tiff[ifd0[0x8769][2] : ifd0[0x8769][2] + 4])
+            exif = ifd(exif_off)
+            if 0x9003 in exif and (t := text(exif[0x9003])):
+                return t
+        if 0x0132 in ifd0:
+            return text(ifd0[0x0132])
+    except (struct.error, ValueError, UnicodeDecodeError, IndexError):
+        return None
+    return None
+
+
 def iter_image_paths(paths: list[str | os.PathLike]) -> list[Path]:
     """Expand files and folders (recursively, sorted) into image paths.  A named
     file is kept whatever its suffix, so that a bad one is reported, not skipped."""

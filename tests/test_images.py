@@ -82,3 +82,69 @@ def test_iter_image_paths(tmp_path):
     found = iter_image_paths([tmp_path])
     assert [p.name for p in found] == ["a.jpg", "b.png", "c.JPG"]
     assert iter_image_paths([tmp_path / "readme.txt"]) == [tmp_path / "readme.txt"]
+
+
+def _jpeg_with_exif(tags_ifd0: dict, tags_exif: dict, *, big_endian: bool = False) -> bytes:
+    """A small real JPEG with an EXIF block holding ASCII tags (built by hand)."""
+    end = ">" if big_endian else "<"
+    jpg = cv2.imencode(".jpg", np.full((8, 8, 3), 128, np.uint8))[1].tobytes()
+
+    def ifd_bytes(tags: dict, base: int, extra: list) -> bytes:
+        n = len(tags)
+        data_at = base + 2 + 12 * n + 4
+        out = struct.pack(end + "H", n)
+        blobs = b""
+        for tag, value in sorted(tags.items()):
+            if isinstance(value, int):  # a pointer (LONG)
+                out += struct.pack(end + "HHII", tag, 4, 1, value)
+            else:
+                raw = value.encode() + b"\x00"
+                out += struct.pack(end + "HHII", tag, 2, len(raw), data_at + len(blobs))
+                blobs += raw
+        return out + struct.pack(end + "I", 0) + blobs
+
+    header = (b"MM" if big_endian else b"II") + struct.pack(end + "HI", 42, 8)
+    ifd0_tags = dict(tags_ifd0)
+    if tags_exif:
+        ifd0_tags[0x8769] = 0  # patched below
+        size0 = len(ifd_bytes(ifd0_tags, 8, []))
+        ifd0_tags[0x8769] = 8 + size0
+    ifd0 = ifd_bytes(ifd0_tags, 8, [])
+    exif = ifd_bytes(tags_exif, 8 + len(ifd0), []) if tags_exif else b""
+    tiff = header + ifd0 + exif
+    app1 = b"\xff\xe1" + struct.pack(">H", len(tiff) + 8) + b"Exif\x00\x00" + tiff
+    return jpg[:2] + app1 + jpg[2:]
+
+
+@pytest.mark.parametrize("big_endian", [False, True])
+def test_exif_capture_time(big_endian):
+    from pipeline.images import decode_image, exif_capture_time
+
+    both = _jpeg_with_exif(
+        {0x0132: "2026:01:02 03:04:05"}, {0x9003: "2025:12:24 18:30:00"}, big_endian=big_endian
+    )
+    assert exif_capture_time(both) == "2025-12-24T18:30:00"  # DateTimeOriginal wins
+    assert decode_image(both).shape == (8, 8, 3)  # still a readable image
+    only0 = _jpeg_with_exif({0x0132: "2026:01:02 03:04:05"}, {}, big_endian=big_endian)
+    assert exif_capture_time(only0) == "2026-01-02T03:04:05"
+    bad = _jpeg_with_exif({0x0132: "2026:13:40 99:04:05"}, {}, big_endian=big_endian)
+    assert exif_capture_time(bad) is None
+    assert exif_capture_time(both[:40]) is None  # truncated: no time, no exception
+    assert exif_capture_time(b"\x89PNG\r\n") is None
+
+
+def test_import_keeps_the_capture_time_and_history_uses_it(tmp_path):
+    from datasets.history import history
+    from datasets.patrol import store_reading
+    from datasets.store import Workspace
+    from pipeline.schema import Reason, unavailable
+
+    (tmp_path / "a.jpg").write_bytes(_jpeg_with_exif({}, {0x9003: "2025:12:24 18:30:00"}))
+    cv2.imwrite(str(tmp_path / "b.jpg"), np.full((8, 8, 3), 60, np.uint8))
+    with Workspace(tmp_path / "ws") as ws:
+        ws.import_images([tmp_path / "a.jpg", tmp_path / "b.jpg"])
+        for im in ws.images():
+            store_reading(ws, im.id, unavailable(Reason.NO_GAUGE, "none"), source="test")
+        rows = {r["time_source"]: r for r in history(ws)}
+        assert set(rows) == {"exif", "import"}
+        assert rows["exif"]["time"] == "2025-12-24T18:30:00"
