@@ -34,13 +34,16 @@ MODELS_DIR = Path(__file__).resolve().parent / "models"
 KPT_OKS_SIGMAS = (0.07, 0.07, 0.07, 0.05, 0.05)
 """Per-keypoint OKS sigmas for *evaluation* (OKS-AP in ``gauge bench model``; COCO uses
 0.025–0.107): centre and tip are sharper than the marks."""
-TRAIN_KPT_SIGMAS = (0.2, 0.2, 0.2, 0.2, 0.2)
+TRAIN_KPT_SIGMAS = (0.2, 0.2, 0.2, 0.05, 0.2)
 """The ``kpt_oks_sigmas`` written to data.yaml, which shape Ultralytics' keypoint loss
-1 − exp(−d² / (8 σ² area)) (0.2 is its own default for a non-COCO skeleton).  With
-the evaluation sigmas in the loss, a mark or tip predicted near the box centre, d ≈
-0.45 of the box side, gives e ≈ 5: the loss is saturated and its gradient ≈ 0, so the
-far points never move — model v1 was trained that way and learnt the centre (near
-its anchor) but not the marks or the tip.  At 0.2, e ≈ 0.6 there."""
+1 − exp(−d² / (8 σ² area)).  With the evaluation sigmas in the loss, a mark or the tip
+predicted near the box centre, d ≈ 0.45 of the box side, gives e ≈ 5: the loss is
+saturated and its gradient ≈ 0, so the far points never move — model v1 was trained
+that way and learnt the centre (near its anchor) but not the marks or the tip.  At
+0.2 (Ultralytics' own default for a non-COCO skeleton), e ≈ 0.6 there.  The centre
+sits next to the anchor, so it keeps a tight 0.05: at 0.2 for every point the centre
+error doubled (model v2, 25 epochs); 8 more epochs at 0.05 for it brought it back
+(v2b, the bundled model)."""
 MODEL_YAMLS = {"p2": "yolo11n-pose-p2.yaml", "baseline": "yolo11n-pose.yaml"}
 
 
