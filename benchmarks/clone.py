@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.model import evaluate_synthetic, print_synthetic
-from datasets.clone import clone_source, extract_face
+from datasets.clone import extract_face, write_clone_set
 from datasets.scene import SceneParams, random_spec, render_scene
 from datasets.synthetic import random_style, render_face
 from pipeline.detector import PoseModel
@@ -73,8 +73,8 @@ def main(
     imgsz: int = 320,
     seed: int = 20_000,
 ) -> int:
-    from datasets.training import _progress, data_yaml_text, export_onnx, train, write_synthetic
-    from datasets.yolo_pose import PoseLabel, format_pose_line
+    from datasets.training import _progress, export_onnx, train
+    from datasets.yolo_pose import PoseLabel
 
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -123,27 +123,24 @@ def main(
     timings["extract faces"] = time.perf_counter() - t0
     ds = out_dir / "clone-set"
     t0 = time.perf_counter()
-    src = clone_source(faces)
-    clone_params = SceneParams(max_gauges=2, max_tilt_deg=60.0, family="clone")
-    n_val = max(1, n // 10)
-    write_synthetic(
-        ds, n=n - n_val, seed=seed + 5, split="train", params=clone_params, faces=src, prefix="clone"
-    )
-    write_synthetic(ds, n=n_val, seed=seed + 6, split="val", params=clone_params, faces=src, prefix="clone")
-    if synthetic:
-        write_synthetic(
-            ds, n=synthetic, seed=seed + 7, split="train", params=SceneParams(), progress=_progress
+    photo_labels = [
+        (
+            f"photo_{k}",
+            sc.image,
+            [PoseLabel(0, sc.gauges[0].box_xyxy, sc.gauges[0].keypoints, sc.gauges[0].visibility)],
         )
-    import cv2
-
-    for k, sc in enumerate(photos):
-        name = f"photo_{k}"
-        cv2.imwrite(str(ds / "images" / "train" / f"{name}.jpg"), sc.image)
-        h, w = sc.image.shape[:2]
-        g = sc.gauges[0]
-        lbl = PoseLabel(0, g.box_xyxy, g.keypoints, g.visibility)
-        (ds / "labels" / "train" / f"{name}.txt").write_text(format_pose_line(lbl, (w, h)) + "\n")
-    (ds / "data.yaml").write_text(data_yaml_text(ds, {0: "gauge"}))
+        for k, sc in enumerate(photos)
+    ]
+    write_clone_set(
+        ds,
+        faces,
+        n=n,
+        photos=photo_labels,
+        seed=seed + 5,
+        synthetic=synthetic,
+        augment_prob=0.0,
+        progress=_progress,
+    )
     timings["render clones"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

@@ -301,40 +301,36 @@ def faces_from_workspace(ws, type_ids: list[int]) -> tuple[list, list]:
     return ok, failed
 
 
-def make_clone_set(
-    ws,
+def write_clone_set(
     out,
+    faces: list[ClonedFace],
     *,
-    type_ids: list[int],
     n: int,
+    photos: list[tuple[str, np.ndarray, list]] = (),
     seed: int = 0,
     val_frac: float = 0.1,
     synthetic: int = 0,
-    include_photos: bool = True,
     image_wh: tuple[int, int] = (640, 480),
     max_gauges: int = 2,
     augment_prob: float = 0.5,
     progress=None,
-) -> CloneReport:
+) -> dict[str, int]:
     """A YOLO-pose training set (``out/images``, ``out/labels``, ``data.yaml``, one
-    class ``gauge`` like the bundled model) of ``n`` clone scenes of the given gauge
-    types, plus ``synthetic`` generic synthetic scenes and (``include_photos``) the
-    labelled source photos themselves in the training split.  ``augment_prob`` of the
+    class ``gauge`` like the bundled model, ``preview.jpg``) of ``n`` clone scenes of
+    ``faces`` (seeds ``seed`` and ``seed + 1`` for the validation share), plus
+    ``synthetic`` generic synthetic scenes (seed ``seed + 2``) and ``photos`` —
+    (name, image, pose labels) — in the training split.  ``augment_prob`` of the
     training clones also go through the shared augmentation recipe (occlusion included)."""
     from pathlib import Path
 
     from .scene import SceneParams
     from .training import _progress, data_yaml_text, write_synthetic
-    from .yolo_pose import PoseLabel, format_pose_line
+    from .yolo_pose import format_pose_line
 
     out = Path(out)
     if n < 1:
         raise FaceError("n: make at least one clone")
-    faces, failed = faces_from_workspace(ws, type_ids)
-    if not faces:
-        why = "; ".join(f"image {i} gauge {g}: {m}" for i, g, m in failed) or "no labelled gauge of that type"
-        raise FaceError(f"no face to clone ({why})")
-    src = clone_source([f for *_, f in faces])
+    src = clone_source(faces)
     params = SceneParams(image_wh=image_wh, max_gauges=max_gauges, max_tilt_deg=60.0, family="clone")
     prog = progress if progress is not None else _progress
     n_val = max(1, int(round(n * val_frac))) if n >= 2 and val_frac > 0 else 0
@@ -363,24 +359,42 @@ def make_clone_set(
             params=SceneParams(image_wh=image_wh),
             progress=prog,
         )
-    if include_photos:
-        for image_id in sorted({i for i, _, _ in faces}):
-            im = ws.image(image_id)
-            img = ws.load(image_id)
-            labels = [
-                PoseLabel(0, inst.box_xyxy, inst.keypoints[:, :2], inst.keypoints[:, 2].astype(int))
-                for inst in ws.instances(image_id)
-            ]
-            name = f"photo_{im.sha256[:16]}"
-            cv2.imwrite(str(out / "images" / "train" / f"{name}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
-            h, w = img.shape[:2]
-            (out / "labels" / "train" / f"{name}.txt").write_text(
-                "".join(format_pose_line(lb, (w, h)) + "\n" for lb in labels)
-            )
-            counts["photos"] += 1
+    for name, img, labels in photos:
+        cv2.imwrite(str(out / "images" / "train" / f"{name}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+        h, w = img.shape[:2]
+        (out / "labels" / "train" / f"{name}.txt").write_text(
+            "".join(format_pose_line(lb, (w, h)) + "\n" for lb in labels)
+        )
+        counts["photos"] += 1
     splits = ("train", "val") if (out / "images" / "val").is_dir() else ("train",)
     (out / "data.yaml").write_text(data_yaml_text(out, {0: "gauge"}, splits=splits))
-    cv2.imwrite(
-        str(out / "preview.jpg"), np.vstack([preview_grid(f, [0.1, 0.5, 0.9]) for *_, f in faces[:6]])
-    )
+    cv2.imwrite(str(out / "preview.jpg"), np.vstack([preview_grid(f, [0.1, 0.5, 0.9]) for f in faces[:6]]))
+    return counts
+
+
+def make_clone_set(
+    ws,
+    out,
+    *,
+    type_ids: list[int],
+    n: int,
+    include_photos: bool = True,
+    **options,
+) -> CloneReport:
+    """:func:`write_clone_set` of every fully labelled gauge of the given types in
+    workspace ``ws``, with (``include_photos``) the labelled photos themselves."""
+    from .yolo_pose import PoseLabel
+
+    faces, failed = faces_from_workspace(ws, type_ids)
+    if not faces:
+        why = "; ".join(f"image {i} gauge {g}: {m}" for i, g, m in failed) or "no labelled gauge of that type"
+        raise FaceError(f"no face to clone ({why})")
+    photos = []
+    for image_id in sorted({i for i, _, _ in faces}) if include_photos else ():
+        labels = [
+            PoseLabel(0, inst.box_xyxy, inst.keypoints[:, :2], inst.keypoints[:, 2].astype(int))
+            for inst in ws.instances(image_id)
+        ]
+        photos.append((f"photo_{ws.image(image_id).sha256[:16]}", ws.load(image_id), labels))
+    counts = write_clone_set(out, [f for *_, f in faces], n=n, photos=photos, **options)
     return CloneReport(faces=faces, failed=failed, counts=counts)

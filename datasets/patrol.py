@@ -38,15 +38,14 @@ def model_id(path: Path) -> str:
 def _row(
     image_id: int,
     mid: str,
-    reading: Reading,
-    extra: dict,
+    js: dict,
     time_ms: float,
     flags: list[str],
     *,
     type_id: int | None = None,
     point_id: int | None = None,
 ) -> tuple:
-    js = reading_to_json(reading, **extra)
+    """One readings-table row from a reading's public JSON ``js``."""
     return (
         image_id,
         None,
@@ -96,7 +95,7 @@ def store_reading(
     extra = {"image": ws.image(image_id).file, **(extra or {})}
     js = reading_to_json(reading, **extra)
     flags = flag_reading(js, previous_normalized=None, settings=FlagSettings.from_workspace(ws))
-    row = _row(image_id, source, reading, extra, time_ms, flags, type_id=type_id, point_id=point_id)
+    row = _row(image_id, source, js, time_ms, flags, type_id=type_id, point_id=point_id)
     return _insert(ws, [row])[0]
 
 
@@ -138,7 +137,7 @@ def read_workspace(
     def row(im, reading, extra, time_ms, *, type_id=None, point_id=None):
         js = reading_to_json(reading, **extra)
         flags = flags_for(reading, js, type_id, point_id)
-        return _row(im.id, mid, reading, extra, time_ms, flags, type_id=type_id, point_id=point_id)
+        return _row(im.id, mid, js, time_ms, flags, type_id=type_id, point_id=point_id)
 
     for n, im in enumerate(todo, 1):
         t0 = time.perf_counter()

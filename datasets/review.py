@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from pipeline.schema import KEYPOINT_NAMES
+from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Skeleton
 
 from .store import _now
 
@@ -178,6 +178,7 @@ def reading_items(
     flag: str | None = None,
     gauge_type_id: int | None = None,
     point_id: int | None = None,
+    reading_id: int | None = None,
     include_reviewed: bool = True,
     sort: str = "oldest",
 ) -> list[ReviewItem]:
@@ -187,7 +188,10 @@ def reading_items(
     types = {tid: spec.name for tid, spec in ws.gauge_types().items()}
     points = {p.id: p.name for p in ws.inspection_points()}
     latest: dict[int, Decision] = {}
-    for r in ws.conn.execute("SELECT * FROM review_decisions ORDER BY id"):
+    only = "" if reading_id is None else " WHERE reading_id = ?"
+    for r in ws.conn.execute(
+        f"SELECT * FROM review_decisions{only} ORDER BY id", () if reading_id is None else (reading_id,)
+    ):
         latest[r["reading_id"]] = _decision(r)
     sql = (
         "SELECT r.*, i.file AS image_file, COALESCE(i.captured_at, i.imported_at) AS image_time, "
@@ -201,6 +205,9 @@ def reading_items(
     if point_id is not None:
         sql += " AND r.inspection_point_id = ?"
         args.append(point_id)
+    if reading_id is not None:
+        sql += " AND r.id = ?"
+        args.append(reading_id)
     items = []
     for r in ws.conn.execute(sql + " ORDER BY r.id", args):
         flags = tuple(json.loads(r["flags_json"]))
@@ -249,23 +256,26 @@ def review_queue(ws, **filters) -> list[ReviewItem]:
 
 
 def item(ws, reading_id: int) -> ReviewItem:
-    for it in reading_items(ws):
-        if it.reading_id == reading_id:
-            return it
-    raise ReviewError(f"no reading with id {reading_id}")
+    found = reading_items(ws, reading_id=reading_id)
+    if not found:
+        raise ReviewError(f"no reading with id {reading_id}")
+    return found[0]
+
+
+def spec_for_type(specs: dict[int, GaugeSpec], type_id: int | None) -> GaugeSpec:
+    """The registered spec of ``type_id``, else the first registered one, else a default."""
+    spec = specs.get(type_id) if type_id is not None else None
+    return spec or next(iter(specs.values()), GaugeSpec())
 
 
 def reread(ws, it: ReviewItem, keypoints: np.ndarray, *, image: np.ndarray | None = None):
     """The engine's reading of corrected ``keypoints`` (5, 3) on the item's image with its gauge type."""
     from pipeline.reader import read_skeleton
-    from pipeline.schema import GaugeSpec, Skeleton, Visibility
 
-    specs = ws.gauge_types()
-    spec = specs.get(it.gauge_type_id) if it.gauge_type_id is not None else None
-    spec = spec or next(iter(specs.values()), GaugeSpec())
+    spec = spec_for_type(ws.gauge_types(), it.gauge_type_id)
     img = ws.load(it.image_id) if image is None else image
     kp = np.asarray(keypoints, np.float64).reshape(5, 3)
-    sk = Skeleton.from_xy(kp[:, :2], visibility=[Visibility(int(v)) for v in kp[:, 2]])
+    sk = Skeleton.from_xy(kp[:, :2], visibility=kp[:, 2])
     h, w = img.shape[:2]
     return read_skeleton(sk, spec, image=img, image_wh=(w, h))
 

@@ -18,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from datasets.review import spec_for_type
 from datasets.store import Workspace, WorkspaceError
 from pipeline.reader import read_skeleton
-from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Skeleton, Visibility
+from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Skeleton
 
 from . import state as st
 
@@ -112,10 +113,8 @@ def live_reading_text(state: st.ImageState, specs: dict[int, GaugeSpec], image: 
     missing = [n for n, lab in zip(KEYPOINT_NAMES, g.labelled(), strict=True) if not lab]
     if missing:
         return f"Place: **{', '.join(missing)}**"
-    spec = specs.get(g.gauge_type_id) if g.gauge_type_id is not None else None
-    if spec is None:
-        spec = next(iter(specs.values()), GaugeSpec())
-    sk = Skeleton.from_xy(g.keypoints[:, :2], visibility=[Visibility(int(v)) for v in g.keypoints[:, 2]])
+    spec = spec_for_type(specs, g.gauge_type_id)
+    sk = Skeleton.from_xy(g.keypoints[:, :2], visibility=g.keypoints[:, 2])
     h, w = image.shape[:2] if image is not None else (None, None)
     r = read_skeleton(sk, spec, image=image, image_wh=None if w is None else (w, h))
     if r.ok:

@@ -17,10 +17,10 @@ import cv2
 import numpy as np
 
 from datasets.history import history, to_csv, to_json, trend_plot
-from datasets.review import SORTS, ReviewError, decide, reading_items, reread
+from datasets.review import SORTS, ReviewError, decide, reading_items, reread, spec_for_type
 from pipeline.aruco import read_with_marker
 from pipeline.rectify import FRAME_CENTER_PX, FRAME_RADIUS_PX, FRAME_SIZE_PX, warp_to_frame
-from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Reading, Skeleton, Visibility
+from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Reading, Skeleton
 
 if TYPE_CHECKING:
     from .app import ClientSession
@@ -86,6 +86,9 @@ class ReviewView:
         self.kp: np.ndarray | None = None
         self.image: np.ndarray | None = None
         self.handles: list = []
+        """The draggable keypoints, by index (None where not labelled)."""
+        self.nodes: dict = {}
+        """Scene nodes under /review by name: raw, kp, aruco, skeleton."""
         self.folders = []
         with self._folder("Review queue"):
             self.summary = gui.add_markdown("")
@@ -199,9 +202,7 @@ class ReviewView:
 
     # -- actions --------------------------------------------------------------------------------------
     def _spec(self) -> GaugeSpec:
-        specs = self.ws.gauge_types()
-        spec = specs.get(self.current.gauge_type_id) if self.current.gauge_type_id is not None else None
-        return spec or next(iter(specs.values()), GaugeSpec())
+        return spec_for_type(self.ws.gauge_types(), self.current.gauge_type_id)
 
     def _corrected(self) -> bool:
         orig = self.current.keypoints
@@ -270,26 +271,52 @@ class ReviewView:
 
     # -- drawing ----------------------------------------------------------------------------------------
     def clear_scene(self) -> None:
-        for h in self.handles:
+        for h in [*self.handles, *self.nodes.values()]:
             if h is not None:
                 h.remove()
         self.handles = []
-        for name in ("raw", "kp", "aruco", "skeleton"):
-            h = getattr(self, f"_h_{name}", None)
-            if h is not None:
-                h.remove()
-            setattr(self, f"_h_{name}", None)
+        self.nodes = {}
 
     def _set(self, name: str, handle) -> None:
         # A node added under an existing name replaces it; only a node that is gone
         # for good (no skeleton to draw) is removed.
-        old = getattr(self, f"_h_{name}", None)
+        old = self.nodes.get(name)
         if handle is None and old is not None:
             old.remove()
-        setattr(self, f"_h_{name}", handle)
+        self.nodes[name] = handle
+
+    @staticmethod
+    def _stored(it) -> str:
+        """The model's stored reading of ``it`` in words."""
+        if it.status == "ok" and it.value is not None:
+            return f"{it.value:.4g} {it.unit} ({it.method})"
+        return f"unavailable: {it.reason}"
+
+    def _show_photo(self, it, img: np.ndarray) -> None:
+        """The raw photo with the model's reading on it, at the origin where clicks map
+        to pixels; uploaded when a reading is opened, not on every edit."""
+        from .app import MAX_DISPLAY_SIDE, RENDER_WIDTH
+
+        h, w = img.shape[:2]
+        scale = min(1.0, MAX_DISPLAY_SIDE / max(w, h))
+        disp = (
+            img if scale == 1.0 else cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        )
+        disp = _banner(disp, f"model: {self._stored(it)}", ok=it.status == "ok")
+        raw = self.s.client.scene.add_image(
+            "/review/raw",
+            disp[:, :, ::-1],
+            render_width=RENDER_WIDTH,
+            render_height=RENDER_WIDTH * h / w,
+            format="jpeg",
+        )
+        raw.on_click(self.s._on_click)
+        self._set("raw", raw)
 
     def draw(self, *, frame: bool = False) -> None:
-        from .app import KP_COLOURS, MAX_DISPLAY_SIDE, RENDER_WIDTH, world_from_pixel
+        """Redraw the panels and skeleton for the current points; ``frame``: a reading
+        was just opened, so also upload its photo and frame the view."""
+        from .app import KP_COLOURS, RENDER_WIDTH, world_from_pixel
 
         it, img = self.current, self.image
         if it is None or img is None:
@@ -301,26 +328,12 @@ class ReviewView:
         spec = self._spec()
         if self.kp is not None and np.all(self.kp[:, 2] > 0):
             r_kp = reread(self.ws, it, self.kp, image=img)
-            sk = Skeleton.from_xy(self.kp[:, :2], visibility=[Visibility(int(v)) for v in self.kp[:, 2]])
+            sk = Skeleton.from_xy(self.kp[:, :2], visibility=self.kp[:, 2])
             r_ar = read_with_marker(img, sk, spec, keypoint_reading=r_kp)
         else:
             r_kp = r_ar = None
-        # Raw photo with the skeleton drawn by the scene (draggable points).
-        scale = min(1.0, MAX_DISPLAY_SIDE / max(w, h))
-        disp = (
-            img if scale == 1.0 else cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        )
-        stored = (
-            f"{it.value:.4g} {it.unit} ({it.method})"
-            if it.status == "ok" and it.value is not None
-            else f"unavailable: {it.reason}"
-        )
-        disp = _banner(disp, f"model: {stored}", ok=it.status == "ok")
-        raw = scene.add_image(
-            "/review/raw", disp[:, :, ::-1], render_width=RENDER_WIDTH, render_height=rh, format="jpeg"
-        )
-        raw.on_click(self.s._on_click)
-        self._set("raw", raw)
+        if frame:
+            self._show_photo(it, img)
         # Rectified panels, each as tall as the photo, to its right.
         side = rh
         x = RENDER_WIDTH / 2 + PANEL_GAP + side / 2
@@ -404,7 +417,7 @@ class ReviewView:
             f"**Reading #{it.reading_id}** — {it.image_file}, {spec.name}; "
             f"flags: {', '.join(it.flags) or 'none'}\n\n"
             f"| panel | reading |\n|---|---|\n"
-            f"| raw (model) | {stored} |\n"
+            f"| raw (model) | {self._stored(it)} |\n"
             f"| keypoint-rectified{edited} | {kp_line} |\n"
             f"| ArUco-rectified | {ar_line} |" + decision
         )
