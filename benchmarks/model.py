@@ -92,7 +92,7 @@ def oks_ap(per_image: list[tuple[list, list]]) -> float:
     return float(np.mean(aps))
 
 
-def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool) -> dict:
+def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool, refine: bool = False) -> dict:
     matches: list[Match] = []
     n_gt = n_det = 0
     ap_input = []
@@ -102,7 +102,9 @@ def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool) -> dic
         n_gt += len(gts)
         img = scene.image
         t0 = time.perf_counter()
-        results = read_image(img, model, [gts[0].spec] if gts else [GaugeSpec()], two_pass=two_pass)
+        results = read_image(
+            img, model, [gts[0].spec] if gts else [GaugeSpec()], two_pass=two_pass, refine=refine
+        )
         t_reader.append(time.perf_counter() - t0)
         blob = to_blob(letterbox_image(img, model.input_hw)[0])
         t1 = time.perf_counter()
@@ -126,21 +128,26 @@ def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool) -> dic
             )
         )
     # Re-read every matched gauge with its own registered type (what deployment does).
-    from pipeline.reader import read_skeleton
+    from pipeline.inference import _read_detection
+    from pipeline.reader import DEFAULT_PARAMS
 
     rows = []
     for m in matches:
-        h, w = m.image.shape[:2]
-        r = read_skeleton(
-            m.det.skeleton(), m.gt.spec, image_wh=(w, h), detection_confidence=m.det.score, image=m.image
-        )
+        r = _read_detection(m.image, m.det, m.gt.spec, "auto", DEFAULT_PARAMS, refine, None)
         fs = m.gt.spec.max_value - m.gt.spec.min_value
         err = abs(r.value - m.gt.value) / fs * 100.0 if r.ok else None
         radius = float(np.mean(np.linalg.norm(m.gt.keypoints[:3] - m.gt.keypoints[3], axis=1)))
-        kerr = np.linalg.norm(m.det.keypoints_xy - m.gt.keypoints, axis=1)
+        used = r.skeleton.xy() if r.skeleton is not None else m.det.keypoints_xy
+        kerr = np.linalg.norm(used - m.gt.keypoints, axis=1)
         kerr[m.gt.visibility == 0] = np.nan
         rows.append(
-            {"tilt": m.gt.camera["tilt_deg"], "err": err, "kerr_px": kerr, "kerr_pct": kerr / radius * 100}
+            {
+                "tilt": m.gt.camera["tilt_deg"],
+                "err": err,
+                "kerr_px": kerr,
+                "kerr_pct": kerr / radius * 100,
+                "refined": "dial_refined" in r.flags,
+            }
         )
     return {
         "recall": len(matches) / max(n_gt, 1),
@@ -205,6 +212,9 @@ def print_synthetic(name: str, res: dict) -> dict:
     kpx = np.array([r["kerr_px"] for r in rows]) if rows else np.zeros((0, 5))
     kpc = np.array([r["kerr_pct"] for r in rows]) if rows else np.zeros((0, 5))
     print(f"\n### {name}")
+    n_ref = sum(r.get("refined", False) for r in rows)
+    if n_ref:
+        print(f"dial refinement found {n_ref} of {n} matched gauges (keypoints below: the skeleton read)")
     print(
         f"detection recall {res['recall'] * 100:.1f} % ({res['n_gt']} gauges), precision "
         f"{res['precision'] * 100:.1f} % ({res['n_det']} detections), OKS-AP {res['oks_ap']:.3f}"
@@ -262,7 +272,9 @@ def main(
     seed: int = 10_000,
     real_root: Path | None = None,
     threads: int = 2,
+    modes: tuple[tuple[bool, bool], ...] = ((False, False), (False, True), (True, False)),
 ) -> int:
+    """``modes``: (two_pass, dial refinement) pairs to measure."""
     require_our_datasets()
     from datasets.real_needles import load_split
     from datasets.scene import SceneParams, render_scene
@@ -283,13 +295,13 @@ def main(
     summary: dict = {}
     for path in models:
         model = PoseModel(path, threads=threads)
-        for two_pass in (False, True):
-            mode = "two-pass" if two_pass else "one-pass"
+        for two_pass, refine in modes:
+            mode = ("two-pass" if two_pass else "one-pass") + (" + dial refinement" if refine else "")
             key = f"{path.name} {mode} @{model.input_hw[0]}"
             for set_name, scenes in sets.items():
-                res = evaluate_synthetic(model, scenes, two_pass=two_pass)
+                res = evaluate_synthetic(model, scenes, two_pass=two_pass, refine=refine)
                 summary[f"{key} / {set_name}"] = print_synthetic(f"{key} / {set_name}", res)
-            if real:
+            if real and not refine:
                 rr = evaluate_real(model, real, two_pass=two_pass)
                 summary[f"{key} / real valid"] = rr
                 print(f"\n### {key} / real photos, valid split ({rr['n']} needles, {rr['found']} found)")

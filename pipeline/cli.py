@@ -176,6 +176,7 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
             aruco=args.aruco,
             aruco_dict=args.aruco_dict,
             marker_mm=args.marker_mm,
+            refine=not args.no_dial_refine,
         )
         if not results:
             r = unavailable(
@@ -258,8 +259,23 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             if not m.is_file():
                 raise UsageError(f"model file not found: {m}")
         real = Path(args.real) if args.real else None
+        names = {
+            "one": (False, False),
+            "refine": (False, True),
+            "two": (True, False),
+            "two+refine": (True, True),
+        }
+        try:
+            modes = tuple(names[m] for m in args.modes.split(","))
+        except KeyError as e:
+            raise UsageError(f"--modes: unknown mode {e}; choose from {', '.join(names)}") from None
         return bench_model(
-            models=models, out_dir=Path(args.out), n=args.n, seed=args.seed + 10_000, real_root=real
+            models=models,
+            out_dir=Path(args.out),
+            n=args.n,
+            seed=args.seed + 10_000,
+            real_root=real,
+            modes=modes,
         )
     if args.what == "clone":
         from benchmarks.clone import main as bench_clone
@@ -584,6 +600,12 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--conf", type=float, default=0.25, help="detection confidence threshold")
     rd.add_argument("--no-refine", action="store_true", help="skip needle refinement in the image")
     rd.add_argument(
+        "--no-dial-refine",
+        action="store_true",
+        help="read the model's own skeleton even when the type has a registered layout "
+        "(default: find the marks and needle on the dial, pipeline/refine.py)",
+    )
+    rd.add_argument(
         "--two-pass",
         action="store_true",
         help="run the detector again on each gauge crop (see the model card)",
@@ -689,6 +711,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")
     bn.add_argument("what", choices=["geometry", "model", "augment", "clone"])
+    bn.add_argument(
+        "--modes",
+        default="one,refine,two",
+        help="model bench: inference modes, from one (one pass), refine (one pass + dial refinement), "
+        "two (two-pass), two+refine",
+    )
     bn.add_argument("--model", action="append", help="ONNX model(s) for 'model' (default: the bundled one)")
     bn.add_argument("--real", help="real-needles folder for 'model' (e.g. ../shared/data/real-needles)")
     bn.add_argument("--out", default="bench-out", help="folder for the plot and CSV")

@@ -11,7 +11,8 @@ import numpy as np
 from .aruco import ArucoResult, Marker, detect_markers, nearest_marker, read_with_marker
 from .detector import Detection, PoseModel
 from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
-from .schema import GaugeSpec, Method, Reading
+from .refine import RefineParams, refine_skeleton
+from .schema import GaugeSpec, Method, Reading, Reason, Skeleton, unavailable
 
 
 @dataclass(frozen=True)
@@ -48,10 +49,18 @@ def read_image(
     aruco: bool = False,
     aruco_dict: str = "DICT_ARUCO_ORIGINAL",
     marker_mm: float = 30.0,
+    refine: bool = True,
+    refine_params: RefineParams | None = None,
 ) -> list[GaugeResult]:
-    """Every gauge the model finds in ``image`` (BGR), read and validated."""
+    """Every gauge the model finds in ``image`` (BGR), read and validated.
+
+    With ``refine`` (the default), a gauge whose type has a registered layout is
+    read from the skeleton :func:`pipeline.refine.refine_skeleton` finds on the
+    dial, seeded by the model's box and centre; when the dial is not found the
+    reading is unavailable (``dial_not_found``) rather than the model's own
+    skeleton's, which measured far less trustworthy (MODEL_CARD.md).  Without a
+    layout, or with ``refine=False``, the model's skeleton is read."""
     t0 = time.perf_counter()
-    h, w = image.shape[:2]
     detections = model.predict_two_pass(image, conf=conf) if two_pass else model.predict(image, conf=conf)
     markers: list[Marker] = (
         detect_markers(image, dictionary=aruco_dict) if (aruco or _any_marker(specs)) else []
@@ -61,15 +70,7 @@ def read_image(
         box_center = (det.box_xyxy[:2] + det.box_xyxy[2:]) / 2
         near = nearest_marker(markers, box_center)
         spec = pick_spec(specs, det.class_name, None if near is None else near.id)
-        reading = read_skeleton(
-            det.skeleton(),
-            spec,
-            image_wh=(w, h),
-            method=method,
-            params=params,
-            detection_confidence=det.score,
-            image=image,
-        )
+        reading = _read_detection(image, det, spec, method, params, refine, refine_params)
         if model.status == "preview":
             reading = reading.model_copy(update={"flags": (*reading.flags, "preview_model")})
         ref = None
@@ -86,6 +87,46 @@ def read_image(
             )
         results.append(GaugeResult(det, spec, reading, ref, (time.perf_counter() - t0) * 1000.0))
     return results
+
+
+def _read_detection(
+    image: np.ndarray,
+    det: Detection,
+    spec: GaugeSpec,
+    method: Method | str,
+    params: ValidityParams,
+    refine: bool,
+    refine_params: RefineParams | None,
+) -> Reading:
+    h, w = image.shape[:2]
+    skeleton, flags = det.skeleton(), ()
+    if refine and spec.layout is not None and Method(method) in (Method.AUTO, Method.LAYOUT):
+        ref = refine_skeleton(image, det.box_xyxy, det.keypoints_xy[3], spec, refine_params)
+        if ref.skeleton_xy is None:
+            return unavailable(
+                Reason.DIAL_NOT_FOUND,
+                f"dial refinement: {ref.status.replace('_', ' ')} ({ref.detail})",
+                requested_method=Method(method),
+                unit=spec.unit,
+                spec_id=spec.id,
+                skeleton=skeleton,
+                confidence=det.score,
+                flags=(f"refine_{ref.status}",),
+            )
+        # The model's keypoint confidences belong to its own points, not these.
+        skeleton, flags = Skeleton.from_xy(ref.skeleton_xy), ("dial_refined",)
+    reading = read_skeleton(
+        skeleton,
+        spec,
+        image_wh=(w, h),
+        method=method,
+        params=params,
+        detection_confidence=det.score,
+        image=image,
+    )
+    if flags:
+        reading = reading.model_copy(update={"flags": (*flags, *reading.flags)})
+    return reading
 
 
 def _any_marker(specs: list[GaugeSpec]) -> bool:

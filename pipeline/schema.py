@@ -262,6 +262,8 @@ class Reason(StrEnum):
     NO_MARKER = "no_marker"
     TIP_ON_TAIL = "tip_on_tail"
     NEEDLE_NOT_CONFIRMED = "needle_not_confirmed"
+    DIAL_NOT_FOUND = "dial_not_found"
+    """The dial refinement (pipeline.refine) could not find the registered scale."""
 
 
 class Method(StrEnum):

@@ -64,7 +64,7 @@ TINY = Path(__file__).resolve().parent / "fixtures" / "detector" / "tiny-pose.on
 
 
 def _patrolled(tmp_path):
-    """The demo workspace read by the tiny test model: every reading flagged."""
+    """The demo workspace read by the tiny test model (most readings unavailable)."""
     root = open_demo_workspace(tmp_path)
     ws = Workspace(root)
     read_workspace(ws, PoseModel(TINY, threads=1), model_path=TINY)
@@ -78,7 +78,9 @@ def test_queue_filters_sorts_and_empties_as_decisions_land(tmp_path):
         n = len(queue)
         assert {it.gauge_type for it in queue} == {"Boiler pressure"}
         assert review_queue(ws, flag="aruco_disagrees") == []
-        assert len(review_queue(ws, flag="unavailable")) == n
+        unavailable = review_queue(ws, flag="unavailable")
+        assert unavailable and all(it.status == "unavailable" for it in unavailable)
+        assert all(it.status == "unavailable" or it.flags for it in queue)
         assert [it.reading_id for it in review_queue(ws, sort="newest")] == sorted(
             (it.reading_id for it in queue), reverse=True
         )

@@ -1,0 +1,640 @@
+"""Classical skeleton refinement from the dial itself (beyond the paper).
+
+The keypoint model finds gauges and their centres well long before it places the
+scale marks and the needle tip well (see static/models/MODEL_CARD.md).  For a
+gauge type with a registered layout the marks need not come from the model at
+all: the layout fixes their angles on the face, so what is left to find in the
+image is the view of the face and its rotation.  This module finds both from
+the printed dial, starting from the model's box and centre:
+
+1. **The view.**  Rays from the model's centre; on each, the strongest radial
+   intensity steps (bezel, face rim, tick ends).  Concentric circles on the
+   dial plane are concentric ellipses of one shape in the image under an affine
+   camera, so any one ring that RANSAC (seeded with ellipses fitted to long edge
+   contours) finds on most rays gives the view: the map that makes it a circle.
+   Where a second ring of a clearly different size is found, the two give the
+   perspective view as well (the image of the centre is the eigenvector of
+   C1⁻¹C2 with the distinct eigenvalue, its polar the vanishing line); it is used
+   only when it makes the ticks more concentric than the affine view does.
+2. **Tick band.**  In that frontal frame, each pixel's difference from the
+   median of its ring over 8° (the face behind narrow marks); the ring with the
+   most of it is the tick band, its outer edge the tick arc.
+3. **Needle.**  The ray, inside the tick band, whose pixels differ most
+   consistently from their ring's median (a line the whole way, not a digit).
+   The counterweight ends near the hub, so a band from 40 to 75 % of the tick
+   radius sees only the pointer.  A second line nearly as strong: ambiguous.
+4. **Scale rotation.**  The band's angular energy (needle and tail masked) is
+   high over the printed scale and low over the gap: the registered sweep slid
+   around the dial (circular box-filter correlation) finds the arc; then the
+   outermost clear mark near each end of it is the first and the last mark.
+   They must span the registered sweep (within 3°), and their bisector fixes
+   the face's rotation.
+5. **Centre.**  The pivot lies on the needle: the centre is moved across onto
+   the needle's own line (followed across its length), the error of a ring's
+   centre that the needle angle feels most.
+
+The marks are then placed at the layout's angles on the tick arc and the tip at
+the needle's end, all mapped back to the image.  The reader validates that
+skeleton like any other (and refines the needle again to a fraction of a
+degree).  Each step checks itself and says why it gave up:
+
+- ``no_layout``: the spec has no registered layout (nothing fixes the marks);
+- ``too_small``: the dial is under ``min_radius_px`` (not enough pixels);
+- ``no_dial_edge``: no round ring about the model's centre on enough rays;
+- ``no_scale_arc``: the angular energy does not single out an arc of the
+  registered sweep, no clear end mark, or end marks that do not span it (a
+  blank or cluttered face, the wrong type, a view the rings did not fix);
+- ``no_needle`` / ``ambiguous_needle``: no clear line, or two.
+
+Limits (measured in ``gauge bench model``, see static/models/MODEL_CARD.md):
+close-ups of large dials under strong perspective whose second ring is not
+found (the demo photos are such); text in the gap as strong as the ticks;
+a glare streak or printed line stronger than the needle; 180° layouts, which
+the layout homography cannot use (start, centre and end on one line).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from .geometry import cw_delta_deg
+from .schema import GaugeSpec
+
+Status = Literal[
+    "refined", "no_layout", "too_small", "no_dial_edge", "no_scale_arc", "no_needle", "ambiguous_needle"
+]
+
+
+@dataclass(frozen=True)
+class RefineParams:
+    n_rays: int = 180
+    inner_frac: float = 0.35
+    """Ring search from this fraction of the box half-size..."""
+    outer_frac: float = 1.15
+    """...to this one."""
+    ransac_iters: int = 300
+    steps_per_ray: int = 3
+    ring_tolerance: float = 0.03
+    """A step is on a ring when its normalized radius is within this of 1."""
+    min_ray_support: float = 0.45
+    """Fraction of rays that must have a step on the ring."""
+    max_center_offset: float = 0.3
+    """Ellipse centre to model centre, over the ring radius."""
+    min_axis_ratio: float = 0.35
+    """Minor over major axis (about cos 70°)."""
+    min_radius_px: float = 12.0
+    min_arc_contrast: float = 1.6
+    """Mean angular energy over the scale arc over that over the gap."""
+    min_needle_contrast: float = 4.0
+    """Needle peak over the robust spread of the needle profile."""
+    max_second_needle: float = 0.7
+    step_deg: float = 0.5
+    end_search_deg: float = 6.0
+    """The first and last marks are looked for this far either side of the arc's ends."""
+    max_sweep_error_deg: float = 3.0
+    """The marks found must span the registered sweep to within this."""
+    arc_unique_deg: float = 10.0
+    """``Refinement.arc_margin`` compares with rotations at least this far away."""
+    min_ring_ratio: float = 0.93
+    """A second ring for the perspective view must differ in radius by this factor."""
+    min_second_ring_support: float = 0.5
+    max_perspective_shift: float = 0.25
+    """The perspective centre may move this far (of the ring radius) from the ellipse's."""
+    centre_on_needle: bool = True
+    """Move the centre across onto the needle's line (the pivot lies on it)."""
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Refinement:
+    status: Status
+    skeleton_xy: np.ndarray | None
+    """(5, 2) image pixels, when refined."""
+    detail: str = ""
+    arc_contrast: float = 0.0
+    needle_contrast: float = 0.0
+    arc_margin: float = 0.0
+    """How much better the arc fits than at any rotation ``arc_unique_deg`` away."""
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    g = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    return g.astype(np.float32)
+
+
+def _sample(gray: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    return cv2.remap(
+        gray, x.astype(np.float32), y.astype(np.float32), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
+
+
+def _ring_steps(gray: np.ndarray, c: np.ndarray, r0: float, p: RefineParams) -> np.ndarray:
+    """(K, S, 2): the S strongest radial steps on each of K rays (image xy), NaN if none."""
+    a = np.radians(np.arange(p.n_rays) * 360.0 / p.n_rays)[:, None]
+    n_r = int(np.clip(r0 * (p.outer_frac - p.inner_frac), 24, 160))
+    rho = np.linspace(p.inner_frac * r0, p.outer_frac * r0, n_r)[None, :]
+    x, y = c[0] + rho * np.sin(a), c[1] - rho * np.cos(a)
+    prof = _sample(gray, x, y)
+    grad = np.abs(np.gradient(prof, axis=1))
+    out = np.full((p.n_rays, p.steps_per_ray, 2), np.nan)
+    for k in range(p.n_rays):
+        g = grad[k]
+        peaks = np.flatnonzero((g[1:-1] >= g[:-2]) & (g[1:-1] > g[2:]) & (g[1:-1] > 8.0)) + 1
+        if len(peaks) == 0:
+            continue
+        best = peaks[np.argsort(-g[peaks])[: p.steps_per_ray]]
+        for j, idx in enumerate(best):
+            out[k, j] = (x[k, idx], y[k, idx])
+    return out
+
+
+def _ellipse_radius(pts: np.ndarray, ell) -> np.ndarray:
+    (cx, cy), (w, h), ang = ell
+    t = np.radians(ang)
+    d = pts - (cx, cy)
+    u = d[:, 0] * np.cos(t) + d[:, 1] * np.sin(t)
+    v = -d[:, 0] * np.sin(t) + d[:, 1] * np.cos(t)
+    return np.sqrt((u / (w / 2)) ** 2 + (v / (h / 2)) ** 2)
+
+
+def _support(pts: np.ndarray, rays: np.ndarray, ell, n_rays: int, tol: float) -> float:
+    inl = np.abs(_ellipse_radius(pts, ell) - 1.0) < tol
+    return len(np.unique(rays[inl])) / n_rays
+
+
+def _contour_ellipses(gray: np.ndarray, c0: np.ndarray, r0: float) -> list:
+    """Ellipses fitted to the long edge contours around the dial (image coordinates):
+    rims and bezels are long closed edges, which random samples of steps rarely hit."""
+    h, w = gray.shape[:2]
+    x0, y0 = int(max(0, c0[0] - 1.3 * r0)), int(max(0, c0[1] - 1.3 * r0))
+    x1, y1 = int(min(w, c0[0] + 1.3 * r0)), int(min(h, c0[1] + 1.3 * r0))
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        return []
+    crop = gray[y0:y1, x0:x1]
+    s = min(1.0, 200.0 / max(crop.shape))
+    if s < 1.0:
+        crop = cv2.resize(crop, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+    edges = cv2.Canny(np.clip(crop, 0, 255).astype(np.uint8), 30, 90)
+    contours, _ = cv2.findContours(edges, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    out = []
+    for cnt in contours:
+        if len(cnt) < 20:
+            continue
+        (cx, cy), (ew, eh), ang = cv2.fitEllipse(cnt)
+        if not (np.isfinite(ew) and np.isfinite(eh)) or min(ew, eh) <= 1:
+            continue
+        out.append(((cx / s + x0, cy / s + y0), (ew / s, eh / s), ang))
+    return out
+
+
+def _second_ring(steps: np.ndarray, ell, p: RefineParams, contours: list, c0: np.ndarray, r0: float):
+    """A second ring of the dial (for perspective), well apart from ``ell`` in size, or None."""
+    r1 = 0.5 * max(ell[1])
+    flat = steps.reshape(-1, 2)
+    ok = np.all(np.isfinite(flat), axis=1)
+    off = np.ones(len(flat), dtype=bool)
+    off[ok] = np.abs(_ellipse_radius(flat[ok], ell) - 1.0) > 2 * p.ring_tolerance
+    rest = np.where(off[:, None], flat, np.nan).reshape(steps.shape)
+
+    def apart(e) -> bool:
+        ratio = 0.5 * max(e[1]) / r1
+        return not (1 / p.min_ring_ratio > ratio > p.min_ring_ratio)
+
+    fit = _fit_ring(rest, p, [e for e in contours if apart(e)], c0, r0, accept=apart)
+    if fit is None or fit[1] < p.min_second_ring_support or not apart(fit[0]):
+        return None
+    return fit[0]
+
+
+def _needle_line(gray: np.ndarray, G: np.ndarray, needle_deg: float, tick_r: float):
+    """The needle's centre line across its length in the frame: (offset at the centre,
+    slope), offsets perpendicular to ``needle_deg`` (positive clockwise), or None when
+    the needle cannot be followed at enough radii."""
+    a = np.radians(needle_deg)
+    along = np.array([np.sin(a), -np.cos(a)])
+    perp = np.array([np.cos(a), np.sin(a)])
+    radii = np.linspace(0.3, 0.7, 9) * tick_r
+    t = np.linspace(-0.08, 0.08, 33) * tick_r
+    pts = radii[:, None, None] * along + t[None, :, None] * perp  # (n_r, n_t, 2)
+    q = np.concatenate([pts, np.ones(pts.shape[:2] + (1,))], axis=-1) @ G.T
+    q = q[..., :2] / q[..., 2:3]
+    prof = _sample(gray, q[..., 0], q[..., 1])
+    dev = np.abs(prof - np.median(prof, axis=1, keepdims=True))
+    rs, offs = [], []
+    for k in range(len(radii)):
+        d = dev[k]
+        i = int(np.argmax(d))
+        if not 0 < i < len(t) - 1 or d[i] < 3.0 * (np.median(d) + 1.0):
+            continue
+        den = d[i - 1] - 2 * d[i] + d[i + 1]
+        frac = 0.5 * (d[i - 1] - d[i + 1]) / den if den < 0 else 0.0
+        rs.append(radii[k])
+        offs.append(t[i] + frac * (t[1] - t[0]))
+    if len(rs) < 5:
+        return None
+    slope, offset = np.polyfit(np.array(rs), np.array(offs), 1)
+    resid = np.abs(np.array(offs) - (offset + slope * np.array(rs)))
+    if np.median(resid) > 0.01 * tick_r or abs(offset) > 0.1 * tick_r:
+        return None
+    return float(offset), float(slope)
+
+
+def _plausible(ell, c0: np.ndarray, r0: float, p: RefineParams) -> bool:
+    """A dial ring for this detection: round enough, about its centre, its size."""
+    (cx, cy), (w, h), _ = ell
+    ring_r = 0.5 * max(w, h)
+    return (
+        min(w, h) / max(w, h) >= p.min_axis_ratio
+        and np.hypot(cx - c0[0], cy - c0[1]) <= p.max_center_offset * ring_r
+        and 0.3 * r0 <= ring_r <= 1.3 * r0
+    )
+
+
+def _fit_ring(
+    steps: np.ndarray, p: RefineParams, hypotheses: list, c0: np.ndarray, r0: float, accept=lambda e: True
+):
+    """The plausible ellipse (from ``hypotheses`` or RANSAC over steps on distinct
+    rays) on which most rays have a step, refitted to those steps; (ellipse,
+    support), or None when no plausible ellipse was found."""
+    rng = np.random.default_rng(p.seed)
+    n_rays = steps.shape[0]
+    flat = steps.reshape(-1, 2)
+    ray_of = np.repeat(np.arange(n_rays), steps.shape[1])
+    ok = np.all(np.isfinite(flat), axis=1)
+    pts, rays = flat[ok], ray_of[ok]
+    if len(np.unique(rays)) < 8:
+        return None
+    tol = p.ring_tolerance
+    best, best_support = None, 0.0
+    for ell in hypotheses:
+        if not _plausible(ell, c0, r0, p):
+            continue
+        support = _support(pts, rays, ell, n_rays, tol)
+        if support > best_support:
+            best, best_support = ell, support
+    for _ in range(p.ransac_iters):
+        idx = rng.choice(len(pts), 5, replace=False)
+        if len(np.unique(rays[idx])) < 5:
+            continue
+        try:
+            ell = cv2.fitEllipseDirect(pts[idx].astype(np.float32))
+        except cv2.error:
+            continue
+        if not np.all(np.isfinite(ell[1])) or min(ell[1]) <= 1:
+            continue
+        if not _plausible(ell, c0, r0, p) or not accept(ell):
+            continue
+        support = _support(pts, rays, ell, n_rays, tol)
+        if support > best_support:
+            best, best_support = ell, support
+    if best is None:
+        return None
+    inl = np.abs(_ellipse_radius(pts, best) - 1.0) < tol
+    if inl.sum() >= 6:
+        refit = cv2.fitEllipseDirect(pts[inl].astype(np.float32))
+        if np.all(np.isfinite(refit[1])) and min(refit[1]) > 1 and _plausible(refit, c0, r0, p):
+            support = _support(pts, rays, refit, n_rays, tol)
+            if support >= best_support:
+                best, best_support = refit, support
+    return best, best_support
+
+
+def _conic(ell) -> np.ndarray:
+    """The 3x3 conic matrix of an OpenCV ellipse ((cx, cy), (w, h), angle)."""
+    (cx, cy), (w, h), ang = ell
+    t = np.radians(ang)
+    R = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+    A = R @ np.diag([4.0 / w**2, 4.0 / h**2]) @ R.T
+    c = np.array([cx, cy])
+    C = np.zeros((3, 3))
+    C[:2, :2] = A
+    C[:2, 2] = C[2, :2] = -A @ c
+    C[2, 2] = c @ A @ c - 1.0
+    return C
+
+
+def _affine_frame(ell) -> np.ndarray:
+    """Frame (ring radius 1, centre 0) -> image homography that makes ``ell`` the unit circle."""
+    (cx, cy), (w, h), ang = ell
+    t = np.radians(ang)
+    R = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+    G = np.eye(3)
+    G[:2, :2] = R @ np.diag([w / 2, h / 2])  # orientation kept (det > 0)
+    G[:2, 2] = (cx, cy)
+    return G
+
+
+def _ellipse_of(C: np.ndarray):
+    """Centre (2,) and the 2x2 shape A ((p - c)^T A (p - c) = 1) of an ellipse conic, or None."""
+    A, b = C[:2, :2], C[:2, 2]
+    try:
+        c = -np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:
+        return None
+    k = c @ A @ c - C[2, 2]  # (p - c)^T A (p - c) = k, for any scale of C
+    if abs(k) < 1e-300:
+        return None
+    A = A / k
+    if np.any(np.linalg.eigvalsh(A) <= 0):
+        return None
+    return c, A
+
+
+def _perspective_frame(ell1, ell2) -> np.ndarray | None:
+    """Frame -> image homography from two concentric rings: the image of the centre is
+    the eigenvector of C1^-1 C2 with the distinct eigenvalue, and its polar w.r.t. either
+    conic is the vanishing line (pole and polar survive projection).  None when the
+    pair does not give a plausible view."""
+    C1, C2 = _conic(ell1), _conic(ell2)
+    vals, vecs = np.linalg.eig(np.linalg.solve(C1, C2))
+    if np.max(np.abs(vals.imag)) > 1e-6 * np.max(np.abs(vals)):
+        # One real eigenvalue (the centre) and a complex pair.
+        i = int(np.argmin(np.abs(vals.imag)))
+    else:
+        v = vals.real
+        d = [abs(v[i] - v[j]) + abs(v[i] - v[k]) for i, j, k in ((0, 1, 2), (1, 0, 2), (2, 0, 1))]
+        i = int(np.argmax(d))
+    c = vecs[:, i].real
+    if abs(c[2]) < 1e-12:
+        return None
+    c = c / c[2]
+    line = C1 @ c
+    if abs(line[2]) < 1e-12:
+        return None
+    line = line / line[2]
+    # Send the vanishing line to infinity, then the ring is an ellipse about the centre.
+    Hp = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], line])
+    inv = np.linalg.inv(Hp)
+    e = _ellipse_of(inv.T @ C1 @ inv)
+    if e is None:
+        return None
+    cc, A = e
+    evals, evecs = np.linalg.eigh(A)
+    if np.linalg.det(evecs) < 0:
+        evecs[:, 0] = -evecs[:, 0]
+    G = np.eye(3)
+    G[:2, :2] = evecs @ np.diag(1.0 / np.sqrt(evals))
+    G[:2, 2] = cc
+    return inv @ G
+
+
+def _to_image(G: np.ndarray, deg: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Frame points at dial angles ``deg`` and radii ``r`` -> image (N, 2)."""
+    a = np.radians(np.asarray(deg, dtype=np.float64))
+    r = np.asarray(r, dtype=np.float64)
+    f = np.stack([r * np.sin(a), -r * np.cos(a), np.ones_like(a)], axis=-1)
+    q = f @ G.T
+    return q[..., :2] / q[..., 2:3]
+
+
+def _polar(gray, G, angles_deg, rho):
+    a = np.broadcast_to(np.asarray(angles_deg, dtype=np.float64)[:, None], (len(angles_deg), len(rho)))
+    r = np.broadcast_to(np.asarray(rho, dtype=np.float64)[None, :], a.shape)
+    q = _to_image(G, a, r)
+    return _sample(gray, q[..., 0], q[..., 1])
+
+
+def _circ_smooth(v: np.ndarray, n: int) -> np.ndarray:
+    if n <= 1:
+        return v
+    k = np.ones(n) / n
+    pad = np.concatenate([v[-n:], v, v[:n]])
+    return np.convolve(pad, k, mode="same")[n:-n]
+
+
+def _circ_median(P: np.ndarray, k: int) -> np.ndarray:
+    """Median over ``k`` (odd) angular samples along axis 0 of (n_angles, ...), wrapping:
+    the face behind narrow ticks, without the halos a mean would leave."""
+    pad = k // 2
+    wrapped = np.concatenate([P[-pad:], P, P[:pad]], axis=0)
+    return np.median(np.lib.stride_tricks.sliding_window_view(wrapped, k, axis=0), axis=-1).astype(np.float32)
+
+
+def _fail(status: Status, detail: str, **kw) -> Refinement:
+    return Refinement(status, None, detail, **kw)
+
+
+@dataclass(frozen=True)
+class _Frame:
+    """A frame in which the scale and the needle were found."""
+
+    G: np.ndarray
+    tick_r: float
+    needle_deg: float
+    tip_r: float
+    rot: float
+    contrast: float
+    needle_contrast: float
+    margin: float
+
+
+def _band_sharpness(gray: np.ndarray, G: np.ndarray, ring_r: float, p: RefineParams) -> float:
+    """Peak angular energy of any ring of the frame: the ticks pile up in one band
+    only when the view makes them concentric."""
+    angles = np.arange(0.0, 360.0, p.step_deg)
+    n_rho = int(np.clip(ring_r, 24, 120))
+    P = _polar(gray, G, angles, np.linspace(0.2, 1.25, n_rho))
+    row = np.abs(P - _circ_median(P, int(8 / p.step_deg) | 1)).mean(axis=0)
+    win = max(3, n_rho // 10)
+    return float(np.convolve(row, np.ones(win) / win, mode="same").max())
+
+
+def _read_frame(
+    gray: np.ndarray, G: np.ndarray, ring_r: float, layout, p: RefineParams
+) -> _Frame | Refinement:
+    """Tick band, needle and scale rotation in the frame ``G`` (frame -> image)."""
+    # The tick band: the ring with the most fine angular structure.
+    n_a = int(round(360.0 / p.step_deg))
+    angles = np.arange(n_a) * p.step_deg
+    n_rho = int(np.clip(ring_r * 1.0, 24, 120))
+    rho = np.linspace(0.2, 1.25, n_rho)
+    P = _polar(gray, G, angles, rho)  # (n_a, n_rho)
+    hp = np.abs(P - _circ_median(P, int(8 / p.step_deg) | 1))
+    row_energy = hp.mean(axis=0)
+    win = max(3, n_rho // 10)
+    band_energy = np.convolve(row_energy, np.ones(win) / win, mode="same")
+    j0 = int(np.argmax(band_energy[win // 2 : -(win // 2) or None])) + win // 2
+    band = slice(max(0, j0 - win // 2), min(n_rho, j0 + win // 2 + 1))
+    outer = j0
+    while outer + 1 < n_rho and row_energy[outer + 1] > 0.5 * row_energy[j0]:
+        outer += 1
+    tick_r = float(rho[outer])
+
+    # The needle: a consistent line from 40 to 75 % of the tick radius.
+    needle, needle_fail = _find_needle(P, rho, angles, tick_r, p)
+
+    # The scale: the registered sweep slid around the band's angular energy
+    # (needle and tail masked), then the first and last marks.
+    e = hp[:, band].mean(axis=1)
+    if needle is not None:
+        off_needle = np.abs(((angles - needle[0]) + 90.0) % 180.0 - 90.0)  # needle and its tail
+        e = np.where(off_needle < 5.0, np.median(e), e)
+    e_s = _circ_smooth(e, int(2 / p.step_deg))
+    sweep = layout.sweep_deg
+    n_in = int(round(sweep / p.step_deg))
+    if not 10 <= n_in <= n_a - 10:
+        return _fail("no_scale_arc", f"sweep {sweep:.0f}° leaves no gap to find")
+    cs = np.concatenate([[0.0], np.cumsum(np.concatenate([e_s, e_s]))])
+    starts = np.arange(n_a)
+    inside = (cs[starts + n_in] - cs[starts]) / n_in
+    outside = (cs[-1] / 2 - (cs[starts + n_in] - cs[starts])) / (n_a - n_in)
+    score = inside - outside
+    k = int(np.argmax(score))
+    contrast = float(inside[k] / max(outside[k], 1e-6))
+    away = np.abs(((starts - k) * p.step_deg + 180.0) % 360.0 - 180.0) > p.arc_unique_deg
+    margin = float((score[k] - score[away].max()) / max(score[k], 1e-6))
+    if contrast < p.min_arc_contrast:
+        return _fail("no_scale_arc", f"arc contrast {contrast:.2f}", arc_contrast=contrast)
+    arc_from = k * p.step_deg
+    if needle_fail is not None:
+        return needle_fail
+    assert needle is not None
+    needle_deg, n_contrast = needle
+    ends = []
+    level = float(np.percentile(e[((angles - arc_from) % 360.0) < sweep], 90))
+    offs = np.arange(-p.end_search_deg, p.end_search_deg + 1e-9, p.step_deg)
+    for edge, inward in ((arc_from, 1.0), (arc_from + sweep, -1.0)):
+        # The outermost clear peak within a few degrees of the box edge.
+        vals = e[np.round((edge + offs) / p.step_deg).astype(int) % n_a]
+        peaks = [
+            i
+            for i in range(1, len(vals) - 1)
+            if vals[i] >= vals[i - 1] and vals[i] > vals[i + 1] and vals[i] > 0.35 * level
+        ]
+        if not peaks:
+            return _fail("no_scale_arc", "no clear first or last mark", arc_contrast=contrast)
+        i = min(peaks, key=lambda i: inward * offs[i])  # furthest out of the arc
+        den = vals[i - 1] - 2 * vals[i] + vals[i + 1]
+        frac = 0.5 * (vals[i - 1] - vals[i + 1]) / den if den < 0 else 0.0
+        ends.append(edge + offs[i] + frac * p.step_deg)
+    measured_sweep = (ends[1] - ends[0]) % 360.0
+    if abs(measured_sweep - sweep) > p.max_sweep_error_deg:
+        detail = f"the marks found span {measured_sweep:.1f}°, the registered sweep {sweep:.1f}°"
+        return _fail("no_scale_arc", detail, arc_contrast=contrast)
+    bisector_frame = ends[0] + measured_sweep / 2.0
+    sign = 1.0 if layout.direction.value == "clockwise" else -1.0
+    rot = bisector_frame - (layout.start_deg + sign * sweep / 2.0)  # frame angle = layout angle + rot
+
+    # The tip: where the needle stops standing out, no further than the ticks.
+    nb = (rho >= 0.4 * tick_r) & (rho <= 0.75 * tick_r)
+    along = _polar(gray, G, np.array([needle_deg]), rho)[0]
+    d_along = np.abs(along - np.median(P, axis=0))
+    ref = float(np.median(d_along[nb]))
+    j = int(np.flatnonzero(nb)[-1])
+    while j + 1 < n_rho and rho[j + 1] <= 1.05 * tick_r and d_along[j + 1] > 0.5 * ref:
+        j += 1
+    return _Frame(G, tick_r, needle_deg, float(rho[j]), rot, contrast, n_contrast, margin)
+
+
+def _find_needle(
+    P: np.ndarray, rho: np.ndarray, angles: np.ndarray, tick_r: float, p: RefineParams
+) -> tuple[tuple[float, float] | None, Refinement | None]:
+    """(angle, contrast) of the needle, or the failure."""
+    n_a = len(angles)
+    nb = (rho >= 0.4 * tick_r) & (rho <= 0.75 * tick_r)
+    if nb.sum() < 3:
+        return None, _fail("no_needle", "tick band too close to the centre")
+    Q = P[:, nb]
+    dev = np.abs(Q - np.median(Q, axis=0, keepdims=True))
+    line = _circ_smooth(np.median(dev, axis=1), 2)
+    spread = float(np.median(np.abs(line - np.median(line)))) + 1e-3
+    kn = int(np.argmax(line))
+    n_contrast = float((line[kn] - np.median(line)) / spread)
+    if n_contrast < p.min_needle_contrast:
+        return None, _fail("no_needle", f"needle contrast {n_contrast:.1f}")
+    # The strongest other line: a separate local maximum outside the needle's own lobe.
+    lobe = np.zeros(n_a, dtype=bool)
+    for step in (1, -1):
+        i = kn
+        while not lobe[(i + step) % n_a] and line[(i + step) % n_a] <= line[i % n_a]:
+            i += step
+            lobe[i % n_a] = True
+    lobe |= np.abs(((angles - angles[kn]) + 180.0) % 360.0 - 180.0) < 8.0
+    is_max = (line >= np.roll(line, 1)) & (line >= np.roll(line, -1)) & ~lobe
+    floor = np.median(line)
+    second = float(line[is_max].max() - floor) / max(line[kn] - floor, 1e-6) if is_max.any() else 0.0
+    if second > p.max_second_needle:
+        k2 = int(np.flatnonzero(is_max)[np.argmax(line[is_max])])
+        detail = (
+            f"a second line {second:.2f} as strong, {cw_delta_deg(angles[kn], angles[k2]):.0f}° clockwise"
+        )
+        return (float(angles[kn]), n_contrast), _fail("ambiguous_needle", detail, needle_contrast=n_contrast)
+    return (float(angles[kn]), n_contrast), None
+
+
+def _finish(f: _Frame, gray: np.ndarray, layout, p: RefineParams) -> Refinement:
+    G = f.G
+    marks = _to_image(
+        G, np.array([layout.start_deg, layout.mid_deg, layout.end_deg]) + f.rot, np.full(3, f.tick_r)
+    )
+    tip = _to_image(G, np.array([f.needle_deg]), np.array([f.tip_r]))
+    centre = _to_image(G, np.array([0.0]), np.array([0.0]))[0]
+    if p.centre_on_needle:
+        line = _needle_line(gray, G, f.needle_deg, f.tick_r)
+        if line is not None:
+            # The pivot is on the needle: move the centre across to the needle's line,
+            # the one error a ring's centre has that the needle's angle feels most.
+            offset, _ = line
+            a = np.radians(f.needle_deg)
+            frame_c = offset * np.array([np.cos(a), np.sin(a)])  # across the needle
+            q = G @ np.array([frame_c[0], frame_c[1], 1.0])
+            centre = q[:2] / q[2]
+    xy = np.vstack([marks, centre[None, :], tip])
+    return Refinement(
+        "refined", xy, "", arc_contrast=f.contrast, needle_contrast=f.needle_contrast, arc_margin=f.margin
+    )
+
+
+def refine_skeleton(
+    image: np.ndarray,
+    box_xyxy: np.ndarray,
+    center_xy: np.ndarray,
+    spec: GaugeSpec,
+    params: RefineParams | None = None,
+) -> Refinement:
+    """A skeleton (5, 2) for ``spec`` found on the dial in ``image`` (BGR or gray),
+    starting from a detection's box and centre keypoint.  Never raises for a
+    hard image: the status says what was not found."""
+    p = params or RefineParams()
+    layout = spec.layout
+    if layout is None:
+        return _fail("no_layout", "the gauge type has no registered layout")
+    gray = cv2.GaussianBlur(_gray(image), (0, 0), 0.8)
+    box = np.asarray(box_xyxy, dtype=np.float64)
+    c0 = np.asarray(center_xy, dtype=np.float64)
+    r0 = 0.5 * float(max(box[2] - box[0], box[3] - box[1]))
+    if r0 * 0.6 < p.min_radius_px:
+        return _fail("too_small", f"box half-size {r0:.0f} px")
+
+    # 1. A ring of the dial, and the view that makes it round.
+    steps, contours = _ring_steps(gray, c0, r0, p), _contour_ellipses(gray, c0, r0)
+    fit = _fit_ring(steps, p, contours, c0, r0)
+    if fit is None:
+        return _fail("no_dial_edge", "no round ring about the centre")
+    ell, support = fit
+    ring_r = 0.5 * max(ell[1])
+    if support < p.min_ray_support:
+        return _fail("no_dial_edge", f"best ring on {support:.0%} of the rays")
+    G = _affine_frame(ell)
+    second = _second_ring(steps, ell, p, contours, c0, r0)
+    if second is not None:
+        Gp = _perspective_frame(ell, second)
+        # The perspective view from two rings, where it is a sane correction and makes
+        # the ticks more concentric than the affine view (a sharper tick band); a
+        # loose second ring gives a view that does not.
+        if Gp is not None:
+            shift = np.linalg.norm(_to_image(Gp, [0.0], [0.0])[0] - ell[0]) / ring_r
+            if shift < p.max_perspective_shift and _band_sharpness(gray, Gp, ring_r, p) > _band_sharpness(
+                gray, G, ring_r, p
+            ):
+                G = Gp
+
+    # 2-4. Tick band, needle, scale in that view.
+    result = _read_frame(gray, G, ring_r, layout, p)
+    if isinstance(result, Refinement):
+        return result
+    return _finish(result, gray, layout, p)

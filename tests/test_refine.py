@@ -1,0 +1,139 @@
+"""Dial refinement: marks, centre and needle found on the dial from a rough seed."""
+
+import numpy as np
+import pytest
+
+from datasets.synthetic import DialStyle, face_to_image_homography, place_face, random_style, render_face
+from pipeline.geometry import circular_distance_deg, dial_angle_deg, warp_points
+from pipeline.reader import read_skeleton
+from pipeline.refine import refine_skeleton
+from pipeline.schema import DialLayout, GaugeSpec, Skeleton
+
+
+def _spec(sweep: float) -> GaugeSpec:
+    return GaugeSpec(name="t", unit="bar", min_value=0, max_value=10, layout=DialLayout.symmetric(sweep))
+
+
+def _photo(spec, style, position, *, pitch=0.0, yaw=0.0, roll=12.0, radius_px=150):
+    """A rendered dial under a known camera on a plain background: image, true
+    keypoints, the detector-like box (the housing's extent) and the tick radius."""
+    face = render_face(layout=spec.layout, position=position, spec=spec, size_px=512, style=style)
+    H = face_to_image_homography(
+        face,
+        image_wh=(800, 600),
+        radius_px=radius_px,
+        focal_px=1400,
+        pitch_deg=pitch,
+        yaw_deg=yaw,
+        roll_deg=roll,
+    )
+    bg = np.full((600, 800, 3), (90, 110, 100), np.uint8)
+    img, kp = place_face(face, H, bg)
+    ys, xs = np.nonzero(warp_alpha(face, H) > 0.5)
+    box = np.array([xs.min(), ys.min(), xs.max(), ys.max()], float)
+    return img, kp, box
+
+
+def warp_alpha(face, H):
+    import cv2
+
+    return cv2.warpPerspective(face.alpha, H, (800, 600))
+
+
+def _seed(kp: np.ndarray) -> np.ndarray:
+    """A centre off by about the bundled model's median centre error (8 % of the radius)."""
+    r = np.linalg.norm(kp[0] - kp[3])
+    return kp[3] + np.array([0.06, -0.05]) * r
+
+
+@pytest.mark.parametrize(
+    ("sweep", "position", "pitch", "yaw"),
+    [(270, 0.2, 0, 0), (270, 0.65, 30, -20), (240, 0.9, -25, 35), (90, 0.4, 8, 5), (200, 0.3, -8, 0)],
+)
+def test_the_marks_and_needle_are_found_on_a_known_dial(sweep, position, pitch, yaw):
+    spec = _spec(sweep)
+    img, kp, box = _photo(spec, DialStyle(), position, pitch=pitch, yaw=yaw)
+    ref = refine_skeleton(img, box, _seed(kp), spec)
+    assert ref.status == "refined", ref.detail
+    r = np.linalg.norm(kp[0] - kp[3])
+    err = np.linalg.norm(ref.skeleton_xy - kp, axis=1) / r
+    assert err[3] < 0.03  # centre
+    assert err[0] < 0.05 and err[2] < 0.05  # start, end
+    tip_dir = circular_distance_deg(
+        dial_angle_deg(ref.skeleton_xy[4:], ref.skeleton_xy[3])[0], dial_angle_deg(kp[4:], kp[3])[0]
+    )
+    assert tip_dir < 2.0
+    reading = read_skeleton(Skeleton.from_xy(ref.skeleton_xy), spec, image=img, image_wh=(800, 600))
+    assert reading.ok, reading.message
+    assert reading.value == pytest.approx(position * 10, abs=0.1)  # 1 % of full scale
+
+
+def test_random_styles_read_right_or_not_at_all():
+    """Over styles the renderer varies (faces, ticks, needles, bezels), a dial the
+    refinement accepts reads within 2 % of full scale.  The floor on how many it
+    accepts (a third; 5 of these 12 when written) only catches a collapse."""
+    refined = 0
+    for seed in range(12):
+        rng = np.random.default_rng([7, seed])
+        style = random_style(rng, "train" if seed % 2 else "heldout")
+        spec = _spec(float(rng.choice([180, 240, 270])))
+        pos = float(rng.uniform(0.05, 0.95))
+        img, kp, box = _photo(
+            spec, style, pos, pitch=float(rng.uniform(-30, 30)), yaw=float(rng.uniform(-30, 30))
+        )
+        ref = refine_skeleton(img, box, _seed(kp), spec)
+        if ref.status != "refined":
+            continue
+        refined += 1
+        reading = read_skeleton(Skeleton.from_xy(ref.skeleton_xy), spec, image=img, image_wh=(800, 600))
+        if reading.ok:
+            assert reading.value == pytest.approx(pos * 10, abs=0.2), (seed, ref)
+    assert refined >= 4
+
+
+@pytest.mark.parametrize(("sweep", "pitch", "yaw"), [(90, 20, 10), (180, -20, 0)])
+def test_a_narrow_scale_under_strong_perspective_is_refused_or_right(sweep, pitch, yaw):
+    """A big, close dial seen at 20°, whose ticks go only part of the way round: no
+    second full ring fixes the perspective, the affine view is off by a few
+    degrees, and the refinement must then refuse rather than guess."""
+    spec = _spec(sweep)
+    img, kp, box = _photo(spec, DialStyle(), 0.4, pitch=pitch, yaw=yaw)
+    ref = refine_skeleton(img, box, _seed(kp), spec)
+    if ref.status == "refined":
+        reading = read_skeleton(Skeleton.from_xy(ref.skeleton_xy), spec, image=img, image_wh=(800, 600))
+        assert not reading.ok or reading.value == pytest.approx(4.0, abs=0.1)
+    else:
+        assert ref.status == "no_scale_arc" and "span" in ref.detail
+
+
+def test_what_cannot_be_found_says_why():
+    spec = _spec(270)
+    img, kp, box = _photo(spec, DialStyle(), 0.5)
+    assert refine_skeleton(img, box, kp[3], GaugeSpec()).status == "no_layout"
+    blank = np.full_like(img, 128)
+    assert refine_skeleton(blank, box, kp[3], spec).status == "no_dial_edge"
+    # The wrong registered sweep: a 270° dial read as a 120° one does not fit.
+    wrong = refine_skeleton(img, box, kp[3], _spec(120))
+    assert wrong.status in ("no_scale_arc", "refined")
+    if wrong.status == "refined":  # only if it found the true 120° somewhere: never here
+        pytest.fail(f"a 270° dial refined as 120°: {wrong}")
+    tiny = np.array([box[0], box[1], box[0] + 15, box[1] + 15])
+    assert refine_skeleton(img, tiny, kp[3], spec).status == "too_small"
+    # Grayscale input works the same.
+    gray = img.mean(axis=2).astype(np.uint8)
+    assert refine_skeleton(gray, box, _seed(kp), spec).status == "refined"
+
+
+def test_the_refined_skeleton_maps_to_the_true_face():
+    """The skeleton lies on the tick arc: mapped to the face it has tick radius ~1."""
+    spec = _spec(270)
+    face = render_face(layout=spec.layout, position=0.3, spec=spec, size_px=512, style=DialStyle())
+    H = face_to_image_homography(face, image_wh=(800, 600), radius_px=150, focal_px=1400, pitch_deg=35)
+    img, kp = place_face(face, H, np.full((600, 800, 3), 100, np.uint8))
+    ys, xs = np.nonzero(warp_alpha(face, H) > 0.5)
+    ref = refine_skeleton(img, np.array([xs.min(), ys.min(), xs.max(), ys.max()], float), _seed(kp), spec)
+    assert ref.status == "refined"
+    f = warp_points(np.linalg.inv(H), ref.skeleton_xy)
+    c = face.keypoints[3]
+    radii = np.linalg.norm(f[:3] - c, axis=1) / np.linalg.norm(face.keypoints[0] - c)
+    assert np.all(np.abs(radii - 1) < 0.06)
