@@ -76,7 +76,7 @@ class RefineParams:
     """Ring search from this fraction of the box half-size..."""
     outer_frac: float = 1.15
     """...to this one."""
-    ransac_iters: int = 300
+    ransac_iters: int = 100
     steps_per_ray: int = 3
     ring_tolerance: float = 0.03
     """A step is on a ring when its normalized radius is within this of 1."""
@@ -161,9 +161,11 @@ def _ellipse_radius(pts: np.ndarray, ell) -> np.ndarray:
     return np.sqrt((u / (w / 2)) ** 2 + (v / (h / 2)) ** 2)
 
 
-def _support(pts: np.ndarray, rays: np.ndarray, ell, n_rays: int, tol: float) -> float:
-    inl = np.abs(_ellipse_radius(pts, ell) - 1.0) < tol
-    return len(np.unique(rays[inl])) / n_rays
+def _support(steps: np.ndarray, ell, tol: float) -> float:
+    """Fraction of rays (rows of ``steps`` (K, S, 2), NaN where none) with a step on ``ell``."""
+    r = _ellipse_radius(steps.reshape(-1, 2), ell).reshape(steps.shape[:2])
+    with np.errstate(invalid="ignore"):
+        return float((np.abs(r - 1.0) < tol).any(axis=1).mean())
 
 
 def _contour_ellipses(gray: np.ndarray, c0: np.ndarray, r0: float) -> list:
@@ -273,7 +275,7 @@ def _fit_ring(
     for ell in hypotheses:
         if not _plausible(ell, c0, r0, p):
             continue
-        support = _support(pts, rays, ell, n_rays, tol)
+        support = _support(steps, ell, tol)
         if support > best_support:
             best, best_support = ell, support
     for _ in range(p.ransac_iters):
@@ -288,7 +290,7 @@ def _fit_ring(
             continue
         if not _plausible(ell, c0, r0, p) or not accept(ell):
             continue
-        support = _support(pts, rays, ell, n_rays, tol)
+        support = _support(steps, ell, tol)
         if support > best_support:
             best, best_support = ell, support
     if best is None:
@@ -297,7 +299,7 @@ def _fit_ring(
     if inl.sum() >= 6:
         refit = cv2.fitEllipseDirect(pts[inl].astype(np.float32))
         if np.all(np.isfinite(refit[1])) and min(refit[1]) > 1 and _plausible(refit, c0, r0, p):
-            support = _support(pts, rays, refit, n_rays, tol)
+            support = _support(steps, refit, tol)
             if support >= best_support:
                 best, best_support = refit, support
     return best, best_support
@@ -406,12 +408,23 @@ def _circ_smooth(v: np.ndarray, n: int) -> np.ndarray:
     return np.convolve(pad, k, mode="same")[n:-n]
 
 
-def _circ_median(P: np.ndarray, k: int) -> np.ndarray:
-    """Median over ``k`` (odd) angular samples along axis 0 of (n_angles, ...), wrapping:
-    the face behind narrow ticks, without the halos a mean would leave."""
+def _fine_structure(P: np.ndarray, k: int, stride: int = 2) -> np.ndarray:
+    """How far each sample of the polar image (n_angles, n_radii) stands out from the
+    face behind it: the distance from the median of its ring over ``k`` (odd)
+    angular samples, the face behind narrow marks, without the halo a running mean
+    would leave beside them.  The median is taken every ``stride`` samples and
+    interpolated (the face varies slowly), which makes it ``stride`` times cheaper."""
+    n = P.shape[0]
     pad = k // 2
     wrapped = np.concatenate([P[-pad:], P, P[:pad]], axis=0)
-    return np.median(np.lib.stride_tricks.sliding_window_view(wrapped, k, axis=0), axis=-1).astype(np.float32)
+    win = np.lib.stride_tricks.sliding_window_view(wrapped, k, axis=0)[::stride]
+    coarse = np.median(win, axis=-1)  # (ceil(n / stride), n_radii), at angles 0, stride, ...
+    pos = np.arange(n) / stride
+    i0 = np.floor(pos).astype(int) % len(coarse)
+    i1 = (i0 + 1) % len(coarse)
+    f = (pos - np.floor(pos))[:, None]
+    face = coarse[i0] * (1 - f) + coarse[i1] * f
+    return np.abs(P - face).astype(np.float32)
 
 
 def _fail(status: Status, detail: str, **kw) -> Refinement:
@@ -438,7 +451,7 @@ def _band_sharpness(gray: np.ndarray, G: np.ndarray, ring_r: float, p: RefinePar
     angles = np.arange(0.0, 360.0, p.step_deg)
     n_rho = int(np.clip(ring_r, 24, 120))
     P = _polar(gray, G, angles, np.linspace(0.2, 1.25, n_rho))
-    row = np.abs(P - _circ_median(P, int(8 / p.step_deg) | 1)).mean(axis=0)
+    row = _fine_structure(P, int(8 / p.step_deg) | 1).mean(axis=0)
     win = max(3, n_rho // 10)
     return float(np.convolve(row, np.ones(win) / win, mode="same").max())
 
@@ -453,7 +466,7 @@ def _read_frame(
     n_rho = int(np.clip(ring_r * 1.0, 24, 120))
     rho = np.linspace(0.2, 1.25, n_rho)
     P = _polar(gray, G, angles, rho)  # (n_a, n_rho)
-    hp = np.abs(P - _circ_median(P, int(8 / p.step_deg) | 1))
+    hp = _fine_structure(P, int(8 / p.step_deg) | 1)
     row_energy = hp.mean(axis=0)
     win = max(3, n_rho // 10)
     band_energy = np.convolve(row_energy, np.ones(win) / win, mode="same")
