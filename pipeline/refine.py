@@ -87,7 +87,7 @@ class RefineParams:
     min_axis_ratio: float = 0.35
     """Minor over major axis (about cos 70°)."""
     min_radius_px: float = 12.0
-    min_arc_contrast: float = 1.6
+    min_arc_contrast: float = 2.0
     """Mean angular energy over the scale arc over that over the gap."""
     min_needle_contrast: float = 4.0
     """Needle peak over the robust spread of the needle profile."""
