@@ -123,7 +123,7 @@ def test_a_correction_is_read_again_and_becomes_a_training_label(tmp_path):
     with _patrolled(tmp_path) as ws:
         files = {im.id: im.original_path for im in ws.images()}
         # The demo labelled boiler-0; drop that label so only the review's correction is there.
-        it = next(q for q in review_queue(ws) if Path(files[q.image_id]).name == "boiler-0.jpg")
+        it = next(q for q in reading_items(ws) if Path(files[q.image_id]).name == "boiler-0.jpg")
         ws.conn.execute("DELETE FROM gauge_instances WHERE image_id = ?", (it.image_id,))
         kp = np.array(truth["boiler-0.jpg"]["keypoints"], float)
         expected = reread(ws, it, kp)
