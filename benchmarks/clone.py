@@ -100,15 +100,15 @@ def main(
     timings["render test sets"] = time.perf_counter() - t0
 
     def measure(onnx: Path, label: str) -> dict:
+        """Each test set read from the model's skeleton, and through the dial refinement."""
         m = PoseModel(onnx, threads=2)
-        return {
-            "new types": _summary_row(
-                f"{label} / new types", evaluate_synthetic(m, new_test, two_pass=False)
-            ),
-            "old types": _summary_row(
-                f"{label} / old types", evaluate_synthetic(m, old_test, two_pass=False)
-            ),
-        }
+        out = {}
+        for refine in (False, True):
+            tag = " + dial refinement" if refine else ""
+            for name, scenes in (("new types", new_test), ("old types", old_test)):
+                res = evaluate_synthetic(m, scenes, two_pass=False, refine=refine)
+                out[name + tag] = _summary_row(f"{label}{tag} / {name}", res)
+        return out
 
     t0 = time.perf_counter()
     before = measure(model, "before")
@@ -170,7 +170,7 @@ def main(
         "unavailable | confident-but-wrong | det. recall |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
-    for set_name in ("new types", "old types"):
+    for set_name in ("new types", "old types", "new types + dial refinement", "old types + dial refinement"):
         for label, res in (("before", before), ("after", after)):
             r = res[set_name]
 

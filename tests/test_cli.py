@@ -106,6 +106,7 @@ def test_images_with_model_and_bad_files(tmp_path):
         assert set(r) >= CONTRACT and r["gauge_index"] == 0 and r["confidence"] is not None
         assert r["aruco"]["reason"] == "no_marker"
         assert set(r["keypoints"]) == {"start", "mid", "end", "center", "tip"}
+        assert set(r["model_keypoints"]) == set(r["keypoints"])
 
 
 def test_usage_errors_exit_2(tmp_path):
