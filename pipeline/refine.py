@@ -14,8 +14,8 @@ the printed dial, starting from the model's box and centre:
    contours) finds on most rays gives the view: the map that makes it a circle.
    Where a second ring of a clearly different size is found, the two give the
    perspective view as well (the image of the centre is the eigenvector of
-   C1⁻¹C2 with the distinct eigenvalue, its polar the vanishing line); it is used
-   only when it makes the ticks more concentric than the affine view does.
+   C1⁻¹C2 with the distinct eigenvalue, its polar the vanishing line), used when
+   the second ring goes most of the way round and the correction is small.
 2. **Tick band.**  In that frontal frame, each pixel's difference from the
    median of its ring over 8° (the face behind narrow marks); the ring with the
    most of it is the tick band, its outer edge the tick arc.
@@ -96,13 +96,18 @@ class RefineParams:
     end_search_deg: float = 6.0
     """The first and last marks are looked for this far either side of the arc's ends."""
     max_sweep_error_deg: float = 3.0
-    """The marks found must span the registered sweep to within this."""
+    max_sweep_error_frac: float = 0.015
+    """The marks found must span the registered sweep to within the smaller of
+    ``max_sweep_error_deg`` and this fraction of it (a narrow scale is read from
+    fewer degrees, so the same error in degrees is more of its range)."""
     arc_unique_deg: float = 10.0
     """``Refinement.arc_margin`` compares with rotations at least this far away."""
     min_ring_ratio: float = 0.93
     """A second ring for the perspective view must differ in radius by this factor."""
-    min_second_ring_support: float = 0.5
-    max_perspective_shift: float = 0.25
+    min_second_ring_support: float = 0.7
+    """The second ring must go most of the way round: a partial arc (the ticks of a
+    narrow scale) fits too loosely, and the two-ring centre amplifies that."""
+    max_perspective_shift: float = 0.1
     """The perspective centre may move this far (of the ring radius) from the ellipse's."""
     centre_on_needle: bool = True
     """Move the centre across onto the needle's line (the pivot lies on it)."""
@@ -417,7 +422,7 @@ def _fine_structure(P: np.ndarray, k: int, stride: int = 2) -> np.ndarray:
     n = P.shape[0]
     pad = k // 2
     wrapped = np.concatenate([P[-pad:], P, P[:pad]], axis=0)
-    win = np.lib.stride_tricks.sliding_window_view(wrapped, k, axis=0)[::stride]
+    win = np.lib.stride_tricks.sliding_window_view(wrapped, k, axis=0)[::stride, ..., ::2]
     coarse = np.median(win, axis=-1)  # (ceil(n / stride), n_radii), at angles 0, stride, ...
     pos = np.arange(n) / stride
     i0 = np.floor(pos).astype(int) % len(coarse)
@@ -445,28 +450,30 @@ class _Frame:
     margin: float
 
 
-def _band_sharpness(gray: np.ndarray, G: np.ndarray, ring_r: float, p: RefineParams) -> float:
-    """Peak angular energy of any ring of the frame: the ticks pile up in one band
-    only when the view makes them concentric."""
-    angles = np.arange(0.0, 360.0, p.step_deg)
-    n_rho = int(np.clip(ring_r, 24, 120))
-    P = _polar(gray, G, angles, np.linspace(0.2, 1.25, n_rho))
-    row = _fine_structure(P, int(8 / p.step_deg) | 1).mean(axis=0)
-    win = max(3, n_rho // 10)
-    return float(np.convolve(row, np.ones(win) / win, mode="same").max())
+@dataclass(frozen=True)
+class _Polar:
+    """The frame ``G`` unwrapped: angles (n_a,), radii (n_rho,), image P and its
+    fine structure hp, both (n_a, n_rho)."""
+
+    G: np.ndarray
+    angles: np.ndarray
+    rho: np.ndarray
+    P: np.ndarray
+    hp: np.ndarray
 
 
-def _read_frame(
-    gray: np.ndarray, G: np.ndarray, ring_r: float, layout, p: RefineParams
-) -> _Frame | Refinement:
-    """Tick band, needle and scale rotation in the frame ``G`` (frame -> image)."""
+def _unwrap(gray: np.ndarray, G: np.ndarray, ring_r: float, p: RefineParams) -> _Polar:
+    angles = np.arange(int(round(360.0 / p.step_deg))) * p.step_deg
+    rho = np.linspace(0.2, 1.25, int(np.clip(ring_r, 24, 120)))
+    P = _polar(gray, G, angles, rho)
+    return _Polar(G, angles, rho, P, _fine_structure(P, int(8 / p.step_deg) | 1))
+
+
+def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Frame | Refinement:
+    """Tick band, needle and scale rotation in one unwrapped frame."""
+    G, angles, rho, P, hp = pol.G, pol.angles, pol.rho, pol.P, pol.hp
+    n_a, n_rho = len(angles), len(rho)
     # The tick band: the ring with the most fine angular structure.
-    n_a = int(round(360.0 / p.step_deg))
-    angles = np.arange(n_a) * p.step_deg
-    n_rho = int(np.clip(ring_r * 1.0, 24, 120))
-    rho = np.linspace(0.2, 1.25, n_rho)
-    P = _polar(gray, G, angles, rho)  # (n_a, n_rho)
-    hp = _fine_structure(P, int(8 / p.step_deg) | 1)
     row_energy = hp.mean(axis=0)
     win = max(3, n_rho // 10)
     band_energy = np.convolve(row_energy, np.ones(win) / win, mode="same")
@@ -525,7 +532,7 @@ def _read_frame(
         frac = 0.5 * (vals[i - 1] - vals[i + 1]) / den if den < 0 else 0.0
         ends.append(edge + offs[i] + frac * p.step_deg)
     measured_sweep = (ends[1] - ends[0]) % 360.0
-    if abs(measured_sweep - sweep) > p.max_sweep_error_deg:
+    if abs(measured_sweep - sweep) > min(p.max_sweep_error_deg, p.max_sweep_error_frac * sweep):
         detail = f"the marks found span {measured_sweep:.1f}°, the registered sweep {sweep:.1f}°"
         return _fail("no_scale_arc", detail, arc_contrast=contrast)
     bisector_frame = ends[0] + measured_sweep / 2.0
@@ -636,18 +643,14 @@ def refine_skeleton(
     second = _second_ring(steps, ell, p, contours, c0, r0)
     if second is not None:
         Gp = _perspective_frame(ell, second)
-        # The perspective view from two rings, where it is a sane correction and makes
-        # the ticks more concentric than the affine view (a sharper tick band); a
-        # loose second ring gives a view that does not.
+        # The perspective view from two rings, where it is a small, sane correction.
         if Gp is not None:
             shift = np.linalg.norm(_to_image(Gp, [0.0], [0.0])[0] - ell[0]) / ring_r
-            if shift < p.max_perspective_shift and _band_sharpness(gray, Gp, ring_r, p) > _band_sharpness(
-                gray, G, ring_r, p
-            ):
+            if shift < p.max_perspective_shift:
                 G = Gp
 
     # 2-4. Tick band, needle, scale in that view.
-    result = _read_frame(gray, G, ring_r, layout, p)
+    result = _read_frame(gray, _unwrap(gray, G, ring_r, p), layout, p)
     if isinstance(result, Refinement):
         return result
     return _finish(result, gray, layout, p)
