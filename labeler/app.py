@@ -122,6 +122,30 @@ def live_reading_text(state: st.ImageState, specs: dict[int, GaugeSpec], image: 
     return f"Reading unavailable: `{r.reason.value}` — {r.message}"
 
 
+def prelabel_drafts(
+    image: np.ndarray, model, specs: dict[int, GaugeSpec], type_id: int | None = None
+) -> list[st.GaugeDraft]:
+    """Proposed gauges for an image: the model's skeletons, or, for a gauge type with
+    a registered layout, the skeleton the dial refinement finds from the model's box
+    and centre (its marks are usually far better placed; pipeline/refine.py).  The
+    type is ``type_id`` when given, else the only registered type with a layout."""
+    from pipeline.refine import refine_skeleton
+
+    if type_id is None:
+        with_layout = [tid for tid, sp in specs.items() if sp.layout is not None]
+        type_id = with_layout[0] if len(with_layout) == 1 else None
+    spec = specs.get(type_id) if type_id is not None else None
+    drafts = []
+    for d in model.predict(image):
+        xy = d.keypoints_xy
+        if spec is not None and spec.layout is not None:
+            ref = refine_skeleton(image, d.box_xyxy, d.keypoints_xy[3], spec)
+            if ref.skeleton_xy is not None:
+                xy = ref.skeleton_xy
+        drafts.append(st.GaugeDraft(keypoints=np.column_stack([xy, np.full(5, 2.0)]), gauge_type_id=type_id))
+    return drafts
+
+
 class ClientSession:
     """One browser tab."""
 
@@ -647,8 +671,9 @@ class ClientSession:
         if model is None or self.image is None:
             self.client.add_notification("No model", "No ONNX model is available.", auto_close_seconds=4.0)
             return
-        dets = model.predict(self.image)
-        drafts = [st.GaugeDraft(keypoints=np.column_stack([d.keypoints_xy, np.full(5, 2.0)])) for d in dets]
+        value = self.type_pick.value
+        picked = None if value == "(none)" else int(value.split(":")[0])
+        drafts = prelabel_drafts(self.image, model, self.app.ws.gauge_types(), picked)
 
         def add(s: st.ImageState) -> st.ImageState:
             gauges = (*s.gauges, *drafts)

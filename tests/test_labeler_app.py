@@ -56,3 +56,29 @@ def test_export_folder_stays_in_exports(tmp_path):
     from labeler.app import export_folder
 
     assert export_folder(tmp_path, "set-1.v2") == (tmp_path / "exports" / "set-1.v2").resolve()
+
+
+def test_prelabel_uses_the_dial_refinement_for_a_type_with_a_layout():
+    """Pre-labelling proposes the model's skeleton, or for a registered type with a
+    layout the one found on the dial: on a rendered dial of known geometry its
+    start, mid, end and centre are within 5 % of the radius."""
+    from datasets.synthetic import DialStyle, face_to_image_homography, place_face, render_face
+    from labeler.app import prelabel_drafts
+    from pipeline.cli import DEFAULT_MODEL
+    from pipeline.detector import PoseModel
+    from pipeline.schema import DialLayout, GaugeSpec
+
+    spec = GaugeSpec(name="t", min_value=0, max_value=10, layout=DialLayout.symmetric(270))
+    face = render_face(layout=spec.layout, position=0.3, spec=spec, size_px=512, style=DialStyle())
+    H = face_to_image_homography(face, image_wh=(800, 600), radius_px=150, focal_px=2400, pitch_deg=20)
+    img, kp = place_face(face, H, np.full((600, 800, 3), (90, 110, 100), np.uint8))
+    model = PoseModel(DEFAULT_MODEL)
+    r = np.linalg.norm(kp[0] - kp[3])
+    plain = prelabel_drafts(img, model, {})
+    refined = prelabel_drafts(img, model, {7: spec})
+    assert len(plain) == len(refined) >= 1 and plain[0].gauge_type_id is None
+    assert refined[0].gauge_type_id == 7
+    err = np.linalg.norm(refined[0].keypoints[:, :2] - kp, axis=1) / r
+    assert np.all(err[:4] < 0.05), err
+    assert np.all(refined[0].keypoints[:, 2] == 2)
+    np.testing.assert_allclose(plain[0].keypoints[:, :2], model.predict(img)[0].keypoints_xy)
