@@ -147,6 +147,13 @@ def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool, refine
                 "kerr_px": kerr,
                 "kerr_pct": kerr / radius * 100,
                 "refined": "dial_refined" in r.flags,
+                "why": None
+                if r.ok
+                else (
+                    r.flags[0]
+                    if r.reason is not None and r.reason.value == "dial_not_found"
+                    else r.reason.value
+                ),
             }
         )
     return {
@@ -243,6 +250,13 @@ def print_synthetic(name: str, res: dict) -> dict:
             f"{_fmt(np.percentile(e, 90) if e.size else None)} | {_fmt(e.max() if e.size else None)} | "
             f"{un:.1f} % | {wrong:.1f} % |"
         )
+    whys: dict[str, int] = {}
+    for r in rows:
+        if r.get("why"):
+            whys[r["why"]] = whys.get(r["why"], 0) + 1
+    if whys:
+        top = sorted(whys.items(), key=lambda kv: -kv[1])
+        print("unavailable, why: " + ", ".join(f"{k} {100 * v / max(n, 1):.1f} %" for k, v in top))
     print(
         f"time per image: reader {res['t_reader_ms']:.1f} ms, bare inference {res['t_bare_ms']:.1f} ms "
         f"(ratio {res['t_reader_ms'] / max(res['t_bare_ms'], 1e-9):.2f})"
