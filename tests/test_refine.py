@@ -154,3 +154,34 @@ def test_the_refined_skeleton_maps_to_the_true_face():
     c = face.keypoints[3]
     radii = np.linalg.norm(f[:3] - c, axis=1) / np.linalg.norm(face.keypoints[0] - c)
     assert np.all(np.abs(radii - 1) < 0.06)
+
+
+def test_two_concentric_rings_give_the_projected_centre():
+    """Pole and polar survive projection: from the images of two concentric circles
+    under a strong perspective, the frame's centre is the projected centre (where the
+    ellipses' own centres are several % of the radius off)."""
+    import cv2
+
+    from pipeline.refine import _perspective_frame, _to_image
+
+    face = render_face(layout=DialLayout.symmetric(270), position=0.5, size_px=512, style=DialStyle())
+    H = face_to_image_homography(
+        face, image_wh=(800, 600), radius_px=150, focal_px=900, pitch_deg=35, yaw_deg=-25
+    )
+    c_face = face.keypoints[3]
+    rings = []
+    for r in (100.0, 190.0):  # face pixels
+        a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+        pts = warp_points(H, np.column_stack([c_face[0] + r * np.cos(a), c_face[1] + r * np.sin(a)]))
+        rings.append(cv2.fitEllipseDirect(pts.astype(np.float32)))
+    true_c = warp_points(H, c_face[None])[0]
+    radius = 150.0  # the tick arc in the image, about
+    assert np.linalg.norm(np.array(rings[1][0]) - true_c) > 0.02 * radius  # the naive centre is off
+    G = _perspective_frame(rings[0], rings[1])
+    assert G is not None
+    assert np.linalg.norm(_to_image(G, [0.0], [0.0])[0] - true_c) < 0.002 * radius
+    # And the frame is frontal: the inner ring maps to a circle of radius 1.
+    a = np.linspace(0, 2 * np.pi, 50, endpoint=False)
+    inner = warp_points(H, np.column_stack([c_face[0] + 100 * np.cos(a), c_face[1] + 100 * np.sin(a)]))
+    f = warp_points(np.linalg.inv(G), inner)
+    assert np.allclose(np.linalg.norm(f, axis=1), 1.0, atol=2e-3)
