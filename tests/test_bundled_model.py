@@ -101,3 +101,24 @@ def test_the_demo_photos_read_through_the_dial_refinement(model):
             else:
                 assert "dial_refined" in r.flags and r.message  # found, then refused by the reader
     assert n >= len(manifest["images"])
+
+
+def test_the_real_photo_of_a_known_dial_reads_through_the_refinement(model):
+    """real-1.jpg is a 0–300 psi dial with a 270° scale whose needle rests on the 0
+    mark (read by eye).  Registered as such, it is read off the dial: value within
+    2 % of full scale of 0, and the needle direction within 3° of the source's own
+    needle label (truth.json, from its needle polygon)."""
+    from pipeline.geometry import circular_distance_deg, dial_angle_deg
+    from pipeline.inference import read_image
+    from pipeline.schema import DialLayout, GaugeSpec
+
+    spec = GaugeSpec(name="psi", unit="psi", min_value=0, max_value=300, layout=DialLayout.symmetric(270))
+    (res,) = read_image(load_image(SAMPLES / "real-1.jpg"), model, [spec])
+    r = res.reading
+    assert r.ok and "dial_refined" in r.flags, r.message
+    assert r.value <= 0.02 * 300
+    label = next(t for t in TRUTH if t["image"] == "real-1.jpg")["needles"][0]
+    want = dial_angle_deg(np.array([label["tip"]]), np.array(label["center"]))[0]
+    xy = r.skeleton.xy()
+    got = dial_angle_deg(xy[4:], xy[3])[0]
+    assert circular_distance_deg(got, want) < 3.0
