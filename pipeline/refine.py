@@ -261,6 +261,20 @@ def _plausible(ell, c0: np.ndarray, r0: float, p: RefineParams) -> bool:
     )
 
 
+def _support_many(steps: np.ndarray, ells: list, tol: float) -> np.ndarray:
+    """:func:`_support` of each ellipse in ``ells`` at once, (M,)."""
+    (cx, cy), (w, h), ang = (np.array(v, dtype=np.float64).T for v in zip(*ells, strict=True))
+    t = np.radians(ang)[:, None]
+    pts = steps.reshape(-1, 2)
+    dx, dy = pts[None, :, 0] - cx[:, None], pts[None, :, 1] - cy[:, None]
+    u = dx * np.cos(t) + dy * np.sin(t)
+    v = -dx * np.sin(t) + dy * np.cos(t)
+    r = np.sqrt((u / (w[:, None] / 2)) ** 2 + (v / (h[:, None] / 2)) ** 2)
+    with np.errstate(invalid="ignore"):
+        on = (np.abs(r - 1.0) < tol).reshape(len(ells), *steps.shape[:2])
+    return on.any(axis=2).mean(axis=1)
+
+
 def _fit_ring(
     steps: np.ndarray, p: RefineParams, hypotheses: list, c0: np.ndarray, r0: float, accept=lambda e: True
 ):
@@ -276,30 +290,21 @@ def _fit_ring(
     if len(np.unique(rays)) < 8:
         return None
     tol = p.ring_tolerance
-    best, best_support = None, 0.0
-    for ell in hypotheses:
-        if not _plausible(ell, c0, r0, p):
-            continue
-        support = _support(steps, ell, tol)
-        if support > best_support:
-            best, best_support = ell, support
+    cands = [e for e in hypotheses if _plausible(e, c0, r0, p) and accept(e)]
     for _ in range(p.ransac_iters):
         idx = rng.choice(len(pts), 5, replace=False)
         if len(np.unique(rays[idx])) < 5:
             continue
-        try:
-            ell = cv2.fitEllipseDirect(pts[idx].astype(np.float32))
-        except cv2.error:
-            continue
+        ell = cv2.fitEllipseDirect(pts[idx].astype(np.float32))
         if not np.all(np.isfinite(ell[1])) or min(ell[1]) <= 1:
             continue
-        if not _plausible(ell, c0, r0, p) or not accept(ell):
-            continue
-        support = _support(steps, ell, tol)
-        if support > best_support:
-            best, best_support = ell, support
-    if best is None:
+        if _plausible(ell, c0, r0, p) and accept(ell):
+            cands.append(ell)
+    if not cands:
         return None
+    support = _support_many(steps, cands, tol)
+    k = int(np.argmax(support))
+    best, best_support = cands[k], float(support[k])
     inl = np.abs(_ellipse_radius(pts, best) - 1.0) < tol
     if inl.sum() >= 6:
         refit = cv2.fitEllipseDirect(pts[inl].astype(np.float32))
