@@ -278,6 +278,30 @@ def print_synthetic(name: str, res: dict) -> dict:
     }
 
 
+def _plot_error_vs_tilt(by_tilt: dict[str, list], path: Path) -> None:
+    """Median reading error of the ok readings per tilt band, one line per model and
+    mode, one panel per scene set (log scale); bands with no ok reading are gaps."""
+    import cv2
+
+    from .plot import Series, line_plot
+
+    mids = np.array([(lo + hi - 1) / 2 for lo, hi in TILT_BANDS], dtype=float)
+    panels = []
+    for set_name, runs in by_tilt.items():
+        series = []
+        for label, rows in runs:
+            med = []
+            for lo, hi in TILT_BANDS:
+                e = [r["err"] for r in rows if lo <= r["tilt"] < hi and r["err"] is not None]
+                med.append(float(np.median(e)) if e else np.nan)
+            series.append(Series(label, mids, np.array(med)))
+        panels.append((f"{set_name}: median error of ok readings", series))
+    if panels:
+        img = line_plot(panels, xlabel="tilt (deg)", ylabel="median error, % FS (log)", log_y=True)
+        cv2.imwrite(str(path), img)
+        print(f"wrote {path}")
+
+
 def main(
     *,
     models: list[Path],
@@ -307,6 +331,7 @@ def main(
             if (real_root / sub / split).is_dir():
                 real += load_split(real_root / sub, split)
     summary: dict = {}
+    by_tilt: dict[str, list] = {}
     for path in models:
         model = PoseModel(path, threads=threads)
         for two_pass, refine in modes:
@@ -315,6 +340,7 @@ def main(
             for set_name, scenes in sets.items():
                 res = evaluate_synthetic(model, scenes, two_pass=two_pass, refine=refine)
                 summary[f"{key} / {set_name}"] = print_synthetic(f"{key} / {set_name}", res)
+                by_tilt.setdefault(set_name, []).append((f"{path.stem} {mode}", res["rows"]))
             if real and not refine:
                 rr = evaluate_real(model, real, two_pass=two_pass)
                 summary[f"{key} / real valid"] = rr
@@ -327,5 +353,6 @@ def main(
                 print(f"| tip | {rr['tip_pck5']:.1f} | {rr['tip_pck10']:.1f} | {_fmt(rr['tip_median'])} |")
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "model_bench.json").write_text(json.dumps(summary, indent=1))
+    _plot_error_vs_tilt(by_tilt, out_dir / "model_error_vs_tilt.png")
     print(f"\nwrote {out_dir / 'model_bench.json'} ({time.perf_counter() - t0:.0f} s)")
     return 0
