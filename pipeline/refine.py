@@ -145,15 +145,13 @@ def _ring_steps(gray: np.ndarray, c: np.ndarray, r0: float, p: RefineParams) -> 
     x, y = c[0] + rho * np.sin(a), c[1] - rho * np.cos(a)
     prof = _sample(gray, x, y)
     grad = np.abs(np.gradient(prof, axis=1))
-    out = np.full((p.n_rays, p.steps_per_ray, 2), np.nan)
-    for k in range(p.n_rays):
-        g = grad[k]
-        peaks = np.flatnonzero((g[1:-1] >= g[:-2]) & (g[1:-1] > g[2:]) & (g[1:-1] > 8.0)) + 1
-        if len(peaks) == 0:
-            continue
-        best = peaks[np.argsort(-g[peaks])[: p.steps_per_ray]]
-        for j, idx in enumerate(best):
-            out[k, j] = (x[k, idx], y[k, idx])
+    peak = np.zeros_like(grad)
+    inner = (grad[:, 1:-1] >= grad[:, :-2]) & (grad[:, 1:-1] > grad[:, 2:]) & (grad[:, 1:-1] > 8.0)
+    peak[:, 1:-1] = np.where(inner, grad[:, 1:-1], 0.0)
+    best = np.argsort(-peak, axis=1, kind="stable")[:, : p.steps_per_ray]  # (K, S)
+    rows = np.arange(p.n_rays)[:, None]
+    out = np.stack([x[rows, best], y[rows, best]], axis=-1)
+    out[peak[rows, best] <= 0] = np.nan
     return out
 
 
