@@ -29,7 +29,7 @@ from datasets.training import KPT_OKS_SIGMAS
 from pipeline.compat import require_our_datasets
 from pipeline.detector import PoseModel, letterbox_image, to_blob
 from pipeline.inference import read_image
-from pipeline.schema import KEYPOINT_NAMES, GaugeSpec
+from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Reason
 
 TILT_BANDS = ((0, 20), (20, 40), (40, 60), (60, 71))
 SIGMAS = np.array(KPT_OKS_SIGMAS)
@@ -128,12 +128,12 @@ def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool, refine
             )
         )
     # Re-read every matched gauge with its own registered type (what deployment does).
-    from pipeline.inference import _read_detection
+    from pipeline.inference import read_detection
     from pipeline.reader import DEFAULT_PARAMS
 
     rows = []
     for m in matches:
-        r = _read_detection(m.image, m.det, m.gt.spec, "auto", DEFAULT_PARAMS, refine, None)
+        r = read_detection(m.image, m.det, m.gt.spec, "auto", DEFAULT_PARAMS, refine, None)
         fs = m.gt.spec.max_value - m.gt.spec.min_value
         err = abs(r.value - m.gt.value) / fs * 100.0 if r.ok else None
         radius = float(np.mean(np.linalg.norm(m.gt.keypoints[:3] - m.gt.keypoints[3], axis=1)))
@@ -149,11 +149,7 @@ def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool, refine
                 "refined": "dial_refined" in r.flags,
                 "why": None
                 if r.ok
-                else (
-                    r.flags[0]
-                    if r.reason is not None and r.reason.value == "dial_not_found"
-                    else r.reason.value
-                ),
+                else (r.flags[0] if r.reason == Reason.DIAL_NOT_FOUND else r.reason.value),
             }
         )
     return {

@@ -70,7 +70,7 @@ def read_image(
         box_center = (det.box_xyxy[:2] + det.box_xyxy[2:]) / 2
         near = nearest_marker(markers, box_center)
         spec = pick_spec(specs, det.class_name, None if near is None else near.id)
-        reading = _read_detection(image, det, spec, method, params, refine, refine_params)
+        reading = read_detection(image, det, spec, method, params, refine, refine_params)
         if model.status == "preview":
             reading = reading.model_copy(update={"flags": (*reading.flags, "preview_model")})
         ref = None
@@ -89,7 +89,7 @@ def read_image(
     return results
 
 
-def _read_detection(
+def read_detection(
     image: np.ndarray,
     det: Detection,
     spec: GaugeSpec,
@@ -98,6 +98,8 @@ def _read_detection(
     refine: bool,
     refine_params: RefineParams | None,
 ) -> Reading:
+    """One detection read with ``spec``: from the dial refinement's skeleton when
+    ``refine`` and the spec has a layout (see :func:`read_image`), else the model's."""
     h, w = image.shape[:2]
     skeleton, flags = det.skeleton(), ()
     if refine and spec.layout is not None and Method(method) in (Method.AUTO, Method.LAYOUT):

@@ -100,8 +100,6 @@ class RefineParams:
     """The marks found must span the registered sweep to within the smaller of
     ``max_sweep_error_deg`` and this fraction of it (a narrow scale is read from
     fewer degrees, so the same error in degrees is more of its range)."""
-    arc_unique_deg: float = 10.0
-    """``Refinement.arc_margin`` compares with rotations at least this far away."""
     min_ring_ratio: float = 0.93
     """A second ring for the perspective view must differ in radius by this factor."""
     min_second_ring_support: float = 0.7
@@ -122,8 +120,6 @@ class Refinement:
     detail: str = ""
     arc_contrast: float = 0.0
     needle_contrast: float = 0.0
-    arc_margin: float = 0.0
-    """How much better the arc fits than at any rotation ``arc_unique_deg`` away."""
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
@@ -166,9 +162,7 @@ def _ellipse_radius(pts: np.ndarray, ell) -> np.ndarray:
 
 def _support(steps: np.ndarray, ell, tol: float) -> float:
     """Fraction of rays (rows of ``steps`` (K, S, 2), NaN where none) with a step on ``ell``."""
-    r = _ellipse_radius(steps.reshape(-1, 2), ell).reshape(steps.shape[:2])
-    with np.errstate(invalid="ignore"):
-        return float((np.abs(r - 1.0) < tol).any(axis=1).mean())
+    return float(_support_many(steps, [ell], tol)[0])
 
 
 def _contour_ellipses(gray: np.ndarray, c0: np.ndarray, r0: float) -> list:
@@ -450,7 +444,6 @@ class _Frame:
     rot: float
     contrast: float
     needle_contrast: float
-    margin: float
 
 
 @dataclass(frozen=True)
@@ -508,8 +501,6 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
     score = inside - outside
     k = int(np.argmax(score))
     contrast = float(inside[k] / max(outside[k], 1e-6))
-    away = np.abs(((starts - k) * p.step_deg + 180.0) % 360.0 - 180.0) > p.arc_unique_deg
-    margin = float((score[k] - score[away].max()) / max(score[k], 1e-6))
     if contrast < p.min_arc_contrast:
         return _fail("no_scale_arc", f"arc contrast {contrast:.2f}", arc_contrast=contrast)
     arc_from = k * p.step_deg
@@ -550,7 +541,7 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
     j = int(np.flatnonzero(nb)[-1])
     while j + 1 < n_rho and rho[j + 1] <= 1.05 * tick_r and d_along[j + 1] > 0.5 * ref:
         j += 1
-    return _Frame(G, tick_r, needle_deg, float(rho[j]), rot, contrast, n_contrast, margin)
+    return _Frame(G, tick_r, needle_deg, float(rho[j]), rot, contrast, n_contrast)
 
 
 def _find_needle(
@@ -607,9 +598,7 @@ def _finish(f: _Frame, gray: np.ndarray, layout, p: RefineParams) -> Refinement:
             q = G @ np.array([frame_c[0], frame_c[1], 1.0])
             centre = q[:2] / q[2]
     xy = np.vstack([marks, centre[None, :], tip])
-    return Refinement(
-        "refined", xy, "", arc_contrast=f.contrast, needle_contrast=f.needle_contrast, arc_margin=f.margin
-    )
+    return Refinement("refined", xy, "", arc_contrast=f.contrast, needle_contrast=f.needle_contrast)
 
 
 def refine_skeleton(
