@@ -75,9 +75,11 @@ def read_image(
             reading = reading.model_copy(update={"flags": (*reading.flags, "preview_model")})
         ref = None
         if aruco:
+            # The skeleton the keypoint reading was read from (the dial
+            # refinement's when it ran), so both readings share their points.
             ref = read_with_marker(
                 image,
-                det.skeleton(),
+                reading.skeleton if reading.skeleton is not None else det.skeleton(),
                 spec,
                 markers=markers,
                 keypoint_reading=reading,

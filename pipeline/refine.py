@@ -16,6 +16,11 @@ the printed dial, starting from the model's box and centre:
    perspective view as well (the image of the centre is the eigenvector of
    C1⁻¹C2 with the distinct eigenvalue, its polar the vanishing line), used when
    the second ring goes most of the way round and the correction is small.
+   Then the view is taken again about where the tick marks' own lines meet:
+   marks are radial on the face and lines stay lines, so they meet at the image
+   of the centre under any view (a ring's ellipse centre is off by the
+   perspective: 10-20 % of the radius on close, wide-angle views).  Used when at
+   least ``min_tick_lines`` straight marks agree, from enough directions.
 2. **Tick band.**  In that frontal frame, each pixel's difference from the
    median of its ring over 8° (the face behind narrow marks); the ring with the
    most of it is the tick band, its outer edge the tick arc.
@@ -107,6 +112,12 @@ class RefineParams:
     narrow scale) fits too loosely, and the two-ring centre amplifies that."""
     max_perspective_shift: float = 0.1
     """The perspective centre may move this far (of the ring radius) from the ellipse's."""
+    tick_centre: bool = True
+    """Take the view about where the tick marks' lines meet (see :func:`_tick_centre`)."""
+    tick_iters: int = 1
+    min_tick_lines: int = 6
+    max_tick_shift: float = 0.3
+    """The marks' centre may be this far (of the ring radius) from the ring's centre."""
     centre_on_needle: bool = True
     """Move the centre across onto the needle's line (the pivot lies on it)."""
     seed: int = 0
@@ -365,15 +376,22 @@ def _perspective_frame(ell1, ell2) -> np.ndarray | None:
     c = vecs[:, i].real
     if abs(c[2]) < 1e-12:
         return None
-    c = c / c[2]
-    line = C1 @ c
+    return _frame_from_centre(C1, c[:2] / c[2])
+
+
+def _frame_from_centre(C: np.ndarray, centre: np.ndarray) -> np.ndarray | None:
+    """Frame -> image homography from one ring's conic ``C`` and the image of its
+    centre: the centre's polar w.r.t. ``C`` is the vanishing line, and with the line
+    at infinity the ring is an ellipse about the centre (metric up to rotation)."""
+    c = np.array([centre[0], centre[1], 1.0])
+    line = C @ c
     if abs(line[2]) < 1e-12:
         return None
     line = line / line[2]
     # Send the vanishing line to infinity, then the ring is an ellipse about the centre.
     Hp = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], line])
     inv = np.linalg.inv(Hp)
-    e = _ellipse_of(inv.T @ C1 @ inv)
+    e = _ellipse_of(inv.T @ C @ inv)
     if e is None:
         return None
     cc, A = e
@@ -465,11 +483,10 @@ def _unwrap(gray: np.ndarray, G: np.ndarray, ring_r: float, p: RefineParams) -> 
     return _Polar(G, angles, rho, P, _fine_structure(P, int(8 / p.step_deg) | 1))
 
 
-def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Frame | Refinement:
-    """Tick band, needle and scale rotation in one unwrapped frame."""
-    G, angles, rho, P, hp = pol.G, pol.angles, pol.rho, pol.P, pol.hp
-    n_a, n_rho = len(angles), len(rho)
-    # The tick band: the ring with the most fine angular structure.
+def _tick_band(hp: np.ndarray) -> tuple[slice, int]:
+    """The tick band of an unwrapped frame's fine structure (n_a, n_rho): the rows
+    with the most of it, and the row of its outer edge (the tick arc)."""
+    n_rho = hp.shape[1]
     row_energy = hp.mean(axis=0)
     win = max(3, n_rho // 10)
     band_energy = np.convolve(row_energy, np.ones(win) / win, mode="same")
@@ -478,6 +495,93 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
     outer = j0
     while outer + 1 < n_rho and row_energy[outer + 1] > 0.5 * row_energy[j0]:
         outer += 1
+    return band, outer
+
+
+def _tick_centre(pol: _Polar, p: RefineParams) -> tuple[np.ndarray, int] | None:
+    """The image of the dial's centre where the tick marks' lines meet, and how many
+    agree, or None.  Every mark of the scale is radial on the face, and lines stay
+    lines under any view, so the marks' lines meet at the image of the centre
+    exactly, where a ring's ellipse centre is off by the perspective."""
+    G, angles, rho, hp = pol.G, pol.angles, pol.rho, pol.hp
+    band, outer = _tick_band(hp)
+    rows = np.arange(band.start, max(outer, band.stop - 1) + 1)
+    if len(rows) < 4:
+        return None
+    e = hp[:, band].mean(axis=1)
+    level = max(0.35 * float(np.percentile(e, 90)), 0.25 * float(np.percentile(e, 99)))
+    peaks = np.flatnonzero((e >= np.roll(e, 1)) & (e > np.roll(e, -1)) & (e > level))
+    if len(peaks) < 8:
+        return None
+    w = max(1, int(round(1.5 / p.step_deg)))
+    n_a = len(angles)
+    offs = np.arange(-w, w + 1)
+    idx = (peaks[:, None, None] + offs[None, None, :]) % n_a  # (K, 1, 2w+1)
+    win = hp[idx, rows[None, :, None]]  # (K, n_rows, 2w+1)
+    top = win.max(axis=2)
+    # Each row's mark position: the centroid of its upper half (a wide mark's
+    # top is flat, where the maximum alone would wander).
+    above = np.clip(win - 0.5 * top[..., None], 0.0, None)
+    pos = (above * offs).sum(axis=2) / np.maximum(above.sum(axis=2), 1e-9)
+    edge = (win[..., 0] > 0.5 * top) | (win[..., -1] > 0.5 * top)  # not inside the window
+    floor = np.median(hp[:, rows], axis=0)[None, :]
+    strong = ~edge & (top > 0.5 * top.max(axis=1, keepdims=True)) & (top > 4.0 * floor + 1.0)
+    ang = angles[peaks][:, None] + pos * p.step_deg  # (K, n_rows)
+    normals, offsets, weights = [], [], []
+    c_frame = _to_image(G, [0.0], [0.0])[0]
+    for t in range(len(peaks)):
+        m = strong[t]
+        if m.sum() < 4:
+            continue
+        q = _to_image(G, ang[t, m], rho[rows[m]])
+        mu = q.mean(axis=0)
+        _, sv, vt = np.linalg.svd(q - mu, full_matrices=False)
+        length, rms = sv[0] * np.sqrt(12.0 / m.sum()), sv[1] / np.sqrt(m.sum())
+        if length < 3.0 or rms > 1.0:
+            continue  # too short, or not straight: not a mark
+        d = vt[0]
+        radial = mu - c_frame
+        if abs(d @ radial) < 0.7 * np.linalg.norm(radial):  # far from radial (a digit's stroke)
+            continue
+        n = np.array([-d[1], d[0]])
+        normals.append(n)
+        offsets.append(n @ mu)
+        weights.append((length / (rms + 0.3)) ** 2)  # the surer its direction, the more it counts
+    if len(normals) < 8:
+        return None
+    N, b, wt = np.array(normals), np.array(offsets), np.array(weights)
+    radius = float(np.median(np.linalg.norm(_to_image(G, [0.0, 90.0], [1.0, 1.0]) - c_frame, axis=1)))
+    # Where most lines meet: the best of the pairwise crossings, then a robust fit
+    # that narrows its scale (a narrow one from the start stays near its start).
+    rng = np.random.default_rng(p.seed)
+    i, j = rng.integers(0, len(N), (2, 200))
+    det = N[i, 0] * N[j, 1] - N[i, 1] * N[j, 0]
+    keep = np.abs(det) > 0.3
+    if not keep.any():
+        return None
+    i, j, det = i[keep], j[keep], det[keep]
+    xs = np.stack([(b[i] * N[j, 1] - b[j] * N[i, 1]) / det, (N[i, 0] * b[j] - N[j, 0] * b[i]) / det], axis=1)
+    tol = 0.03 * radius
+    votes = ((np.abs(xs @ N.T - b[None, :]) < tol) * wt[None, :]).sum(axis=1)
+    x = xs[int(np.argmax(votes))]
+    for s_ in (0.08, 0.04, 0.02, 0.02, 0.02):
+        scale = max(s_ * radius, 0.5)
+        res = N @ x - b
+        ww = wt / (1.0 + (res / scale) ** 2)  # Cauchy: digits' lines count little
+        A = (N * ww[:, None]).T @ N
+        if np.linalg.eigvalsh(A)[0] < 0.05 * np.trace(A):
+            return None  # the lines come from too few directions
+        x = np.linalg.solve(A, (N * ww[:, None]).T @ b)
+    scale = max(0.02 * radius, 0.5)
+    n_agree = int(np.sum(np.abs(N @ x - b) < 2 * max(scale, 0.5)))
+    return x, n_agree
+
+
+def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Frame | Refinement:
+    """Tick band, needle and scale rotation in one unwrapped frame."""
+    G, angles, rho, P, hp = pol.G, pol.angles, pol.rho, pol.P, pol.hp
+    n_a, n_rho = len(angles), len(rho)
+    band, outer = _tick_band(hp)
     tick_r = float(rho[outer])
 
     # The needle: a consistent line from 40 to 75 % of the tick radius.
@@ -641,8 +745,26 @@ def refine_skeleton(
             if shift < p.max_perspective_shift:
                 G = Gp
 
+    pol = _unwrap(gray, G, ring_r, p)
+    if p.tick_centre:
+        # The view again about where the marks' lines meet, when they agree on it.
+        for _ in range(p.tick_iters):
+            tc = _tick_centre(pol, p)
+            if tc is None or tc[1] < p.min_tick_lines:
+                break
+            c_now = _to_image(G, [0.0], [0.0])[0]
+            if np.linalg.norm(tc[0] - ell[0]) > p.max_tick_shift * ring_r:
+                break
+            Gt = _frame_from_centre(_conic(ell), tc[0])
+            if Gt is None:
+                break
+            G = Gt
+            pol = _unwrap(gray, G, ring_r, p)
+            if np.linalg.norm(tc[0] - c_now) < 0.005 * ring_r:
+                break
+
     # 2-4. Tick band, needle, scale in that view.
-    result = _read_frame(gray, _unwrap(gray, G, ring_r, p), layout, p)
+    result = _read_frame(gray, pol, layout, p)
     if isinstance(result, Refinement):
         return result
     return _finish(result, gray, layout, p)

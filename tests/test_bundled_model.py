@@ -122,3 +122,36 @@ def test_the_real_photo_of_a_known_dial_reads_through_the_refinement(model):
     xy = r.skeleton.xy()
     got = dial_angle_deg(xy[4:], xy[3])[0]
     assert circular_distance_deg(got, want) < 3.0
+
+
+def test_with_a_marker_both_readings_share_the_skeleton_read(model):
+    """``read_image(aruco=True)``: the marker reading is taken from the same skeleton
+    as the keypoint reading (the dial refinement's), not the model's own points, so
+    the two agree where the dial is clear."""
+    from datasets.synthetic import add_marker_beside, face_to_image_homography, place_face, render_face
+    from pipeline.inference import read_image
+    from pipeline.schema import DialLayout, GaugeSpec
+
+    spec = GaugeSpec(min_value=0, max_value=10, layout=DialLayout.symmetric(270))
+    face = add_marker_beside(
+        render_face(layout=spec.layout, position=0.42, spec=spec, size_px=400), marker_id=23
+    )
+    H = face_to_image_homography(
+        face,
+        image_wh=(1000, 700),
+        radius_px=130,
+        focal_px=1000,
+        pitch_deg=25,
+        yaw_deg=-20,
+        roll_deg=10,
+        offset_px=(-120, 0),
+    )
+    img, _ = place_face(face, H, np.full((700, 1000, 3), 60, np.uint8))
+    (res,) = read_image(img, model, [spec], aruco=True)
+    assert "dial_refined" in res.reading.flags
+    assert res.aruco is not None and res.aruco.marker is not None
+    assert res.aruco.reading.skeleton is not None
+    assert np.allclose(res.aruco.reading.skeleton.xy(), res.reading.skeleton.xy())
+    assert res.reading.ok and res.aruco.reading.ok, res.aruco.reading.message
+    assert res.reading.normalized == pytest.approx(0.42, abs=0.01)
+    assert res.aruco.normalized_difference < 0.01

@@ -95,16 +95,7 @@ def test_random_styles_read_right_or_not_at_all():
     ("sweep", "pitch", "yaw"),
     [
         (90, 8, 5),
-        pytest.param(
-            90,
-            20,
-            10,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="known confidently wrong case: reads 3.64 for 4.0 (3.6 % FS); its first mark "
-                "is found 4° off and no check catches it yet",
-            ),
-        ),
+        (90, 20, 10),
         (180, -20, 0),
     ],
 )
@@ -185,3 +176,31 @@ def test_two_concentric_rings_give_the_projected_centre():
     inner = warp_points(H, np.column_stack([c_face[0] + 100 * np.cos(a), c_face[1] + 100 * np.sin(a)]))
     f = warp_points(np.linalg.inv(G), inner)
     assert np.allclose(np.linalg.norm(f, axis=1), 1.0, atol=2e-3)
+
+
+def test_the_tick_marks_lines_meet_at_the_projected_centre():
+    """Marks are radial on the face and lines stay lines: unwrapped about a ring's
+    ellipse centre (several % of the radius off under this perspective), the marks'
+    lines still meet at the projected centre."""
+    import cv2
+
+    from pipeline.refine import RefineParams, _affine_frame, _gray, _tick_centre, _unwrap
+
+    face = render_face(layout=DialLayout.symmetric(270), position=0.3, size_px=512, style=DialStyle())
+    H = face_to_image_homography(
+        face, image_wh=(800, 600), radius_px=150, focal_px=900, pitch_deg=35, yaw_deg=-25
+    )
+    img, kp = place_face(face, H, np.full((600, 800, 3), 90, np.uint8))
+    c_face = face.keypoints[3]
+    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    rim = warp_points(H, np.column_stack([c_face[0] + 190 * np.cos(a), c_face[1] + 190 * np.sin(a)]))
+    ring = cv2.fitEllipseDirect(rim.astype(np.float32))
+    assert np.linalg.norm(np.array(ring[0]) - kp[3]) > 0.03 * 150  # the ring's centre is off
+    gray = cv2.GaussianBlur(_gray(img), (0, 0), 0.8)
+    found = _tick_centre(
+        _unwrap(gray, _affine_frame(ring), 0.5 * max(ring[1]), RefineParams()), RefineParams()
+    )
+    assert found is not None
+    centre, n_lines = found
+    assert n_lines >= 20
+    assert np.linalg.norm(centre - kp[3]) < 0.005 * 150
