@@ -16,11 +16,14 @@ the printed dial, starting from the model's box and centre:
    perspective view as well (the image of the centre is the eigenvector of
    C1⁻¹C2 with the distinct eigenvalue, its polar the vanishing line), used when
    the second ring goes most of the way round and the correction is small.
-   Then the view is taken again about where the tick marks' own lines meet:
-   marks are radial on the face and lines stay lines, so they meet at the image
-   of the centre under any view (a ring's ellipse centre is off by the
-   perspective: 10-20 % of the radius on close, wide-angle views).  Used when at
-   least ``min_tick_lines`` straight marks agree, from enough directions.
+   Then the view is taken again from the marks themselves: they are radial on
+   the face and lines stay lines, so their lines meet at the image of the centre
+   under any view (a ring's ellipse centre is off by the perspective: 10-20 % of
+   the radius on close, wide-angle views), and the centre's polar with respect
+   to the ellipse through their outer ends (on the face, where a bezel may stand
+   proud of it) is the vanishing line.  Used when at least ``min_tick_lines``
+   straight marks agree, from enough directions; twice, as the second unwrap
+   sees the marks straighter.
 2. **Tick band.**  In that frontal frame, each pixel's difference from the
    median of its ring over 8° (the face behind narrow marks); the ring with the
    most of it is the tick band, its outer edge the tick arc.
@@ -52,8 +55,8 @@ degree).  Each step checks itself and says why it gave up:
 - ``no_needle`` / ``ambiguous_needle``: no clear line, or two.
 
 Limits (measured in ``gauge bench model``, see static/models/MODEL_CARD.md):
-close-ups of large dials under strong perspective whose second ring is not
-found (the demo photos are such); text in the gap as strong as the ticks;
+small dials whose marks are a few pixels (no arc stands out); scales of dots or
+sparse marks, and coloured bands over the end marks; text in the gap as strong as the ticks;
 a glare streak or printed line stronger than the needle; 180° layouts, which
 the layout homography cannot use (start, centre and end on one line).
 """
@@ -114,10 +117,15 @@ class RefineParams:
     """The perspective centre may move this far (of the ring radius) from the ellipse's."""
     tick_centre: bool = True
     """Take the view about where the tick marks' lines meet (see :func:`_tick_centre`)."""
-    tick_iters: int = 1
+    tick_iters: int = 2
     min_tick_lines: int = 6
     max_tick_shift: float = 0.3
     """The marks' centre may be this far (of the ring radius) from the ring's centre."""
+    tick_arc: bool = True
+    """With the marks' centre, take the view from the ellipse through their outer ends."""
+    min_tick_ends: int = 8
+    min_tick_arc_deg: float = 180.0
+    """The marks' ends must cover this much of the dial to fix the ellipse."""
     centre_on_needle: bool = True
     """Move the centre across onto the needle's line (the pivot lies on it)."""
     seed: int = 0
@@ -498,14 +506,14 @@ def _tick_band(hp: np.ndarray) -> tuple[slice, int]:
     return band, outer
 
 
-def _tick_centre(pol: _Polar, p: RefineParams) -> tuple[np.ndarray, int] | None:
+def _tick_centre(pol: _Polar, p: RefineParams) -> tuple[np.ndarray, int, np.ndarray] | None:
     """The image of the dial's centre where the tick marks' lines meet, and how many
     agree, or None.  Every mark of the scale is radial on the face, and lines stay
     lines under any view, so the marks' lines meet at the image of the centre
     exactly, where a ring's ellipse centre is off by the perspective."""
     G, angles, rho, hp = pol.G, pol.angles, pol.rho, pol.hp
     band, outer = _tick_band(hp)
-    rows = np.arange(band.start, max(outer, band.stop - 1) + 1)
+    rows = np.arange(band.start, min(len(rho) - 1, max(outer, band.stop - 1) + 4) + 1)
     if len(rows) < 4:
         return None
     e = hp[:, band].mean(axis=1)
@@ -527,12 +535,15 @@ def _tick_centre(pol: _Polar, p: RefineParams) -> tuple[np.ndarray, int] | None:
     floor = np.median(hp[:, rows], axis=0)[None, :]
     strong = ~edge & (top > 0.5 * top.max(axis=1, keepdims=True)) & (top > 4.0 * floor + 1.0)
     ang = angles[peaks][:, None] + pos * p.step_deg  # (K, n_rows)
-    normals, offsets, weights = [], [], []
+    normals, offsets, weights, ends = [], [], [], []
     c_frame = _to_image(G, [0.0], [0.0])[0]
     for t in range(len(peaks)):
         m = strong[t]
         if m.sum() < 4:
             continue
+        j = int(np.flatnonzero(m)[-1])
+        if j + 1 >= len(rows):
+            continue  # runs out of the rows looked at: its outer end is not seen
         q = _to_image(G, ang[t, m], rho[rows[m]])
         mu = q.mean(axis=0)
         _, sv, vt = np.linalg.svd(q - mu, full_matrices=False)
@@ -547,6 +558,11 @@ def _tick_centre(pol: _Polar, p: RefineParams) -> tuple[np.ndarray, int] | None:
         normals.append(n)
         offsets.append(n @ mu)
         weights.append((length / (rms + 0.3)) ** 2)  # the surer its direction, the more it counts
+        # Its outer end: where it falls to half its height, between rows.
+        half = 0.5 * top[t].max()
+        f = (top[t, j] - half) / max(top[t, j] - top[t, j + 1], 1e-9)
+        r_end = rho[rows[j]] + np.clip(f, 0.0, 1.0) * (rho[rows[j + 1]] - rho[rows[j]])
+        ends.append(_to_image(G, [ang[t, j]], [r_end])[0])
     if len(normals) < 8:
         return None
     N, b, wt = np.array(normals), np.array(offsets), np.array(weights)
@@ -573,8 +589,32 @@ def _tick_centre(pol: _Polar, p: RefineParams) -> tuple[np.ndarray, int] | None:
             return None  # the lines come from too few directions
         x = np.linalg.solve(A, (N * ww[:, None]).T @ b)
     scale = max(0.02 * radius, 0.5)
-    n_agree = int(np.sum(np.abs(N @ x - b) < 2 * max(scale, 0.5)))
-    return x, n_agree
+    agree = np.abs(N @ x - b) < 2 * max(scale, 0.5)
+    return x, int(agree.sum()), np.array(ends)[agree]
+
+
+def _tick_arc(ends: np.ndarray, centre: np.ndarray, G: np.ndarray, p: RefineParams):
+    """The ellipse through the marks' outer ends (image), or None when they are too
+    few, cover too little of the dial, or do not lie on one ellipse."""
+    if len(ends) < p.min_tick_ends:
+        return None
+    f = ends @ np.linalg.inv(G)[:2, :2].T + np.linalg.inv(G)[:2, 2]
+    g = np.linalg.inv(G) @ np.array([centre[0], centre[1], 1.0])
+    a = np.sort(np.degrees(np.arctan2(f[:, 0] - g[0] / g[2], -(f[:, 1] - g[1] / g[2]))) % 360.0)
+    gaps = np.diff(np.concatenate([a, [a[0] + 360.0]]))
+    if 360.0 - gaps.max() < p.min_tick_arc_deg:
+        return None
+    pts = ends.astype(np.float32)
+    for _ in range(2):
+        ell = cv2.fitEllipseDirect(pts)
+        if not np.all(np.isfinite(ell[1])) or min(ell[1]) <= 1:
+            return None
+        r = _ellipse_radius(pts.astype(np.float64), ell)
+        keep = np.abs(r - 1.0) < 0.02
+        if keep.sum() < p.min_tick_ends:
+            return None
+        pts = pts[keep]
+    return ell
 
 
 def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Frame | Refinement:
@@ -747,21 +787,25 @@ def refine_skeleton(
 
     pol = _unwrap(gray, G, ring_r, p)
     if p.tick_centre:
-        # The view again about where the marks' lines meet, when they agree on it.
+        # The view again about where the marks' lines meet, when they agree on it,
+        # and from the ellipse through their outer ends where those go far enough
+        # round (the marks are on the face; a bezel may stand proud of it).
         for _ in range(p.tick_iters):
             tc = _tick_centre(pol, p)
             if tc is None or tc[1] < p.min_tick_lines:
                 break
-            c_now = _to_image(G, [0.0], [0.0])[0]
-            if np.linalg.norm(tc[0] - ell[0]) > p.max_tick_shift * ring_r:
+            centre, _, ends = tc
+            if np.linalg.norm(centre - ell[0]) > p.max_tick_shift * ring_r:
                 break
-            Gt = _frame_from_centre(_conic(ell), tc[0])
+            C = _conic(ell)
+            arc = _tick_arc(ends, centre, G, p) if p.tick_arc else None
+            if arc is not None:
+                C = _conic(arc)
+            Gt = _frame_from_centre(C, centre)
             if Gt is None:
                 break
             G = Gt
             pol = _unwrap(gray, G, ring_r, p)
-            if np.linalg.norm(tc[0] - c_now) < 0.005 * ring_r:
-                break
 
     # 2-4. Tick band, needle, scale in that view.
     result = _read_frame(gray, pol, layout, p)

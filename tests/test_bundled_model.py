@@ -78,29 +78,32 @@ def test_a_preview_model_flags_every_reading_for_review(model):
 
 def test_the_demo_photos_read_through_the_dial_refinement(model):
     """The demo gauge type has a registered layout, so its photos are read from the
-    skeleton found on the dial.  They are close-ups under strong perspective that
-    the refinement measured it cannot fix yet (pipeline/refine.py, limits): what
-    reads must be within 3 % of full scale of the value the demo records, and what
-    does not must say why; none may fall back to the model's own skeleton."""
+    skeleton found on the dial.  They are close-ups under strong perspective whose
+    bezel is not concentric with the marks in the image; the view from the marks'
+    own lines and ends fixes that.  Most must read, each within 1 % of full scale
+    of the value the demo records; what does not must say why; none may fall back
+    to the model's own skeleton."""
     from labeler.demo import DEMO_DIR
     from pipeline.inference import read_image
     from pipeline.schema import GaugeSpec, Reason
 
     manifest = json.loads((DEMO_DIR / "demo.json").read_text())
     spec = GaugeSpec.model_validate(manifest["gauge_type"])
-    n = 0
+    n = n_ok = 0
     for item in manifest["images"]:
         for res in read_image(load_image(DEMO_DIR / item["file"]), model, [spec]):
             n += 1
             r = res.reading
             if r.ok:
+                n_ok += 1
                 assert "dial_refined" in r.flags
-                assert abs(r.value - item["true_value"]) / 16 < 0.03, (item["file"], r.value)
+                assert abs(r.value - item["true_value"]) / 16 < 0.01, (item["file"], r.value)
             elif r.reason == Reason.DIAL_NOT_FOUND:
                 assert r.flags[0].startswith("refine_") and r.message.startswith("dial refinement:")
             else:
                 assert "dial_refined" in r.flags and r.message  # found, then refused by the reader
     assert n >= len(manifest["images"])
+    assert n_ok >= 4
 
 
 def test_the_real_photo_of_a_known_dial_reads_through_the_refinement(model):

@@ -201,6 +201,10 @@ def test_the_tick_marks_lines_meet_at_the_projected_centre():
         _unwrap(gray, _affine_frame(ring), 0.5 * max(ring[1]), RefineParams()), RefineParams()
     )
     assert found is not None
-    centre, n_lines = found
+    centre, n_lines, ends = found
     assert n_lines >= 20
     assert np.linalg.norm(centre - kp[3]) < 0.005 * 150
+    # The marks' outer ends lie on the tick arc (face radius 1).
+    f = warp_points(np.linalg.inv(H), ends)
+    assert len(ends) >= 20
+    assert np.allclose(np.linalg.norm(f - c_face, axis=1) / face.radius_px, 1.0, atol=0.02)

@@ -64,9 +64,15 @@ TINY = Path(__file__).resolve().parent / "fixtures" / "detector" / "tiny-pose.on
 
 
 def _patrolled(tmp_path):
-    """The demo workspace read by the tiny test model (most readings unavailable)."""
+    """The demo workspace, plus a photo of a bare wall (no gauge, so one reading is
+    unavailable), read by the tiny test model."""
+    import cv2
+
     root = open_demo_workspace(tmp_path)
     ws = Workspace(root)
+    wall = tmp_path / "wall.jpg"
+    cv2.imwrite(str(wall), np.full((480, 640, 3), 128, np.uint8))
+    assert ws.import_images([wall]).added
     read_workspace(ws, PoseModel(TINY, threads=1), model_path=TINY)
     return ws
 
@@ -76,7 +82,8 @@ def test_queue_filters_sorts_and_empties_as_decisions_land(tmp_path):
         queue = review_queue(ws)
         assert queue and all(it.flags for it in queue)
         n = len(queue)
-        assert {it.gauge_type for it in queue} == {"Boiler pressure"}
+        # The wall photo's reading has no gauge, so no type.
+        assert {it.gauge_type for it in queue} == {"Boiler pressure", None}
         assert review_queue(ws, flag="aruco_disagrees") == []
         unavailable = review_queue(ws, flag="unavailable")
         assert unavailable and all(it.status == "unavailable" for it in unavailable)
@@ -153,7 +160,7 @@ def test_history_rows_csv_json_and_plot(tmp_path):
         decide(ws, queue[1].reading_id, "reject", author="ana")
         type_id = next(iter(ws.gauge_types()))
         rows = history(ws, gauge_type_id=type_id)
-        assert len(rows) == len(reading_items(ws))
+        assert len(rows) == sum(1 for it in reading_items(ws) if it.gauge_type == "Boiler pressure")
         assert all(set(r) == set(FIELDS) for r in rows)
         by_id = {r["reading_id"]: r for r in rows}
         assert (
