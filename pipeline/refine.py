@@ -124,7 +124,7 @@ class RefineParams:
     tick_arc: bool = True
     """With the marks' centre, take the view from the ellipse through their outer ends."""
     min_tick_ends: int = 8
-    min_tick_arc_deg: float = 180.0
+    min_tick_arc_deg: float = 120.0
     """The marks' ends must cover this much of the dial to fix the ellipse."""
     centre_on_needle: bool = True
     """Move the centre across onto the needle's line (the pivot lies on it)."""
@@ -598,22 +598,27 @@ def _tick_arc(ends: np.ndarray, centre: np.ndarray, G: np.ndarray, p: RefinePara
     few, cover too little of the dial, or do not lie on one ellipse."""
     if len(ends) < p.min_tick_ends:
         return None
-    f = ends @ np.linalg.inv(G)[:2, :2].T + np.linalg.inv(G)[:2, 2]
-    g = np.linalg.inv(G) @ np.array([centre[0], centre[1], 1.0])
+    Gi = np.linalg.inv(G)
+    q = np.column_stack([ends, np.ones(len(ends))]) @ Gi.T
+    f = q[:, :2] / q[:, 2:3]
+    g = Gi @ np.array([centre[0], centre[1], 1.0])
     a = np.sort(np.degrees(np.arctan2(f[:, 0] - g[0] / g[2], -(f[:, 1] - g[1] / g[2]))) % 360.0)
     gaps = np.diff(np.concatenate([a, [a[0] + 360.0]]))
     if 360.0 - gaps.max() < p.min_tick_arc_deg:
         return None
     pts = ends.astype(np.float32)
-    for _ in range(2):
+    for tol in (0.06, 0.02, 0.02):  # a digit's end or a long mark's fits loosely: refit without
         ell = cv2.fitEllipseDirect(pts)
         if not np.all(np.isfinite(ell[1])) or min(ell[1]) <= 1:
             return None
         r = _ellipse_radius(pts.astype(np.float64), ell)
-        keep = np.abs(r - 1.0) < 0.02
+        keep = np.abs(r - np.median(r)) < tol
         if keep.sum() < p.min_tick_ends:
             return None
         pts = pts[keep]
+    ell = cv2.fitEllipseDirect(pts)
+    if not np.all(np.isfinite(ell[1])) or min(ell[1]) <= 1:
+        return None
     return ell
 
 

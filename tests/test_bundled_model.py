@@ -103,7 +103,7 @@ def test_the_demo_photos_read_through_the_dial_refinement(model):
             else:
                 assert "dial_refined" in r.flags and r.message  # found, then refused by the reader
     assert n >= len(manifest["images"])
-    assert n_ok >= 4
+    assert n_ok >= 5
 
 
 def test_the_real_photo_of_a_known_dial_reads_through_the_refinement(model):
