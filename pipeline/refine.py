@@ -31,12 +31,11 @@ the printed dial, starting from the model's box and centre:
    consistently from their ring's median (a line the whole way, not a digit).
    The counterweight ends near the hub, so a band from 40 to 75 % of the tick
    radius sees only the pointer.  A second line nearly as strong: ambiguous.
-4. **Scale rotation.**  The band's angular energy (needle and tail masked) is
-   high over the printed scale and low over the gap: the registered sweep slid
-   around the dial (circular box-filter correlation) finds the arc; then the
-   outermost clear mark near each end of it is the first and the last mark.
-   They must span the registered sweep (within 3°), and their bisector fixes
-   the face's rotation.
+4. **Scale rotation.**  The band's angular energy (needle and tail masked) peaks
+   at every mark.  Of the pairs of clear marks that span the registered sweep
+   (within 3° or 1.5 % of it), with no clear mark just beyond either end (they
+   are the outermost), the pair whose arc stands out most from the gap is the
+   first and the last mark; its bisector fixes the face's rotation.
 5. **Centre.**  The pivot lies on the needle: the centre is moved across onto
    the needle's own line (followed across its length), the error of a ring's
    centre that the needle angle feels most.
@@ -49,9 +48,9 @@ degree).  Each step checks itself and says why it gave up:
 - ``no_layout``: the spec has no registered layout (nothing fixes the marks);
 - ``too_small``: the dial is under ``min_radius_px`` (not enough pixels);
 - ``no_dial_edge``: no round ring about the model's centre on enough rays;
-- ``no_scale_arc``: the angular energy does not single out an arc of the
-  registered sweep, no clear end mark, or end marks that do not span it (a
-  blank or cluttered face, the wrong type, a view the rings did not fix);
+- ``no_scale_arc``: no pair of outermost clear marks spans the registered
+  sweep, or their arc does not stand out from the gap (a blank or cluttered
+  face, end marks under a coloured band, the wrong type, a view not fixed);
 - ``no_needle`` / ``ambiguous_needle``: no clear line, or two.
 
 Limits (measured in ``gauge bench model``, see static/models/MODEL_CARD.md):
@@ -102,7 +101,7 @@ class RefineParams:
     max_second_needle: float = 0.7
     step_deg: float = 0.5
     end_search_deg: float = 6.0
-    """The first and last marks are looked for this far either side of the arc's ends."""
+    """No clear mark may lie this close beyond the first or the last."""
     max_sweep_error_deg: float = 3.0
     max_sweep_error_frac: float = 0.015
     """The marks found must span the registered sweep to within the smaller of
@@ -632,52 +631,26 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
     # The needle: a consistent line from 40 to 75 % of the tick radius.
     needle, needle_fail = _find_needle(P, rho, angles, tick_r, p)
 
-    # The scale: the registered sweep slid around the band's angular energy
-    # (needle and tail masked), then the first and last marks.
+    # The scale: the first and last marks, a pair of clear marks the registered
+    # sweep apart over the band's angular energy (needle and tail masked).
     e = hp[:, band].mean(axis=1)
     if needle is not None:
         off_needle = np.abs(((angles - needle[0]) + 90.0) % 180.0 - 90.0)  # needle and its tail
         e = np.where(off_needle < 5.0, np.median(e), e)
-    e_s = _circ_smooth(e, int(2 / p.step_deg))
     sweep = layout.sweep_deg
-    n_in = int(round(sweep / p.step_deg))
-    if not 10 <= n_in <= n_a - 10:
+    if not 10 <= sweep / p.step_deg <= n_a - 10:
         return _fail("no_scale_arc", f"sweep {sweep:.0f}° leaves no gap to find")
-    cs = np.concatenate([[0.0], np.cumsum(np.concatenate([e_s, e_s]))])
-    starts = np.arange(n_a)
-    inside = (cs[starts + n_in] - cs[starts]) / n_in
-    outside = (cs[-1] / 2 - (cs[starts + n_in] - cs[starts])) / (n_a - n_in)
-    score = inside - outside
-    k = int(np.argmax(score))
-    contrast = float(inside[k] / max(outside[k], 1e-6))
+    found = _end_pair(e, _circ_smooth(e, int(2 / p.step_deg)), angles, sweep, p)
+    if isinstance(found, str):
+        return _fail("no_scale_arc", found)
+    ends, contrast = found
     if contrast < p.min_arc_contrast:
         return _fail("no_scale_arc", f"arc contrast {contrast:.2f}", arc_contrast=contrast)
-    arc_from = k * p.step_deg
     if needle_fail is not None:
         return needle_fail
     assert needle is not None
     needle_deg, n_contrast = needle
-    ends = []
-    level = float(np.percentile(e[((angles - arc_from) % 360.0) < sweep], 90))
-    offs = np.arange(-p.end_search_deg, p.end_search_deg + 1e-9, p.step_deg)
-    for edge, inward in ((arc_from, 1.0), (arc_from + sweep, -1.0)):
-        # The outermost clear peak within a few degrees of the box edge.
-        vals = e[np.round((edge + offs) / p.step_deg).astype(int) % n_a]
-        peaks = [
-            i
-            for i in range(1, len(vals) - 1)
-            if vals[i] >= vals[i - 1] and vals[i] > vals[i + 1] and vals[i] > 0.35 * level
-        ]
-        if not peaks:
-            return _fail("no_scale_arc", "no clear first or last mark", arc_contrast=contrast)
-        i = min(peaks, key=lambda i: inward * offs[i])  # furthest out of the arc
-        den = vals[i - 1] - 2 * vals[i] + vals[i + 1]
-        frac = 0.5 * (vals[i - 1] - vals[i + 1]) / den if den < 0 else 0.0
-        ends.append(edge + offs[i] + frac * p.step_deg)
-    measured_sweep = (ends[1] - ends[0]) % 360.0
-    if abs(measured_sweep - sweep) > min(p.max_sweep_error_deg, p.max_sweep_error_frac * sweep):
-        detail = f"the marks found span {measured_sweep:.1f}°, the registered sweep {sweep:.1f}°"
-        return _fail("no_scale_arc", detail, arc_contrast=contrast)
+    measured_sweep = ends[1] - ends[0]
     bisector_frame = ends[0] + measured_sweep / 2.0
     sign = 1.0 if layout.direction.value == "clockwise" else -1.0
     rot = bisector_frame - (layout.start_deg + sign * sweep / 2.0)  # frame angle = layout angle + rot
@@ -691,6 +664,42 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
     while j + 1 < n_rho and rho[j + 1] <= 1.05 * tick_r and d_along[j + 1] > 0.5 * ref:
         j += 1
     return _Frame(G, tick_r, needle_deg, float(rho[j]), rot, contrast, n_contrast)
+
+
+def _end_pair(e: np.ndarray, e_s: np.ndarray, angles: np.ndarray, sweep: float, p: RefineParams):
+    """The first and last marks: of the pairs of clear marks that span the registered
+    sweep, with no clear mark just beyond either end, the one whose arc stands out
+    most from the gap.  ((from, to) frame angles, arc contrast), or why none."""
+    n_a = len(angles)
+    level = float(np.percentile(e, 90))
+    is_peak = (e >= np.roll(e, 1)) & (e > np.roll(e, -1)) & (e > 0.35 * level)
+    idx = np.flatnonzero(is_peak)
+    if len(idx) < 2:
+        return "no clear first or last mark"
+    v0, v1, v2 = e[(idx - 1) % n_a], e[idx], e[(idx + 1) % n_a]
+    den = v0 - 2 * v1 + v2
+    pos = angles[idx] + np.where(den < 0, 0.5 * (v0 - v2) / np.where(den < 0, den, -1.0), 0.0) * p.step_deg
+    tol = min(p.max_sweep_error_deg, p.max_sweep_error_frac * sweep)
+    span = (pos[None, :] - pos[:, None]) % 360.0  # (from i, to j)
+    i, j = np.nonzero(np.abs(span - sweep) <= tol)
+    if len(i) == 0:
+        return f"no two clear marks span the registered sweep {sweep:.1f}°"
+    # Outermost: no clear mark within end_search_deg beyond either end.
+    before = (pos[i][:, None] - pos[None, :]) % 360.0  # from each mark back to the start
+    after = (pos[None, :] - pos[j][:, None]) % 360.0  # from the end on to each mark
+    near = ((before > 0.5) & (before <= p.end_search_deg)) | ((after > 0.5) & (after <= p.end_search_deg))
+    ok = ~near.any(axis=1)
+    if not ok.any():
+        return f"no first and last marks span the registered sweep {sweep:.1f}° (other marks beyond them)"
+    i, j = i[ok], j[ok]
+    cs = np.concatenate([[0.0], np.cumsum(np.concatenate([e_s, e_s]))])
+    k0 = np.round(pos[i] / p.step_deg).astype(int) % n_a
+    n_in = np.maximum(np.round(span[i, j] / p.step_deg).astype(int), 1)
+    inside = (cs[k0 + n_in + 1] - cs[k0]) / (n_in + 1)
+    outside = (cs[-1] / 2 - (cs[k0 + n_in + 1] - cs[k0])) / np.maximum(n_a - n_in - 1, 1)
+    contrast = inside / np.maximum(outside, 1e-6)
+    b = int(np.argmax(contrast))
+    return (float(pos[i[b]]), float(pos[i[b]] + span[i[b], j[b]])), float(contrast[b])
 
 
 def _find_needle(
