@@ -31,11 +31,14 @@ the printed dial, starting from the model's box and centre:
    consistently from their ring's median (a line the whole way, not a digit).
    The counterweight ends near the hub, so a band from 40 to 75 % of the tick
    radius sees only the pointer.  A second line nearly as strong: ambiguous.
-4. **Scale rotation.**  The band's angular energy (needle and tail masked) peaks
-   at every mark.  Of the pairs of clear marks that span the registered sweep
-   (within 3° or 1.5 % of it), with no clear mark just beyond either end (they
-   are the outermost), the pair whose arc stands out most from the gap is the
-   first and the last mark; its bisector fixes the face's rotation.
+4. **Scale rotation.**  The band's angular energy peaks at every mark (the
+   needle masked over its own width, the tail where it reaches that far out).
+   Of the pairs of clear marks that span the registered sweep (within 3° or
+   1.5 % of it), with no clear mark just beyond either end (they are the
+   outermost) and whose arc stands out from the gap nearly as well as the best
+   arc of that sweep anywhere (not two stray peaks in a quiet part of the
+   dial), the one that stands out most is the first and the last mark; its
+   bisector fixes the face's rotation.
 5. **Centre.**  The pivot lies on the needle: the centre is moved across onto
    the needle's own line (followed across its length), the error of a ring's
    centre that the needle angle feels most.
@@ -96,6 +99,9 @@ class RefineParams:
     min_radius_px: float = 12.0
     min_arc_contrast: float = 2.0
     """Mean angular energy over the scale arc over that over the gap."""
+    min_arc_score: float = 0.9
+    """The end marks' arc must stand out (mean energy inside less outside) this much
+    of the best arc of the registered sweep anywhere round the dial."""
     min_needle_contrast: float = 4.0
     """Needle peak over the robust spread of the needle profile."""
     max_second_needle: float = 0.7
@@ -635,8 +641,7 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
     # sweep apart over the band's angular energy (needle and tail masked).
     e = hp[:, band].mean(axis=1)
     if needle is not None:
-        off_needle = np.abs(((angles - needle[0]) + 90.0) % 180.0 - 90.0)  # needle and its tail
-        e = np.where(off_needle < 5.0, np.median(e), e)
+        e = np.where(_needle_mask(P, rho, angles, tick_r, needle[0]), np.median(e), e)
     sweep = layout.sweep_deg
     if not 10 <= sweep / p.step_deg <= n_a - 10:
         return _fail("no_scale_arc", f"sweep {sweep:.0f}° leaves no gap to find")
@@ -668,8 +673,9 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
 
 def _end_pair(e: np.ndarray, e_s: np.ndarray, angles: np.ndarray, sweep: float, p: RefineParams):
     """The first and last marks: of the pairs of clear marks that span the registered
-    sweep, with no clear mark just beyond either end, the one whose arc stands out
-    most from the gap.  ((from, to) frame angles, arc contrast), or why none."""
+    sweep, with no clear mark just beyond either end, and whose arc stands out about
+    as well as the best arc of that sweep anywhere, the one that stands out most.
+    ((from, to) frame angles, arc contrast), or why none."""
     n_a = len(angles)
     level = float(np.percentile(e, 90))
     is_peak = (e >= np.roll(e, 1)) & (e > np.roll(e, -1)) & (e > 0.35 * level)
@@ -697,8 +703,17 @@ def _end_pair(e: np.ndarray, e_s: np.ndarray, angles: np.ndarray, sweep: float, 
     n_in = np.maximum(np.round(span[i, j] / p.step_deg).astype(int), 1)
     inside = (cs[k0 + n_in + 1] - cs[k0]) / (n_in + 1)
     outside = (cs[-1] / 2 - (cs[k0 + n_in + 1] - cs[k0])) / np.maximum(n_a - n_in - 1, 1)
+    # The pair's arc must stand out about as well as the best arc of its sweep
+    # anywhere: a pair in a quiet part of the dial is two stray peaks.
+    n_box = int(round(sweep / p.step_deg))
+    box_in = (cs[np.arange(n_a) + n_box] - cs[np.arange(n_a)]) / n_box
+    best = float(np.max(box_in - (cs[-1] / 2 - box_in * n_box) / (n_a - n_box)))
+    score = inside - outside
+    good = score >= p.min_arc_score * best
+    if not good.any():
+        return f"the marks spanning the registered sweep {sweep:.1f}° are not where the scale stands out"
+    b = int(np.flatnonzero(good)[np.argmax(score[good])])
     contrast = inside / np.maximum(outside, 1e-6)
-    b = int(np.argmax(contrast))
     return (float(pos[i[b]]), float(pos[i[b]] + span[i[b], j[b]])), float(contrast[b])
 
 
@@ -736,6 +751,28 @@ def _find_needle(
         )
         return (float(angles[kn]), n_contrast), _fail("ambiguous_needle", detail, needle_contrast=n_contrast)
     return (float(angles[kn]), n_contrast), None
+
+
+def _needle_mask(P: np.ndarray, rho: np.ndarray, angles: np.ndarray, tick_r: float, needle_deg: float):
+    """The angles the needle (and its tail, where that reaches out as far) covers,
+    where the marks cannot be seen: its lobe in the needle profile, 1 to 5° each side."""
+    nb = (rho >= 0.4 * tick_r) & (rho <= 0.75 * tick_r)
+    Q = P[:, nb]
+    line = _circ_smooth(np.median(np.abs(Q - np.median(Q, axis=0, keepdims=True)), axis=1), 2)
+    floor = float(np.median(line))
+    d = np.abs(((angles - needle_deg) + 180.0) % 360.0 - 180.0)
+    kn = int(np.argmin(d))
+    half = line[kn] - floor
+    mask = np.zeros(len(angles), dtype=bool)
+    for centre in (needle_deg, needle_deg + 180.0):
+        dc = np.abs(((angles - centre) + 180.0) % 360.0 - 180.0)
+        near = dc < 5.0
+        strong = near & (line - floor > 0.5 * half)
+        if centre != needle_deg and not strong.any():
+            continue  # the tail ends before the needle band: nothing hidden there
+        w = float(dc[strong].max()) if strong.any() else 0.0
+        mask |= dc <= float(np.clip(w + 1.0, 1.0, 5.0))
+    return mask
 
 
 def _finish(f: _Frame, gray: np.ndarray, layout, p: RefineParams) -> Refinement:
