@@ -99,6 +99,8 @@ class RefineParams:
     min_radius_px: float = 12.0
     min_arc_contrast: float = 2.0
     """Mean angular energy over the scale arc over that over the gap."""
+    max_second_arc: float = 0.8
+    """A second pair of end marks whose arc stands out this much of the first's: ambiguous."""
     min_arc_score: float = 0.9
     """The end marks' arc must stand out (mean energy inside less outside) this much
     of the best arc of the registered sweep anywhere round the dial."""
@@ -713,6 +715,11 @@ def _end_pair(e: np.ndarray, e_s: np.ndarray, angles: np.ndarray, sweep: float, 
     if not good.any():
         return f"the marks spanning the registered sweep {sweep:.1f}° are not where the scale stands out"
     b = int(np.flatnonzero(good)[np.argmax(score[good])])
+    # Another pair, well round the dial, whose arc stands out as well: which is the
+    # scale cannot be told (sparse marks, a quiet stretch inside the arc).
+    apart = np.abs(((pos[i] - pos[i[b]]) + 180.0) % 360.0 - 180.0) > 2 * p.end_search_deg
+    if np.any(good & apart & (score >= p.max_second_arc * score[b])):
+        return f"two arcs of the registered sweep {sweep:.1f}° stand out as well"
     contrast = inside / np.maximum(outside, 1e-6)
     return (float(pos[i[b]]), float(pos[i[b]] + span[i[b], j[b]])), float(contrast[b])
 

@@ -208,3 +208,36 @@ def test_the_tick_marks_lines_meet_at_the_projected_centre():
     f = warp_points(np.linalg.inv(H), ends)
     assert len(ends) >= 20
     assert np.allclose(np.linalg.norm(f - c_face, axis=1) / face.radius_px, 1.0, atol=0.02)
+
+
+def _energy(mark_deg, width_deg=0.6):
+    """An angular energy profile (0.5° steps) with a peak at each mark angle."""
+    angles = np.arange(720) * 0.5
+    e = np.full(720, 0.5)
+    for m in mark_deg:
+        d = np.abs(((angles - m) + 180.0) % 360.0 - 180.0)
+        e += 20.0 * np.exp(-0.5 * (d / width_deg) ** 2)
+    return angles, e
+
+
+def test_the_end_marks_are_the_outermost_pair_that_spans_the_sweep():
+    from pipeline.refine import RefineParams, _circ_smooth, _end_pair
+
+    p = RefineParams()
+    angles, e = _energy(np.arange(0, 271, 13.5) + 100.3)  # 21 marks over 270°, from 100.3°
+    (a0, a1), contrast = _end_pair(e, _circ_smooth(e, 4), angles, 270.0, p)
+    assert a0 == pytest.approx(100.3, abs=0.1) and a1 == pytest.approx(370.3, abs=0.1)
+    assert contrast > p.min_arc_contrast
+    # Registered as 240°: no outermost pair spans it.
+    assert isinstance(_end_pair(e, _circ_smooth(e, 4), angles, 240.0, p), str)
+
+
+def test_two_arcs_that_stand_out_alike_are_refused():
+    """Marks at 0-90° and 180-270° only, registered as a 270° sweep: from 0° or from
+    180° the arc holds the same marks, so which is the scale cannot be told."""
+    from pipeline.refine import RefineParams, _circ_smooth, _end_pair
+
+    marks = np.concatenate([np.arange(0, 91, 10.0), np.arange(180, 271, 10.0)])
+    angles, e = _energy(marks)
+    found = _end_pair(e, _circ_smooth(e, 4), angles, 270.0, RefineParams())
+    assert isinstance(found, str) and "two arcs" in found
