@@ -65,7 +65,7 @@ the layout homography cannot use (start, centre and end on one line).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import cv2
@@ -84,7 +84,7 @@ class RefineParams:
     n_rays: int = 180
     inner_frac: float = 0.35
     """Ring search from this fraction of the box half-size..."""
-    outer_frac: float = 1.15
+    outer_frac: float = 1.3
     """...to this one."""
     ransac_iters: int = 100
     steps_per_ray: int = 3
@@ -135,6 +135,8 @@ class RefineParams:
     """The marks' ends must cover this much of the dial to fix the ellipse."""
     centre_on_needle: bool = True
     """Move the centre across onto the needle's line (the pivot lies on it)."""
+    crop_margin: float = 2.2
+    """The dial is looked for within this many box half-sizes of the centre."""
     seed: int = 0
 
 
@@ -309,11 +311,12 @@ def _fit_ring(
         return None
     tol = p.ring_tolerance
     cands = [e for e in hypotheses if _plausible(e, c0, r0, p) and accept(e)]
-    for _ in range(p.ransac_iters):
-        idx = rng.choice(len(pts), 5, replace=False)
-        if len(np.unique(rays[idx])) < 5:
-            continue
-        ell = cv2.fitEllipseDirect(pts[idx].astype(np.float32))
+    # Samples of five steps on five different rays, drawn all at once.
+    draws = rng.integers(0, len(pts), (p.ransac_iters, 5))
+    distinct = np.all(np.diff(np.sort(rays[draws], axis=1), axis=1) > 0, axis=1)
+    pts32 = pts.astype(np.float32)
+    for idx in draws[distinct]:
+        ell = cv2.fitEllipseDirect(pts32[idx])
         if not np.all(np.isfinite(ell[1])) or min(ell[1]) <= 1:
             continue
         if _plausible(ell, c0, r0, p) and accept(ell):
@@ -817,12 +820,21 @@ def refine_skeleton(
     layout = spec.layout
     if layout is None:
         return _fail("no_layout", "the gauge type has no registered layout")
-    gray = cv2.GaussianBlur(_gray(image), (0, 0), 0.8)
     box = np.asarray(box_xyxy, dtype=np.float64)
     c0 = np.asarray(center_xy, dtype=np.float64)
     r0 = 0.5 * float(max(box[2] - box[0], box[3] - box[1]))
     if r0 * 0.6 < p.min_radius_px:
         return _fail("too_small", f"box half-size {r0:.0f} px")
+    # Work on the dial's surroundings only (everything sampled lies well inside).
+    h, w = image.shape[:2]
+    m = p.crop_margin * r0
+    x0, y0 = int(max(0, np.floor(c0[0] - m))), int(max(0, np.floor(c0[1] - m)))
+    x1, y1 = int(min(w, np.ceil(c0[0] + m))), int(min(h, np.ceil(c0[1] + m)))
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        return _fail("no_dial_edge", "the centre is outside the image")
+    off = np.array([x0, y0], dtype=np.float64)
+    gray = cv2.GaussianBlur(_gray(image[y0:y1, x0:x1]), (0, 0), 0.8)
+    c0, box = c0 - off, box - np.concatenate([off, off])
 
     # 1. A ring of the dial, and the view that makes it round.
     steps, contours = _ring_steps(gray, c0, r0, p), _contour_ellipses(gray, c0, r0)
@@ -869,4 +881,6 @@ def refine_skeleton(
     result = _read_frame(gray, pol, layout, p)
     if isinstance(result, Refinement):
         return result
-    return _finish(result, gray, layout, p)
+    done = _finish(result, gray, layout, p)
+    assert done.skeleton_xy is not None
+    return replace(done, skeleton_xy=done.skeleton_xy + off)
