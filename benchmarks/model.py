@@ -41,6 +41,8 @@ class Match:
     gt: object
     det: object
     image: np.ndarray
+    reading: object = None
+    """The timed pass's reading, where it was read with this gauge's own type."""
 
 
 def box_iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -120,20 +122,22 @@ def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool, refine
             if ious and max(ious) >= 0.5:
                 j = int(np.argmax(ious))
                 used.add(j)
-                matches.append(Match(gts[j], res.detection, img))
+                same = res.spec is gts[j].spec
+                matches.append(Match(gts[j], res.detection, img, res.reading if same else None))
         ap_input.append(
             (
                 [(r.detection.score, r.detection.keypoints_xy) for r in results],
                 [(g.keypoints, g.visibility, float(np.prod(g.box_xyxy[2:] - g.box_xyxy[:2]))) for g in gts],
             )
         )
-    # Re-read every matched gauge with its own registered type (what deployment does).
+    # Every matched gauge read with its own registered type (what deployment does):
+    # the timed pass's reading where it used that type, else read again.
     from pipeline.inference import read_detection
     from pipeline.reader import DEFAULT_PARAMS
 
     rows = []
     for m in matches:
-        r = read_detection(m.image, m.det, m.gt.spec, "auto", DEFAULT_PARAMS, refine, None)
+        r = m.reading or read_detection(m.image, m.det, m.gt.spec, "auto", DEFAULT_PARAMS, refine, None)
         fs = m.gt.spec.max_value - m.gt.spec.min_value
         err = abs(r.value - m.gt.value) / fs * 100.0 if r.ok else None
         radius = float(np.mean(np.linalg.norm(m.gt.keypoints[:3] - m.gt.keypoints[3], axis=1)))
