@@ -241,3 +241,32 @@ def test_two_arcs_that_stand_out_alike_are_refused():
     angles, e = _energy(marks)
     found = _end_pair(e, _circ_smooth(e, 4), angles, 270.0, RefineParams())
     assert isinstance(found, str) and "two arcs" in found
+
+
+def test_one_ring_and_its_projected_centre_give_the_frontal_view():
+    """The centre's polar w.r.t. a ring's conic is the vanishing line: with the
+    ring's ellipse and the true projected centre, the frame is frontal (every
+    circle about the centre maps to a circle) under a strong perspective."""
+    import cv2
+
+    from pipeline.refine import _conic, _frame_from_centre, _to_image
+
+    face = render_face(layout=DialLayout.symmetric(270), position=0.5, size_px=512, style=DialStyle())
+    H = face_to_image_homography(
+        face, image_wh=(800, 600), radius_px=150, focal_px=700, pitch_deg=40, yaw_deg=30
+    )
+    c_face = face.keypoints[3]
+    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    ring = cv2.fitEllipseDirect(
+        warp_points(H, np.column_stack([c_face[0] + 190 * np.cos(a), c_face[1] + 190 * np.sin(a)])).astype(
+            np.float32
+        )
+    )
+    true_c = warp_points(H, c_face[None])[0]
+    G = _frame_from_centre(_conic(ring), true_c)
+    assert G is not None
+    assert np.linalg.norm(_to_image(G, [0.0], [0.0])[0] - true_c) < 1e-6 * 150
+    inner = warp_points(H, np.column_stack([c_face[0] + 90 * np.cos(a), c_face[1] + 90 * np.sin(a)]))
+    f = warp_points(np.linalg.inv(G), inner)
+    r = np.linalg.norm(f, axis=1)
+    assert np.allclose(r, 90 / 190, atol=2e-3)
