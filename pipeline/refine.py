@@ -12,18 +12,18 @@ the printed dial, starting from the model's box and centre:
    dial plane are concentric ellipses of one shape in the image under an affine
    camera, so any one ring that RANSAC (seeded with ellipses fitted to long edge
    contours) finds on most rays gives the view: the map that makes it a circle.
-   Where a second ring of a clearly different size is found, the two give the
-   perspective view as well (the image of the centre is the eigenvector of
-   C1⁻¹C2 with the distinct eigenvalue, its polar the vanishing line), used when
-   the second ring goes most of the way round and the correction is small.
-   Then the view is taken again from the marks themselves: they are radial on
+   The view is then taken again from the marks themselves: they are radial on
    the face and lines stay lines, so their lines meet at the image of the centre
    under any view (a ring's ellipse centre is off by the perspective: 10-20 % of
    the radius on close, wide-angle views), and the centre's polar with respect
    to the ellipse through their outer ends (on the face, where a bezel may stand
    proud of it) is the vanishing line.  Used when at least ``min_tick_lines``
    straight marks agree, from enough directions; twice, as the second unwrap
-   sees the marks straighter.
+   sees the marks straighter.  Where the marks cannot fix it (dots, short
+   marks) but a second ring of a clearly different size is found, the two rings
+   give the perspective (the image of the centre is the eigenvector of C1⁻¹C2
+   with the distinct eigenvalue, its polar the vanishing line), used when the
+   second ring goes most of the way round and the correction is small.
 2. **Tick band.**  In that frontal frame, each pixel's difference from the
    median of its ring over 8° (the face behind narrow marks); the ring with the
    most of it is the tick band, its outer edge the tick arc.
@@ -424,18 +424,24 @@ def _frame_from_centre(C: np.ndarray, centre: np.ndarray) -> np.ndarray | None:
 
 def _to_image(G: np.ndarray, deg: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Frame points at dial angles ``deg`` and radii ``r`` -> image (N, 2)."""
-    a = np.radians(np.asarray(deg, dtype=np.float64))
-    r = np.asarray(r, dtype=np.float64)
-    f = np.stack([r * np.sin(a), -r * np.cos(a), np.ones_like(a)], axis=-1)
-    q = f @ G.T
-    return q[..., :2] / q[..., 2:3]
+    x, y = _to_image_xy(G, np.asarray(deg, dtype=np.float64), np.asarray(r, dtype=np.float64))
+    return np.stack([x, y], axis=-1)
+
+
+def _to_image_xy(G: np.ndarray, deg: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_to_image` as separate x and y arrays, broadcasting ``deg`` against ``r``."""
+    a = np.radians(deg)
+    s, c = np.sin(a), np.cos(a)
+    u, v = r * s, -r * c
+    w = G[2, 0] * u + G[2, 1] * v + G[2, 2]
+    return (G[0, 0] * u + G[0, 1] * v + G[0, 2]) / w, (G[1, 0] * u + G[1, 1] * v + G[1, 2]) / w
 
 
 def _polar(gray, G, angles_deg, rho):
-    a = np.broadcast_to(np.asarray(angles_deg, dtype=np.float64)[:, None], (len(angles_deg), len(rho)))
-    r = np.broadcast_to(np.asarray(rho, dtype=np.float64)[None, :], a.shape)
-    q = _to_image(G, a, r)
-    return _sample(gray, q[..., 0], q[..., 1])
+    x, y = _to_image_xy(
+        G, np.asarray(angles_deg, dtype=np.float64)[:, None], np.asarray(rho, dtype=np.float64)[None, :]
+    )
+    return _sample(gray, x, y)
 
 
 def _circ_smooth(v: np.ndarray, n: int) -> np.ndarray:
@@ -456,7 +462,8 @@ def _fine_structure(P: np.ndarray, k: int, stride: int = 2) -> np.ndarray:
     pad = k // 2
     wrapped = np.concatenate([P[-pad:], P, P[:pad]], axis=0)
     win = np.lib.stride_tricks.sliding_window_view(wrapped, k, axis=0)[::stride, ..., ::2]
-    coarse = np.median(win, axis=-1)  # (ceil(n / stride), n_radii), at angles 0, stride, ...
+    m = win.shape[-1] // 2  # the window holds an odd count: its median is one order statistic
+    coarse = np.partition(win, m, axis=-1)[..., m]  # (ceil(n / stride), n_radii), at angles 0, stride, ...
     pos = np.arange(n) / stride
     i0 = np.floor(pos).astype(int) % len(coarse)
     i1 = (i0 + 1) % len(coarse)
@@ -846,20 +853,12 @@ def refine_skeleton(
     if support < p.min_ray_support:
         return _fail("no_dial_edge", f"best ring on {support:.0%} of the rays")
     G = _affine_frame(ell)
-    second = _second_ring(steps, ell, p, contours, c0, r0)
-    if second is not None:
-        Gp = _perspective_frame(ell, second)
-        # The perspective view from two rings, where it is a small, sane correction.
-        if Gp is not None:
-            shift = np.linalg.norm(_to_image(Gp, [0.0], [0.0])[0] - ell[0]) / ring_r
-            if shift < p.max_perspective_shift:
-                G = Gp
-
     pol = _unwrap(gray, G, ring_r, p)
+    by_marks = False
     if p.tick_centre:
-        # The view again about where the marks' lines meet, when they agree on it,
-        # and from the ellipse through their outer ends where those go far enough
-        # round (the marks are on the face; a bezel may stand proud of it).
+        # The view from the marks: about where their lines meet, when they agree
+        # on it, and from the ellipse through their outer ends where those go far
+        # enough round (the marks are on the face; a bezel may stand proud of it).
         for _ in range(p.tick_iters):
             tc = _tick_centre(pol, p)
             if tc is None or tc[1] < p.min_tick_lines:
@@ -874,8 +873,17 @@ def refine_skeleton(
             Gt = _frame_from_centre(C, centre)
             if Gt is None:
                 break
-            G = Gt
+            G, by_marks = Gt, True
             pol = _unwrap(gray, G, ring_r, p)
+    if not by_marks:
+        second = _second_ring(steps, ell, p, contours, c0, r0)
+        Gp = None if second is None else _perspective_frame(ell, second)
+        # The perspective view from two rings, where it is a small, sane correction.
+        if Gp is not None:
+            shift = np.linalg.norm(_to_image(Gp, [0.0], [0.0])[0] - ell[0]) / ring_r
+            if shift < p.max_perspective_shift:
+                G = Gp
+                pol = _unwrap(gray, G, ring_r, p)
 
     # 2-4. Tick band, needle, scale in that view.
     result = _read_frame(gray, pol, layout, p)
