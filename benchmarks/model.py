@@ -168,10 +168,15 @@ def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool, refine
     }
 
 
-def evaluate_real(model: PoseModel, samples: list, *, two_pass: bool) -> dict:
+def evaluate_real(model: PoseModel, samples: list, *, two_pass: bool, refine: bool = False) -> dict:
+    """Centre and tip against the real photos' needle labels.  With ``refine``, the
+    dial refinement's needle and pivot (:func:`pipeline.refine.find_needle`, from
+    the model's box and centre: the photos' scales are not registered), else the
+    model's own keypoints; a needle the refinement does not find counts as missed."""
     from pipeline.images import load_image
+    from pipeline.refine import find_needle
 
-    centre_err, tip_err, found = [], [], 0
+    centre_err, tip_err, dir_err, found = [], [], [], 0
     n = 0
     for smp in samples:
         img = load_image(smp.image_path)
@@ -185,10 +190,19 @@ def evaluate_real(model: PoseModel, samples: list, *, two_pass: bool) -> dict:
             d = min(dets, key=lambda d: float(np.linalg.norm(d.keypoints_xy[3] - c)))
             if np.linalg.norm(d.keypoints_xy[3] - c) > length:
                 continue
+            pc, pt = d.keypoints_xy[3], d.keypoints_xy[4]
+            if refine:
+                nf = find_needle(img, d.box_xyxy, pc)
+                if nf.centre_xy is None or nf.tip_xy is None:
+                    continue
+                pc, pt = nf.centre_xy, nf.tip_xy
             found += 1
-            centre_err.append(np.linalg.norm(d.keypoints_xy[3] - c) / length * 100)
-            tip_err.append(np.linalg.norm(d.keypoints_xy[4] - t) / length * 100)
-    ce, te = np.array(centre_err), np.array(tip_err)
+            centre_err.append(np.linalg.norm(pc - c) / length * 100)
+            tip_err.append(np.linalg.norm(pt - t) / length * 100)
+            u, v = pt - pc, t - c
+            cos = float(u @ v / max(np.linalg.norm(u) * np.linalg.norm(v), 1e-9))
+            dir_err.append(float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))))
+    ce, te, de = np.array(centre_err), np.array(tip_err), np.array(dir_err)
 
     def pck(e: np.ndarray, thr: float) -> float:
         return float(np.sum(e <= thr) / max(n, 1) * 100)
@@ -202,6 +216,9 @@ def evaluate_real(model: PoseModel, samples: list, *, two_pass: bool) -> dict:
         "tip_pck10": pck(te, 10),
         "centre_median": float(np.median(ce)) if ce.size else float("nan"),
         "tip_median": float(np.median(te)) if te.size else float("nan"),
+        "direction_within_3": pck(de, 3),
+        "direction_within_10": pck(de, 10),
+        "direction_median": float(np.median(de)) if de.size else float("nan"),
     }
 
 
@@ -341,16 +358,24 @@ def main(
                 res = evaluate_synthetic(model, scenes, two_pass=two_pass, refine=refine)
                 summary[f"{key} / {set_name}"] = print_synthetic(f"{key} / {set_name}", res)
                 by_tilt.setdefault(set_name, []).append((f"{path.stem} {mode}", res["rows"]))
-            if real and not refine:
-                rr = evaluate_real(model, real, two_pass=two_pass)
+            if real:
+                rr = evaluate_real(model, real, two_pass=two_pass, refine=refine)
                 summary[f"{key} / real valid"] = rr
-                print(f"\n### {key} / real photos, valid split ({rr['n']} needles, {rr['found']} found)")
+                what = "the refinement's needle and pivot" if refine else "the model's centre and tip"
+                print(
+                    f"\n### {key} / real photos, valid split ({rr['n']} needles, {rr['found']} found; {what})"
+                )
                 print("| point | PCK@5% needle length | PCK@10% | median error % |\n|---|---|---|---|")
                 print(
                     f"| center | {rr['centre_pck5']:.1f} | {rr['centre_pck10']:.1f} | "
                     f"{_fmt(rr['centre_median'])} |"
                 )
                 print(f"| tip | {rr['tip_pck5']:.1f} | {rr['tip_pck10']:.1f} | {_fmt(rr['tip_median'])} |")
+                med = _fmt(rr["direction_median"], ".1f")
+                print(
+                    f"needle direction within 3° of the label: {rr['direction_within_3']:.1f} % of needles, "
+                    f"within 10°: {rr['direction_within_10']:.1f} % (median {med}° of those found)"
+                )
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "model_bench.json").write_text(json.dumps(summary, indent=1))
     _plot_error_vs_tilt(by_tilt, out_dir / "model_error_vs_tilt.png")

@@ -642,7 +642,7 @@ def _tick_arc(ends: np.ndarray, centre: np.ndarray, G: np.ndarray, p: RefinePara
 def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Frame | Refinement:
     """Tick band, needle and scale rotation in one unwrapped frame."""
     G, angles, rho, P, hp = pol.G, pol.angles, pol.rho, pol.P, pol.hp
-    n_a, n_rho = len(angles), len(rho)
+    n_a = len(angles)
     band, outer = _tick_band(hp)
     tick_r = float(rho[outer])
 
@@ -672,15 +672,21 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
     sign = 1.0 if layout.direction.value == "clockwise" else -1.0
     rot = bisector_frame - (layout.start_deg + sign * sweep / 2.0)  # frame angle = layout angle + rot
 
-    # The tip: where the needle stops standing out, no further than the ticks.
+    tip_r = _tip_radius(gray, pol, needle_deg, tick_r)
+    return _Frame(G, tick_r, needle_deg, tip_r, rot, contrast, n_contrast)
+
+
+def _tip_radius(gray: np.ndarray, pol: _Polar, needle_deg: float, tick_r: float) -> float:
+    """The tip: where the needle stops standing out, no further than the ticks."""
+    rho, P = pol.rho, pol.P
     nb = (rho >= 0.4 * tick_r) & (rho <= 0.75 * tick_r)
-    along = _polar(gray, G, np.array([needle_deg]), rho)[0]
+    along = _polar(gray, pol.G, np.array([needle_deg]), rho)[0]
     d_along = np.abs(along - np.median(P, axis=0))
     ref = float(np.median(d_along[nb]))
     j = int(np.flatnonzero(nb)[-1])
-    while j + 1 < n_rho and rho[j + 1] <= 1.05 * tick_r and d_along[j + 1] > 0.5 * ref:
+    while j + 1 < len(rho) and rho[j + 1] <= 1.05 * tick_r and d_along[j + 1] > 0.5 * ref:
         j += 1
-    return _Frame(G, tick_r, needle_deg, float(rho[j]), rot, contrast, n_contrast)
+    return float(rho[j])
 
 
 def _end_pair(e: np.ndarray, e_s: np.ndarray, angles: np.ndarray, sweep: float, p: RefineParams):
@@ -798,19 +804,25 @@ def _finish(f: _Frame, gray: np.ndarray, layout, p: RefineParams) -> Refinement:
         G, np.array([layout.start_deg, layout.mid_deg, layout.end_deg]) + f.rot, np.full(3, f.tick_r)
     )
     tip = _to_image(G, np.array([f.needle_deg]), np.array([f.tip_r]))
+    centre = _pivot(gray, G, f.needle_deg, f.tick_r, p)
+    xy = np.vstack([marks, centre[None, :], tip])
+    return Refinement("refined", xy, "", arc_contrast=f.contrast, needle_contrast=f.needle_contrast)
+
+
+def _pivot(gray: np.ndarray, G: np.ndarray, needle_deg: float, tick_r: float, p: RefineParams) -> np.ndarray:
+    """The centre (image): the frame's, moved across onto the needle's own line
+    where it can be followed (the pivot is on the needle; the one error of a
+    ring's centre that the needle's angle feels most)."""
     centre = _to_image(G, np.array([0.0]), np.array([0.0]))[0]
     if p.centre_on_needle:
-        line = _needle_line(gray, G, f.needle_deg, f.tick_r)
+        line = _needle_line(gray, G, needle_deg, tick_r)
         if line is not None:
-            # The pivot is on the needle: move the centre across to the needle's line,
-            # the one error a ring's centre has that the needle's angle feels most.
             offset, _ = line
-            a = np.radians(f.needle_deg)
+            a = np.radians(needle_deg)
             frame_c = offset * np.array([np.cos(a), np.sin(a)])  # across the needle
             q = G @ np.array([frame_c[0], frame_c[1], 1.0])
             centre = q[:2] / q[2]
-    xy = np.vstack([marks, centre[None, :], tip])
-    return Refinement("refined", xy, "", arc_contrast=f.contrast, needle_contrast=f.needle_contrast)
+    return centre
 
 
 def refine_skeleton(
@@ -827,6 +839,23 @@ def refine_skeleton(
     layout = spec.layout
     if layout is None:
         return _fail("no_layout", "the gauge type has no registered layout")
+    view = _view(image, box_xyxy, center_xy, p)
+    if isinstance(view, Refinement):
+        return view
+    gray, pol, off = view
+
+    # 2-4. Tick band, needle, scale in that view.
+    result = _read_frame(gray, pol, layout, p)
+    if isinstance(result, Refinement):
+        return result
+    done = _finish(result, gray, layout, p)
+    assert done.skeleton_xy is not None
+    return replace(done, skeleton_xy=done.skeleton_xy + off)
+
+
+def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: RefineParams):
+    """Step 1: the blurred grey crop about the dial, the dial unwrapped in the view
+    found, and the crop's offset in the image; or the failure."""
     box = np.asarray(box_xyxy, dtype=np.float64)
     c0 = np.asarray(center_xy, dtype=np.float64)
     r0 = 0.5 * float(max(box[2] - box[0], box[3] - box[1]))
@@ -885,10 +914,36 @@ def refine_skeleton(
                 G = Gp
                 pol = _unwrap(gray, G, ring_r, p)
 
-    # 2-4. Tick band, needle, scale in that view.
-    result = _read_frame(gray, pol, layout, p)
-    if isinstance(result, Refinement):
-        return result
-    done = _finish(result, gray, layout, p)
-    assert done.skeleton_xy is not None
-    return replace(done, skeleton_xy=done.skeleton_xy + off)
+    return gray, pol, off
+
+
+@dataclass(frozen=True)
+class NeedleFind:
+    status: Status
+    centre_xy: np.ndarray | None
+    tip_xy: np.ndarray | None
+    detail: str = ""
+    needle_contrast: float = 0.0
+
+
+def find_needle(
+    image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, params: RefineParams | None = None
+) -> NeedleFind:
+    """Steps 1, 2, 3 and 5 only: the view, the tick band, the needle and the pivot,
+    without a registered scale (``status`` is ``refined`` when found).  Measures
+    the refinement on photos whose scale is not known (`gauge bench model --real`)."""
+    p = params or RefineParams()
+    view = _view(image, box_xyxy, center_xy, p)
+    if isinstance(view, Refinement):
+        return NeedleFind(view.status, None, None, view.detail)
+    gray, pol, off = view
+    _, outer = _tick_band(pol.hp)
+    tick_r = float(pol.rho[outer])
+    needle, fail = _find_needle(pol.P, pol.rho, pol.angles, tick_r, p)
+    if fail is not None or needle is None:
+        assert fail is not None
+        return NeedleFind(fail.status, None, None, fail.detail, fail.needle_contrast)
+    deg, contrast = needle
+    tip = _to_image(pol.G, np.array([deg]), np.array([_tip_radius(gray, pol, deg, tick_r)]))[0]
+    centre = _pivot(gray, pol.G, deg, tick_r, p)
+    return NeedleFind("refined", centre + off, tip + off, "", contrast)

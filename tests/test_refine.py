@@ -270,3 +270,22 @@ def test_one_ring_and_its_projected_centre_give_the_frontal_view():
     f = warp_points(np.linalg.inv(G), inner)
     r = np.linalg.norm(f, axis=1)
     assert np.allclose(r, 90 / 190, atol=2e-3)
+
+
+def test_the_needle_alone_is_found_without_a_registered_scale():
+    """find_needle (the refinement's view, needle and pivot, no scale) on a dial of
+    known geometry: the needle's direction within 1°, the pivot within 3 % of the
+    radius; and a blank image says why it found nothing."""
+    from pipeline.refine import find_needle
+
+    spec = _spec(270)
+    img, kp, box = _photo(spec, DialStyle(), 0.3, pitch=20, yaw=-10)
+    nf = find_needle(img, box, _seed(kp))
+    assert nf.status == "refined", nf.detail
+    r = np.linalg.norm(kp[0] - kp[3])
+    u, v = nf.tip_xy - nf.centre_xy, kp[4] - kp[3]
+    angle = np.degrees(np.arccos(u @ v / np.linalg.norm(u) / np.linalg.norm(v)))
+    assert angle < 1.0
+    assert np.linalg.norm(nf.centre_xy - kp[3]) < 0.03 * r
+    blank = find_needle(np.full_like(img, 128), box, kp[3])
+    assert blank.status == "no_dial_edge" and blank.centre_xy is None
