@@ -278,6 +278,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             real_root=real,
             modes=modes,
         )
+    if args.what == "arch":
+        from benchmarks.arch import main as bench_arch
+
+        return bench_arch(n=args.n if args.n != 200 else 30)
     if args.what == "clone":
         from benchmarks.clone import main as bench_clone
 
@@ -711,7 +715,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.set_defaults(func=_cmd_train)
 
     bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")
-    bn.add_argument("what", choices=["geometry", "model", "augment", "clone"])
+    bn.add_argument("what", choices=["geometry", "model", "augment", "clone", "arch"])
     bn.add_argument(
         "--modes",
         default="one,refine,two",
