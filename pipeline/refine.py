@@ -858,6 +858,8 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
     found, and the crop's offset in the image; or the failure."""
     box = np.asarray(box_xyxy, dtype=np.float64)
     c0 = np.asarray(center_xy, dtype=np.float64)
+    if box.shape != (4,) or c0.shape != (2,) or not (np.all(np.isfinite(box)) and np.all(np.isfinite(c0))):
+        return _fail("no_dial_edge", "no finite box and centre to start from")
     r0 = 0.5 * float(max(box[2] - box[0], box[3] - box[1]))
     if r0 * 0.6 < p.min_radius_px:
         return _fail("too_small", f"box half-size {r0:.0f} px")

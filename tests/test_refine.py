@@ -130,6 +130,10 @@ def test_what_cannot_be_found_says_why():
     # Grayscale input works the same.
     gray = img.mean(axis=2).astype(np.uint8)
     assert refine_skeleton(gray, box, _seed(kp), spec).status == "refined"
+    # A centre off the image, or not a number: said, not raised.
+    assert refine_skeleton(img, box, np.array([-5000.0, -5000.0]), spec).status == "no_dial_edge"
+    assert refine_skeleton(img, box, np.array([np.nan, 10.0]), spec).status == "no_dial_edge"
+    assert refine_skeleton(img, np.full(4, np.inf), kp[3], spec).status == "no_dial_edge"
 
 
 def test_the_refined_skeleton_maps_to_the_true_face():
