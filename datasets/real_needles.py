@@ -64,6 +64,58 @@ def needle_keypoints(polygon_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mean_b, ext_a
 
 
+def pivot_from_marks(image: np.ndarray, label: PoseLabel) -> np.ndarray | None:
+    """The needle's pivot where the dial's scale marks' lines meet, seeded by the
+    label's box and centre, or None when the marks do not fix it or the point is
+    not plausibly on the needle's axis behind its labelled base.
+
+    The needle polygons end where the needle leaves the hub, so the centre taken
+    at their wide end (:func:`needle_keypoints`) is short of the pivot: on the
+    Pressure Gauges v2 train split the marks' centre lies a median 13 % of the
+    polygon's length further back along the needle (quartiles 7-17 %), 4 % across
+    it (README.md)."""
+    from pipeline.refine import marks_centre
+
+    c, t = label.keypoints[3], label.keypoints[4]
+    length = float(np.linalg.norm(t - c))
+    if length <= 0:
+        return None
+    found = marks_centre(image, label.box_xyxy, c)
+    if found is None:
+        return None
+    u = (t - c) / length
+    d = found[0] - c
+    along, across = float(d @ u) / length, abs(float(d @ np.array([-u[1], u[0]]))) / length
+    if not (-0.4 <= along <= 0.15 and across <= 0.08):
+        return None
+    return found[0]
+
+
+def with_marks_pivots(image: np.ndarray, labels: list[PoseLabel]) -> tuple[list[PoseLabel], int]:
+    """``labels`` with each centre moved to :func:`pivot_from_marks` where that is
+    found (box recentred on it), else marked not labelled (v = 0: the loss ignores
+    it, rather than learn the polygon's short centre); and how many were moved."""
+    out, moved = [], 0
+    for lbl in labels:
+        pivot = pivot_from_marks(image, lbl)
+        kp, vis = lbl.keypoints.copy(), lbl.visibility.copy()
+        box = lbl.box_xyxy
+        if pivot is None:
+            vis[3] = 0
+        else:
+            moved += 1
+            kp[3] = pivot
+            h, w = image.shape[:2]
+            half = BOX_HALF_NEEDLES * float(np.linalg.norm(kp[4] - pivot))
+            box = np.clip(
+                np.array([pivot[0] - half, pivot[1] - half, pivot[0] + half, pivot[1] + half]),
+                [0, 0, 0, 0],
+                [w, h, w, h],
+            )
+        out.append(PoseLabel(class_id=lbl.class_id, box_xyxy=box, keypoints=kp, visibility=vis))
+    return out, moved
+
+
 def load_split(root: Path, split: str) -> list[NeedleSample]:
     """All images of ``root/split`` with their pose labels (pixels, 416 × 416 images)."""
     import cv2

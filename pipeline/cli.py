@@ -330,6 +330,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
             split_map={"train": "train"},  # their valid split stays out: it is our real test set
             take=args.real_take,
             seed=args.seed,
+            pivots=not args.real_polygon_centres,
         )
     (out / "data.yaml").write_text(data_yaml_text(out, {0: "gauge"}))
     print(f"wrote {out}: {n_train} + {n_val} synthetic gauges, {n_real} real needles; {out / 'data.yaml'}")
@@ -636,6 +637,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sy.add_argument("--real", action="append", metavar="DIR", help="add real needle photos (YOLO-seg folder)")
     sy.add_argument("--real-take", type=int, help="sample this many real images per split")
+    sy.add_argument(
+        "--real-polygon-centres",
+        action="store_true",
+        help="keep the real needles' centres as their polygons give them (default: moved to where the "
+        "dial's marks meet, else not labelled; see datasets/README.md)",
+    )
     sy.set_defaults(func=_cmd_synth)
 
     ap = sub.add_parser("app", help="the labeling app (viser) on a workspace, or the bundled demo")

@@ -949,3 +949,20 @@ def find_needle(
     tip = _to_image(pol.G, np.array([deg]), np.array([_tip_radius(gray, pol, deg, tick_r)]))[0]
     centre = _pivot(gray, pol.G, deg, tick_r, p)
     return NeedleFind("refined", centre + off, tip + off, "", contrast)
+
+
+def marks_centre(
+    image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, params: RefineParams | None = None
+) -> tuple[np.ndarray, int] | None:
+    """The image of the dial's centre where its scale marks' lines meet (step 1's
+    view, then :func:`_tick_centre`), and how many marks agree; None when fewer
+    than ``min_tick_lines`` do or the dial is not found."""
+    p = params or RefineParams()
+    view = _view(image, box_xyxy, center_xy, p)
+    if isinstance(view, Refinement):
+        return None
+    _, pol, off = view
+    tc = _tick_centre(pol, p)
+    if tc is None or tc[1] < p.min_tick_lines:
+        return None
+    return tc[0] + off, tc[1]
