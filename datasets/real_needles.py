@@ -91,19 +91,34 @@ def pivot_from_marks(image: np.ndarray, label: PoseLabel) -> np.ndarray | None:
     return found[0]
 
 
-def with_marks_pivots(image: np.ndarray, labels: list[PoseLabel]) -> tuple[list[PoseLabel], int]:
+PIVOT_BEHIND_BASE = {"pressure-gauges-v2": 0.125}
+"""Per source, how far behind the polygon's centre the pivot lies, in needle
+lengths along the needle: the median over its train split where the marks fix
+it (185 of 861 needles; quartiles 0.08-0.18).  For a source not listed, a centre
+the marks do not fix is written as not labelled."""
+
+
+def with_marks_pivots(
+    image: np.ndarray, labels: list[PoseLabel], source: str | None = None
+) -> tuple[list[PoseLabel], int]:
     """``labels`` with each centre moved to :func:`pivot_from_marks` where that is
-    found (box recentred on it), else marked not labelled (v = 0: the loss ignores
-    it, rather than learn the polygon's short centre); and how many were moved."""
+    found (box recentred on it); else moved back by the ``source``'s measured
+    :data:`PIVOT_BEHIND_BASE`, or, for another source, marked not labelled (v = 0:
+    the loss ignores it rather than learn the polygon's short centre).  Also
+    returns how many the marks moved."""
     out, moved = [], 0
     for lbl in labels:
         pivot = pivot_from_marks(image, lbl)
         kp, vis = lbl.keypoints.copy(), lbl.visibility.copy()
         box = lbl.box_xyxy
+        if pivot is None and source in PIVOT_BEHIND_BASE:
+            c, t = kp[3], kp[4]
+            pivot = c - PIVOT_BEHIND_BASE[source] * (t - c)
+        elif pivot is not None:
+            moved += 1
         if pivot is None:
             vis[3] = 0
         else:
-            moved += 1
             kp[3] = pivot
             h, w = image.shape[:2]
             half = BOX_HALF_NEEDLES * float(np.linalg.norm(kp[4] - pivot))

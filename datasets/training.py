@@ -194,8 +194,9 @@ def write_real_needles(
 ) -> int:
     """Copy real photos with their (centre, tip) pose labels; ``split_map`` maps source
     split -> our split.  ``take`` samples that many source images per split.
-    ``pivots``: centres moved to where the dial's marks meet, else not labelled
-    (:func:`datasets.real_needles.with_marks_pivots`); off: the polygons' own."""
+    ``pivots``: centres moved to where the dial's marks meet, else by the source's
+    measured offset or not labelled (:func:`datasets.real_needles.with_marks_pivots`);
+    off: the polygons' own."""
     from .real_needles import load_split, with_marks_pivots
 
     count = 0
@@ -211,7 +212,7 @@ def write_real_needles(
             shutil.copy(smp.image_path, out / "images" / dst_split / f"{name}.jpg")
             img = cv2.imread(str(smp.image_path))
             h, w = img.shape[:2]
-            labels = with_marks_pivots(img, smp.labels)[0] if pivots else smp.labels
+            labels = with_marks_pivots(img, smp.labels, root.name)[0] if pivots else smp.labels
             (out / "labels" / dst_split / f"{name}.txt").write_text(
                 "\n".join(format_pose_line(lbl, (w, h)) for lbl in labels) + "\n"
             )

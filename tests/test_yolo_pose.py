@@ -94,6 +94,10 @@ def test_real_needle_centres_move_to_where_the_marks_meet():
     (blank,), n = with_marks_pivots(np.full_like(img, 128), [lbl])
     assert n == 0 and blank.visibility[3] == 0 and blank.visibility[4] == 2
     assert np.allclose(blank.keypoints[4], t)
+    # A source whose offset was measured: moved back by it instead.
+    (shifted,), n = with_marks_pivots(np.full_like(img, 128), [lbl], "pressure-gauges-v2")
+    assert n == 0 and shifted.visibility[3] == 2
+    assert np.allclose(shifted.keypoints[3], c - 0.125 * (t - c))
 
 
 def test_written_real_needles_carry_the_marks_pivot(tmp_path):
