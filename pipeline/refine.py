@@ -30,7 +30,7 @@ the printed dial, starting from the model's box and centre:
 3. **Needle.**  The ray, inside the tick band, whose pixels differ most
    consistently from their ring's median (a line the whole way, not a digit).
    The counterweight ends near the hub, so a band from 40 to 75 % of the tick
-   radius sees only the pointer.  A second line nearly as strong: ambiguous.
+   radius sees only the needle proper.  A second line nearly as strong: ambiguous.
 4. **Scale rotation.**  The band's angular energy peaks at every mark (the
    needle masked over its own width, the tail where it reaches that far out).
    Of the pairs of clear marks that span the registered sweep (within 3° or
