@@ -137,7 +137,9 @@ def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool, refine
 
     rows = []
     for m in matches:
-        r = m.reading or read_detection(m.image, m.det, m.gt.spec, "auto", DEFAULT_PARAMS, refine, None)
+        r = m.reading
+        if r is None:
+            r = read_detection(m.image, m.det, m.gt.spec, "auto", DEFAULT_PARAMS, refine, None)
         fs = m.gt.spec.max_value - m.gt.spec.min_value
         err = abs(r.value - m.gt.value) / fs * 100.0 if r.ok else None
         radius = float(np.mean(np.linalg.norm(m.gt.keypoints[:3] - m.gt.keypoints[3], axis=1)))

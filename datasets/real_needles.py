@@ -39,6 +39,15 @@ class NeedleSample:
     labels: list[PoseLabel]
 
 
+def needle_box(centre: np.ndarray, tip: np.ndarray, image_wh: tuple[int, int]) -> np.ndarray:
+    """The gauge box (xyxy) the sources lack: a square of ``2 * BOX_HALF_NEEDLES``
+    needle lengths about the centre, clipped to the image."""
+    w, h = image_wh
+    half = BOX_HALF_NEEDLES * float(np.linalg.norm(tip - centre))
+    box = np.array([centre[0] - half, centre[1] - half, centre[0] + half, centre[1] + half])
+    return np.clip(box, [0, 0, 0, 0], [w, h, w, h])
+
+
 def needle_keypoints(polygon_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(center, tip) pixels from a needle polygon (N, 2).  Raises AnnotationFileError
     for a polygon with fewer than 3 distinct points or no length."""
@@ -120,13 +129,7 @@ def with_marks_pivots(
             vis[3] = 0
         else:
             kp[3] = pivot
-            h, w = image.shape[:2]
-            half = BOX_HALF_NEEDLES * float(np.linalg.norm(kp[4] - pivot))
-            box = np.clip(
-                np.array([pivot[0] - half, pivot[1] - half, pivot[0] + half, pivot[1] + half]),
-                [0, 0, 0, 0],
-                [w, h, w, h],
-            )
+            box = needle_box(pivot, kp[4], (image.shape[1], image.shape[0]))
         out.append(PoseLabel(class_id=lbl.class_id, box_xyxy=box, keypoints=kp, visibility=vis))
     return out, moved
 
@@ -153,9 +156,7 @@ def load_split(root: Path, split: str) -> list[NeedleSample]:
                 )
             poly = np.array(vals[1:], float).reshape(-1, 2) * [w, h]
             center, tip = needle_keypoints(poly)
-            half = BOX_HALF_NEEDLES * float(np.linalg.norm(tip - center))
-            box = np.array([center[0] - half, center[1] - half, center[0] + half, center[1] + half])
-            box = np.clip(box, [0, 0, 0, 0], [w, h, w, h])
+            box = needle_box(center, tip, (w, h))
             kpts = np.zeros((5, 2))
             kpts[3], kpts[4] = center, tip
             labels.append(

@@ -524,10 +524,11 @@ def _tick_band(hp: np.ndarray) -> tuple[slice, int]:
 
 
 def _tick_centre(pol: _Polar, p: RefineParams) -> tuple[np.ndarray, int, np.ndarray] | None:
-    """The image of the dial's centre where the tick marks' lines meet, and how many
-    agree, or None.  Every mark of the scale is radial on the face, and lines stay
-    lines under any view, so the marks' lines meet at the image of the centre
-    exactly, where a ring's ellipse centre is off by the perspective."""
+    """The image of the dial's centre where the tick marks' lines meet, how many
+    agree, and those marks' outer ends (M, 2) (image), or None.  Every mark of
+    the scale is radial on the face, and lines stay lines under any view, so the
+    marks' lines meet at the image of the centre exactly, where a ring's ellipse
+    centre is off by the perspective."""
     G, angles, rho, hp = pol.G, pol.angles, pol.rho, pol.hp
     band, outer = _tick_band(hp)
     rows = np.arange(band.start, min(len(rho) - 1, max(outer, band.stop - 1) + 4) + 1)
@@ -605,8 +606,7 @@ def _tick_centre(pol: _Polar, p: RefineParams) -> tuple[np.ndarray, int, np.ndar
         if np.linalg.eigvalsh(A)[0] < 0.05 * np.trace(A):
             return None  # the lines come from too few directions
         x = np.linalg.solve(A, (N * ww[:, None]).T @ b)
-    scale = max(0.02 * radius, 0.5)
-    agree = np.abs(N @ x - b) < 2 * max(scale, 0.5)
+    agree = np.abs(N @ x - b) < 2 * max(0.02 * radius, 0.5)
     return x, int(agree.sum()), np.array(ends)[agree]
 
 
@@ -647,13 +647,15 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
     tick_r = float(rho[outer])
 
     # The needle: a consistent line from 40 to 75 % of the tick radius.
-    needle, needle_fail = _find_needle(P, rho, angles, tick_r, p)
+    line = _needle_profile(P, rho, tick_r)
+    needle, needle_fail = _find_needle(line, angles, p)
 
     # The scale: the first and last marks, a pair of clear marks the registered
     # sweep apart over the band's angular energy (needle and tail masked).
     e = hp[:, band].mean(axis=1)
     if needle is not None:
-        e = np.where(_needle_mask(P, rho, angles, tick_r, needle[0]), np.median(e), e)
+        assert line is not None
+        e = np.where(_needle_mask(line, angles, needle[0]), np.median(e), e)
     sweep = layout.sweep_deg
     if not 10 <= sweep / p.step_deg <= n_a - 10:
         return _fail("no_scale_arc", f"sweep {sweep:.0f}° leaves no gap to find")
@@ -740,17 +742,24 @@ def _end_pair(e: np.ndarray, e_s: np.ndarray, angles: np.ndarray, sweep: float, 
     return (float(pos[i[b]]), float(pos[i[b]] + span[i[b], j[b]])), float(contrast[b])
 
 
-def _find_needle(
-    P: np.ndarray, rho: np.ndarray, angles: np.ndarray, tick_r: float, p: RefineParams
-) -> tuple[tuple[float, float] | None, Refinement | None]:
-    """(angle, contrast) of the needle, or the failure."""
-    n_a = len(angles)
+def _needle_profile(P: np.ndarray, rho: np.ndarray, tick_r: float) -> np.ndarray | None:
+    """How much each angle of the unwrapped frame stands out from its ring, as the
+    median over 40 to 75 % of the tick radius (the needle the whole way, not a
+    digit; the counterweight ends before), (n_a,); None when that band is too thin."""
     nb = (rho >= 0.4 * tick_r) & (rho <= 0.75 * tick_r)
     if nb.sum() < 3:
-        return None, _fail("no_needle", "tick band too close to the centre")
+        return None
     Q = P[:, nb]
-    dev = np.abs(Q - np.median(Q, axis=0, keepdims=True))
-    line = _circ_smooth(np.median(dev, axis=1), 2)
+    return _circ_smooth(np.median(np.abs(Q - np.median(Q, axis=0, keepdims=True)), axis=1), 2)
+
+
+def _find_needle(
+    line: np.ndarray | None, angles: np.ndarray, p: RefineParams
+) -> tuple[tuple[float, float] | None, Refinement | None]:
+    """(angle, contrast) of the needle in its :func:`_needle_profile`, or the failure."""
+    n_a = len(angles)
+    if line is None:
+        return None, _fail("no_needle", "tick band too close to the centre")
     spread = float(np.median(np.abs(line - np.median(line)))) + 1e-3
     kn = int(np.argmax(line))
     n_contrast = float((line[kn] - np.median(line)) / spread)
@@ -776,12 +785,10 @@ def _find_needle(
     return (float(angles[kn]), n_contrast), None
 
 
-def _needle_mask(P: np.ndarray, rho: np.ndarray, angles: np.ndarray, tick_r: float, needle_deg: float):
+def _needle_mask(line: np.ndarray, angles: np.ndarray, needle_deg: float) -> np.ndarray:
     """The angles the needle (and its tail, where that reaches out as far) covers,
-    where the marks cannot be seen: its lobe in the needle profile, 1 to 5° each side."""
-    nb = (rho >= 0.4 * tick_r) & (rho <= 0.75 * tick_r)
-    Q = P[:, nb]
-    line = _circ_smooth(np.median(np.abs(Q - np.median(Q, axis=0, keepdims=True)), axis=1), 2)
+    where the marks cannot be seen: its lobe in the needle profile ``line``
+    (:func:`_needle_profile`), 1 to 5° each side."""
     floor = float(np.median(line))
     d = np.abs(((angles - needle_deg) + 180.0) % 360.0 - 180.0)
     kn = int(np.argmin(d))
@@ -872,7 +879,7 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
         return _fail("no_dial_edge", "the centre is outside the image")
     off = np.array([x0, y0], dtype=np.float64)
     gray = cv2.GaussianBlur(_gray(image[y0:y1, x0:x1]), (0, 0), 0.8)
-    c0, box = c0 - off, box - np.concatenate([off, off])
+    c0 = c0 - off
 
     # 1. A ring of the dial, and the view that makes it round.
     steps, contours = _ring_steps(gray, c0, r0, p), _contour_ellipses(gray, c0, r0)
@@ -941,7 +948,7 @@ def find_needle(
     gray, pol, off = view
     _, outer = _tick_band(pol.hp)
     tick_r = float(pol.rho[outer])
-    needle, fail = _find_needle(pol.P, pol.rho, pol.angles, tick_r, p)
+    needle, fail = _find_needle(_needle_profile(pol.P, pol.rho, tick_r), pol.angles, p)
     if fail is not None or needle is None:
         assert fail is not None
         return NeedleFind(fail.status, None, None, fail.detail, fail.needle_contrast)
