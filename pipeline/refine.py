@@ -109,7 +109,10 @@ class RefineParams:
     max_second_needle: float = 0.7
     step_deg: float = 0.5
     end_search_deg: float = 6.0
-    """No clear mark may lie this close beyond the first or the last."""
+    """No clear mark may lie this close beyond the first or the last..."""
+    beyond_frac: float = 0.3
+    """...that stands out this much of the end mark it lies beyond (a weaker peak
+    beside a strong mark is the filter's ringing or a numeral's stroke, not a mark)."""
     max_sweep_error_deg: float = 3.0
     max_sweep_error_frac: float = 0.015
     """The marks found must span the registered sweep to within the smaller of
@@ -659,7 +662,13 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
     sweep = layout.sweep_deg
     if not 10 <= sweep / p.step_deg <= n_a - 10:
         return _fail("no_scale_arc", f"sweep {sweep:.0f}° leaves no gap to find")
-    found = _end_pair(e, _circ_smooth(e, int(2 / p.step_deg)), angles, sweep, p)
+    e_s = _circ_smooth(e, int(2 / p.step_deg))
+    found = _end_pair(e, e_s, angles, sweep, p)
+    if isinstance(found, str) and needle is not None:
+        # A needle at rest on its stop hides the end mark under it: try it as that mark.
+        at_rest = _end_pair(e, e_s, angles, sweep, p, hidden_deg=needle[0])
+        if not isinstance(at_rest, str):
+            found = at_rest
     if isinstance(found, str):
         return _fail("no_scale_arc", found)
     ends, contrast = found
@@ -691,30 +700,54 @@ def _tip_radius(gray: np.ndarray, pol: _Polar, needle_deg: float, tick_r: float)
     return float(rho[j])
 
 
-def _end_pair(e: np.ndarray, e_s: np.ndarray, angles: np.ndarray, sweep: float, p: RefineParams):
+def _end_pair(
+    e: np.ndarray,
+    e_s: np.ndarray,
+    angles: np.ndarray,
+    sweep: float,
+    p: RefineParams,
+    hidden_deg: float | None = None,
+):
     """The first and last marks: of the pairs of clear marks that span the registered
     sweep, with no clear mark just beyond either end, and whose arc stands out about
     as well as the best arc of that sweep anywhere, the one that stands out most.
+    ``hidden_deg``: a mark taken to lie there, hidden (the needle at rest on an end
+    mark covers it); then only pairs with it as one end.
     ((from, to) frame angles, arc contrast), or why none."""
     n_a = len(angles)
     level = float(np.percentile(e, 90))
     is_peak = (e >= np.roll(e, 1)) & (e > np.roll(e, -1)) & (e > 0.35 * level)
     idx = np.flatnonzero(is_peak)
-    if len(idx) < 2:
+    if len(idx) < 2 - (hidden_deg is not None):
         return "no clear first or last mark"
     v0, v1, v2 = e[(idx - 1) % n_a], e[idx], e[(idx + 1) % n_a]
     den = v0 - 2 * v1 + v2
     pos = angles[idx] + np.where(den < 0, 0.5 * (v0 - v2) / np.where(den < 0, den, -1.0), 0.0) * p.step_deg
+    height = v1
+    if hidden_deg is not None:
+        pos, height = np.append(pos, hidden_deg % 360.0), np.append(height, level)
     tol = min(p.max_sweep_error_deg, p.max_sweep_error_frac * sweep)
     span = (pos[None, :] - pos[:, None]) % 360.0  # (from i, to j)
-    i, j = np.nonzero(np.abs(span - sweep) <= tol)
+    spans = np.abs(span - sweep) <= tol
+    if hidden_deg is not None:
+        k = len(pos) - 1
+        spans &= (np.arange(len(pos))[:, None] == k) | (np.arange(len(pos))[None, :] == k)
+    i, j = np.nonzero(spans)
     if len(i) == 0:
         return f"no two clear marks span the registered sweep {sweep:.1f}°"
-    # Outermost: no clear mark within end_search_deg beyond either end.
+    # Outermost: no clear mark within end_search_deg beyond either end that stands
+    # out about as much as that end.
     before = (pos[i][:, None] - pos[None, :]) % 360.0  # from each mark back to the start
     after = (pos[None, :] - pos[j][:, None]) % 360.0  # from the end on to each mark
-    near = ((before > 0.5) & (before <= p.end_search_deg)) | ((after > 0.5) & (after <= p.end_search_deg))
-    ok = ~near.any(axis=1)
+    beyond_i = (
+        (before > 0.5)
+        & (before <= p.end_search_deg)
+        & (height[None, :] >= p.beyond_frac * height[i][:, None])
+    )
+    beyond_j = (
+        (after > 0.5) & (after <= p.end_search_deg) & (height[None, :] >= p.beyond_frac * height[j][:, None])
+    )
+    ok = ~(beyond_i | beyond_j).any(axis=1)
     if not ok.any():
         return f"no first and last marks span the registered sweep {sweep:.1f}° (other marks beyond them)"
     i, j = i[ok], j[ok]

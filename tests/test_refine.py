@@ -236,6 +236,39 @@ def test_the_end_marks_are_the_outermost_pair_that_spans_the_sweep():
     assert isinstance(_end_pair(e, _circ_smooth(e, 4), angles, 240.0, p), str)
 
 
+def test_a_weak_peak_beside_an_end_mark_is_not_a_mark_beyond_it():
+    """A filter's ringing or a numeral's stroke a few degrees beyond a strong end
+    mark does not make it an inner mark; a mark as strong as the end does."""
+    from pipeline.refine import RefineParams, _circ_smooth, _end_pair
+
+    p = RefineParams()
+    marks = np.arange(0, 271, 13.5) + 100.3
+    angles, e = _energy(marks)
+    for ring in (marks[0] - 4.5, marks[-1] + 4.5):
+        d = np.abs(((angles - ring) + 180.0) % 360.0 - 180.0)
+        e = e + 3.0 * np.exp(-0.5 * (d / 0.6) ** 2)  # 15 % of a mark
+    (a0, a1), _ = _end_pair(e, _circ_smooth(e, 4), angles, 270.0, p)
+    assert a0 == pytest.approx(100.3, abs=0.1) and a1 == pytest.approx(370.3, abs=0.1)
+    # A mark as strong 4.5° beyond the end: the pair is not the outermost one.
+    angles, e = _energy(np.append(marks, marks[-1] + 4.5))
+    assert isinstance(_end_pair(e, _circ_smooth(e, 4), angles, 270.0, p), str)
+
+
+def test_a_needle_at_rest_on_an_end_mark_reads_that_end():
+    """A gauge at zero has its needle on the start mark (and at full scale on the
+    end mark), hiding it: the commonest reading of an idle line, read all the same."""
+    for position, pitch, yaw in ((0.0, 0, 0), (1.0, 25, -15), (0.0, -20, 30)):
+        spec = _spec(240)
+        img, kp, box = _photo(spec, DialStyle(), position, pitch=pitch, yaw=yaw)
+        ref = refine_skeleton(img, box, _seed(kp), spec)
+        assert ref.status == "refined", ref.detail
+        r = np.linalg.norm(kp[0] - kp[3])
+        assert np.all(np.linalg.norm(ref.skeleton_xy[[0, 2]] - kp[[0, 2]], axis=1) < 0.05 * r)
+        reading = read_skeleton(Skeleton.from_xy(ref.skeleton_xy), spec, image=img, image_wh=(800, 600))
+        assert reading.ok, reading.message
+        assert reading.value == pytest.approx(position * 10, abs=0.1)
+
+
 def test_two_arcs_that_stand_out_alike_are_refused():
     """Marks at 0-90° and 180-270° only, registered as a 270° sweep: from 0° or from
     180° the arc holds the same marks, so which is the scale cannot be told."""
