@@ -99,8 +99,6 @@ def random_spec(rng: np.random.Generator, params: SceneParams) -> tuple[GaugeSpe
     lo = 0.0 if rng.random() < 0.85 else -top / 4
     direction = Direction.COUNTER_CLOCKWISE if rng.random() < params.ccw_prob else Direction.CLOCKWISE
     sweep = float(rng.choice([90.0, 180.0 + 60.0 * rng.random(), 240.0, 270.0, 270.0, 300.0]))
-    if abs(sweep - 180.0) < 20.0:
-        sweep = 200.0  # a 180° layout is degenerate for the four-point homography
     layout = DialLayout.symmetric(sweep, direction)
     ticks = None
     if rng.random() < params.nonlinear_prob:

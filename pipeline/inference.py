@@ -119,6 +119,9 @@ def read_detection(
             )
         # The model's keypoint confidences belong to its own points, not these.
         skeleton, flags = Skeleton.from_xy(ref.skeleton_xy), ("dial_refined",)
+        view = ref.view
+    else:
+        view = None
     reading = read_skeleton(
         skeleton,
         spec,
@@ -127,6 +130,7 @@ def read_detection(
         params=params,
         detection_confidence=det.score,
         image=image,
+        reference_homography=view,
     )
     if flags:
         reading = reading.model_copy(update={"flags": (*flags, *reading.flags)})

@@ -12,7 +12,11 @@ The checks, in order (seed paper §3.3.1 and §3.3.3, plus our own):
    ``min_radius_px`` of the centre.
 6. ``layout_unknown``: method ``layout`` asked for without a registered layout.
 7. ``degenerate_layout`` / ``degenerate_geometry``: the homography cannot be
-   built (a 180° layout puts start, centre and end on a line; collinear points).
+   built (collinear points).  A layout within 17° of a 180° sweep puts start,
+   centre and end (nearly) on a line, which leaves the perspective across it
+   open: read only with a view of the dial plane from the caller (the dial
+   refinement's, ``reference_homography``), and the keypoints lying as the
+   layout has them to ``max_collinear_residual`` (flag ``collinear_layout_view``).
 8. ``virtual_point_outside``: with virtual points, S' or E' closer than
    ``boundary_margin_px`` to the image border (paper's boundary constraint).
    Aspect ratio over ``max_aspect_ratio``: the virtual points are not used;
@@ -49,13 +53,15 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from .errors import GeometryError
-from .geometry import collinear_triple, dial_angle_deg, dial_point, jacobian_det, warp_points
+from .geometry import dial_angle_deg, jacobian_det, warp_points
 from .needle import NeedleParams, refine_needle_sampled, source_sampler
 from .rectify import (
     Rectification,
     homography_layout,
+    homography_layout_collinear,
     homography_raw,
     homography_virtual_points,
+    layout_near_collinear,
     paper_vp_angles,
     scale_spans_less_than_half,
     virtual_points,
@@ -91,6 +97,9 @@ class ValidityParams(BaseModel):
     min_radius_px: float = Field(2.0, ge=0)
     tip_radius_range: tuple[float, float] = (0.2, 1.6)
     end_stop_tolerance: float = Field(0.03, ge=0)
+    max_collinear_residual: float = Field(0.02, ge=0)
+    """A layout with three of its points on a line (180° sweep): the keypoints must
+    lie that way too, to within this fraction of the radius."""
     refine_needle: bool = True
     max_refine_shift_deg: float = Field(4.0, ge=0)
     """A refined needle angle further than this from the keypoint is not trusted."""
@@ -160,7 +169,9 @@ def read_skeleton(
     ``image_wh`` enables the in-image and boundary checks; ``image`` (BGR, the
     source) enables needle refinement in the rectified frame.  Method ``aruco``
     takes ``reference_homography`` (3, 3), source pixels to a frontal view of the
-    dial plane (from a marker on that plane, see :mod:`pipeline.aruco`).  Never
+    dial plane (from a marker on that plane, see :mod:`pipeline.aruco`); a layout
+    with three of its points on a line (180° sweep) uses it, where given (e.g. the
+    dial refinement's view), for the perspective the points leave open.  Never
     raises for bad geometry: see the module docstring for the reasons.
     """
     method = Method(method)
@@ -361,24 +372,48 @@ def _rectify(
                 None,
                 unavailable(Reason.LAYOUT_UNKNOWN, "method 'layout' needs a registered dial layout"),
             )
-        try:
-            return homography_layout(xy, spec.layout), Method.LAYOUT, None
-        except GeometryError as e:
-            lay = spec.layout
-            frontal = np.vstack(
-                [dial_point([lay.start_deg, lay.mid_deg, lay.end_deg], 1.0, np.zeros(2)), np.zeros((1, 2))]
+        lay = spec.layout
+        if not layout_near_collinear(lay):
+            try:
+                return homography_layout(xy, lay), Method.LAYOUT, None
+            except GeometryError as e:
+                return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, f"keypoints: {e}")
+        # About 180°: start, centre and end (nearly) on a line leave the perspective
+        # across that line open, or barely fixed (noise amplified many times): it
+        # comes from the dial's own view, and without one there is no number.
+        if reference_homography is None:
+            return (
+                None,
+                None,
+                unavailable(
+                    Reason.DEGENERATE_LAYOUT,
+                    f"the registered layout puts start, center and end (nearly) on a line "
+                    f"(sweep {lay.sweep_deg:.0f}°): the keypoints leave the perspective across it "
+                    f"open; it needs a view of the dial (the dial refinement gives one)",
+                ),
             )
-            if collinear_triple(frontal) is not None:
-                return (
-                    None,
-                    None,
-                    unavailable(
-                        Reason.DEGENERATE_LAYOUT,
-                        f"the registered layout puts three of start, mid, end, center on a line "
-                        f"(sweep {lay.sweep_deg:.0f}°): four points cannot fix a homography",
-                    ),
-                )
+        H_ref = np.asarray(reference_homography, float)
+        plane_xy = warp_points(H_ref, xy)
+        try:
+            if not np.all(np.isfinite(plane_xy)):
+                raise GeometryError("a keypoint maps to infinity in the given view")
+            rect, residual = homography_layout_collinear(plane_xy, lay)
+        except GeometryError as e:
             return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, f"keypoints: {e}")
+        H = rect.H @ H_ref
+        if residual > params.max_collinear_residual:
+            return (
+                None,
+                None,
+                unavailable(
+                    Reason.DEGENERATE_LAYOUT,
+                    f"the registered layout puts start, center and end (nearly) on a line "
+                    f"(sweep {lay.sweep_deg:.0f}°) and the keypoints are {residual:.1%} of the "
+                    f"radius off where it has them: they fit no view of it",
+                ),
+            )
+        flags.append("collinear_layout_view")
+        return Rectification(H=H, orientation_preserved=jacobian_det(H, xy[3]) > 0), Method.LAYOUT, None
     if method in (Method.AUTO, Method.VIRTUAL_POINTS, Method.VIRTUAL_POINTS_SWEEP):
         if method == Method.VIRTUAL_POINTS_SWEEP:
             if spec.layout is None:

@@ -17,6 +17,9 @@ Methods (see ``../shared/notes/geometry.md`` for their measured limits):
 - ``layout``: the registered dial layout is known, so the four *real* points S, M,
   E, C go to their exact frontal positions: an exact homography under full
   perspective, no symmetry assumption.
+  A layout with start, centre and end (nearly) on a line (a sweep about 180°)
+  leaves the perspective across that line open: with a view of the dial plane
+  from elsewhere (the dial refinement's), :func:`homography_layout_collinear`.
 - ``raw``: no rectification; a similarity puts the centre in the middle of the
   frame and the mean mark radius at the frame radius.
 """
@@ -28,7 +31,15 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .geometry import as_points, dial_angle_deg, dial_point, find_homography_dlt, jacobian_det
+from .errors import GeometryError
+from .geometry import (
+    as_points,
+    dial_angle_deg,
+    dial_point,
+    find_homography_dlt,
+    jacobian_det,
+    warp_points,
+)
 from .schema import DialLayout, Direction
 
 FRAME_SIZE_PX = 512
@@ -145,6 +156,66 @@ def homography_layout(skeleton_xy: np.ndarray, layout: DialLayout) -> Rectificat
         [frame_points([layout.start_deg, layout.mid_deg, layout.end_deg]), FRAME_CENTER_PX[None, :]]
     )
     return _finish(find_homography_dlt(src, dst), xy[3])
+
+
+NEAR_COLLINEAR = 0.15
+"""A layout whose centre lies within this fraction of the radius of the start-end
+chord (sweeps within 17° of 180°) is rectified by :func:`homography_layout_collinear`:
+with keypoints 1 % of the radius off, the exact four-point map is off by
+0.8 / 2.2 % of full scale (median / p90) at 195° and 4.6 / 13.6 % at 182°, the fit
+0.6 / 1.2 and 0.6 / 1.4 % (views tilted up to 40°).  From 200° on the exact map
+(exact for exact points) is kept: 0.6 / 1.8 against the fit's 0.6 / 1.3 there,
+0.4 / 1.0 against 0.5 / 1.3 at 240°."""
+
+
+def layout_near_collinear(layout: DialLayout) -> bool:
+    """Start, centre and end (nearly) on a line: see :data:`NEAR_COLLINEAR`."""
+    return abs(np.cos(np.radians(layout.sweep_deg) / 2.0)) < NEAR_COLLINEAR
+
+
+def homography_layout_collinear(skeleton_xy: np.ndarray, layout: DialLayout) -> tuple[Rectification, float]:
+    """For a layout whose start, centre and end are on a line, or nearly (a sweep
+    of about 180°).  There the four points fix a homography up to one parameter,
+    or barely (the exact four-point map amplifies keypoint noise many times):
+    the perspective across the start-end line.  This fit takes the perspective
+    along the line from the points (the centre's place between the two marks)
+    and none across it, in least squares over the four points: exact for points
+    already in a view of the dial plane (up to a similarity; the reader maps
+    them there first) and for views tilted about the line's normal; from above
+    or below, an error that grows with the tilt and the closeness (1 % of full
+    scale at 30°, 3 % close up).  Also returns the largest residual over the mean
+    mark radius: the image points must lie as the layout has them (lines stay
+    lines), else the skeleton fits no view of it.  Raises GeometryError when the
+    points leave even this view undetermined."""
+    xy = as_points(skeleton_xy)
+    src = xy[:4]
+    frontal = np.vstack(
+        [frame_points([layout.start_deg, layout.mid_deg, layout.end_deg]), FRAME_CENTER_PX[None, :]]
+    )
+    u = frontal[2] - frontal[0]
+    u /= np.linalg.norm(u)
+    v = np.array([-u[1], u[0]])
+    # Frontal line coordinates (s along start-end, t across, about the centre).
+    L = np.array([[u[0], u[1], -u @ FRAME_CENTER_PX], [v[0], v[1], -v @ FRAME_CENTER_PX], [0.0, 0.0, 1.0]])
+    st = (frontal - FRAME_CENTER_PX) @ np.column_stack([u, v]) / FRAME_RADIUS_PX
+    L = np.diag([1 / FRAME_RADIUS_PX, 1 / FRAME_RADIUS_PX, 1.0]) @ L
+    # image = (A [s t 1]) / (g s + 1): seven unknowns a b c d e f g, eight equations.
+    rows, rhs = [], []
+    for (s_, t_), (x, y) in zip(st, src, strict=True):
+        rows.append([s_, t_, 1, 0, 0, 0, -x * s_])
+        rows.append([0, 0, 0, s_, t_, 1, -y * s_])
+        rhs += [x, y]
+    M, r = np.array(rows), np.array(rhs)
+    if np.linalg.matrix_rank(M) < 7:
+        raise GeometryError("start, mid, end and centre leave the view undetermined")
+    h = np.linalg.lstsq(M, r, rcond=None)[0]
+    P = np.array([[h[0], h[1], h[2]], [h[3], h[4], h[5]], [h[6], 0.0, 1.0]])  # line coords -> image
+    to_image = P @ L
+    back = warp_points(to_image, frontal)
+    scale = float(np.mean(np.linalg.norm(src[:3] - src[3], axis=1)))
+    residual = float(np.max(np.linalg.norm(back - src, axis=1)) / max(scale, 1e-9))
+    H = np.linalg.inv(to_image)
+    return _finish(H / H[2, 2], xy[3]), residual
 
 
 def homography_raw(skeleton_xy: np.ndarray) -> Rectification:

@@ -59,8 +59,9 @@ degree).  Each step checks itself and says why it gave up:
 Limits (measured in ``gauge bench model``, see static/models/MODEL_CARD.md):
 small dials whose marks are a few pixels (no arc stands out); scales of dots or
 sparse marks, and coloured bands over the end marks; text in the gap as strong as the ticks;
-a glare streak or printed line stronger than the needle; 180° layouts, which
-the layout homography cannot use (start, centre and end on one line).
+a glare streak or printed line stronger than the needle.  A refined
+gauge carries the view found (``Refinement.view``): what a 180° layout, whose
+start, centre and end are on one line, needs from the dial to be read.
 """
 
 from __future__ import annotations
@@ -151,6 +152,9 @@ class Refinement:
     detail: str = ""
     arc_contrast: float = 0.0
     needle_contrast: float = 0.0
+    view: np.ndarray | None = None
+    """(3, 3) image pixels -> the dial's frontal plane (tick arc radius 1 about the
+    origin), the view the refinement found, when refined."""
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
@@ -890,7 +894,10 @@ def refine_skeleton(
         return result
     done = _finish(result, gray, layout, p)
     assert done.skeleton_xy is not None
-    return replace(done, skeleton_xy=done.skeleton_xy + off)
+    shift = np.array([[1.0, 0.0, -off[0]], [0.0, 1.0, -off[1]], [0.0, 0.0, 1.0]])
+    view = np.linalg.inv(result.G) @ shift
+    view = np.diag([1.0 / result.tick_r, 1.0 / result.tick_r, 1.0]) @ view
+    return replace(done, skeleton_xy=done.skeleton_xy + off, view=view / view[2, 2])
 
 
 def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: RefineParams):

@@ -157,11 +157,51 @@ def test_collinear_start_center_end():
     assert r.reason == Reason.DEGENERATE_GEOMETRY
 
 
-def test_180_degree_layout_is_degenerate():
+def test_a_180_degree_layout_reads_only_with_a_view_of_the_dial():
+    """Start, centre and end of a 180° layout on a line fix the view but for the
+    perspective across that line: with a view of the dial plane (the refinement
+    gives one) it reads exactly; from the keypoints alone, no number (taking no
+    perspective across would be about 1 % of full scale off at 30°, 3 % close up)."""
     layout = DialLayout.symmetric(180)
-    sk = view_skeleton(layout, 0.5)
-    r = read_skeleton(sk, GaugeSpec(layout=layout), method="layout")
-    assert r.reason == Reason.DEGENERATE_LAYOUT
+    spec = GaugeSpec(layout=layout, min_value=0, max_value=10)
+    tilted = dict(pitch=30, yaw=15, roll=25, focal=800)
+    H = np.linalg.inv(view_homography(**tilted))  # image -> the dial plane
+    for position in (0.1, 0.35, 0.8):
+        sk = view_skeleton(layout, position, **tilted)
+        r = read_skeleton(sk, spec)
+        assert r.reason == Reason.DEGENERATE_LAYOUT and "view of the dial" in r.message
+        # The view up to a similarity (as a refinement's frame is) is enough.
+        S = np.array([[0.0, -3.0, 5.0], [3.0, 0.0, -2.0], [0.0, 0.0, 1.0]])
+        r = read_skeleton(sk, spec, reference_homography=S @ H)
+        assert r.ok and "collinear_layout_view" in r.flags
+        assert r.value == pytest.approx(10 * position, abs=1e-6)
+    # Points that do not lie as the layout has them fit no view of it.
+    xy = view_skeleton(layout, 0.5).xy()
+    xy[3] += [0.0, 12.0]  # the centre 7 % of the radius off the start-end line
+    r = read_skeleton(Skeleton.from_xy(xy), spec, reference_homography=np.linalg.inv(view_homography()))
+    assert r.reason == Reason.DEGENERATE_LAYOUT and "fit no view" in r.message
+
+
+def test_a_nearly_180_degree_layout_is_not_thrown_by_keypoint_noise():
+    """At 186° start, centre and end are nearly on a line: the exact four-point map
+    turns keypoints 1 % of the radius off into readings several % off (p90 5.9 %
+    of full scale at 185°, measured); with a view of the dial, the fit that
+    takes the perspective from it is not thrown."""
+    layout = DialLayout.symmetric(186)
+    spec = GaugeSpec(layout=layout, min_value=0, max_value=100)
+    rng = np.random.default_rng(3)
+    errors = []
+    for _ in range(60):
+        position = rng.uniform(0.05, 0.95)
+        view = dict(pitch=rng.uniform(-40, 40), yaw=rng.uniform(-40, 40), roll=rng.uniform(-180, 180))
+        xy = view_skeleton(layout, position, **view).xy() + rng.normal(0, 1.8, (5, 2))
+        plane = np.linalg.inv(view_homography(**view))
+        assert read_skeleton(Skeleton.from_xy(xy), spec).reason == Reason.DEGENERATE_LAYOUT
+        r = read_skeleton(Skeleton.from_xy(xy), spec, reference_homography=plane)
+        if r.ok:
+            errors.append(abs(r.value - 100 * position))
+    assert len(errors) >= 50
+    assert np.percentile(errors, 90) < 1.0
 
 
 def test_layout_method_needs_layout():

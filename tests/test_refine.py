@@ -326,3 +326,26 @@ def test_the_needle_alone_is_found_without_a_registered_scale():
     assert np.linalg.norm(nf.centre_xy - kp[3]) < 0.03 * r
     blank = find_needle(np.full_like(img, 128), box, kp[3])
     assert blank.status == "no_dial_edge" and blank.centre_xy is None
+
+
+def test_a_180_degree_dial_is_read_with_the_refinements_view():
+    """Start, centre and end of a 180° scale lie on a line, which leaves the
+    perspective across it open; the refinement's view of the dial fixes it (a
+    close, oblique view: without it about 2 % of full scale off)."""
+    from pipeline.detector import Detection
+    from pipeline.inference import read_detection
+    from pipeline.reader import DEFAULT_PARAMS
+
+    spec = _spec(180)
+    for position in (0.15, 0.6):
+        img, kp, box = _photo(spec, DialStyle(), position, pitch=45, yaw=10)
+        ref = refine_skeleton(img, box, _seed(kp), spec)
+        assert ref.status == "refined" and ref.view is not None
+        # The view maps the found tick arc to the unit circle about the origin.
+        f = warp_points(ref.view, ref.skeleton_xy[:4])
+        assert np.allclose(np.linalg.norm(f[:3], axis=1), 1.0, atol=0.03) and np.linalg.norm(f[3]) < 0.03
+        det = Detection(box, 0.9, 0, "gauge", np.vstack([kp[:3], _seed(kp), kp[4]]), np.ones(5))
+        reading = read_detection(img, det, spec, "auto", DEFAULT_PARAMS, True, None)
+        assert reading.ok, reading.message
+        assert "collinear_layout_view" in reading.flags
+        assert reading.value == pytest.approx(10 * position, abs=0.06)

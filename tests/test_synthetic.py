@@ -73,7 +73,8 @@ def test_tip_is_where_the_needle_ends():
 
 
 def test_scene_truth_reads_back_exactly():
-    """The engine reads every rendered gauge's own keypoints to its true value."""
+    """The engine reads every rendered gauge's own keypoints to its true value
+    (with the true view of the dial plane, which a sweep about 180° needs)."""
     rng = np.random.default_rng(5)
     n = 0
     for _ in range(8):
@@ -81,7 +82,10 @@ def test_scene_truth_reads_back_exactly():
         for g in scene.gauges:
             if not np.all(g.visibility == 2):
                 continue
-            r = read_skeleton(Skeleton.from_xy(g.keypoints), g.spec, method="layout")
+            plane = np.linalg.inv(g.face_to_image)
+            r = read_skeleton(
+                Skeleton.from_xy(g.keypoints), g.spec, method="layout", reference_homography=plane
+            )
             assert r.ok, r.message
             assert r.position == pytest.approx(g.position, abs=1e-6)
             n += 1
@@ -100,11 +104,16 @@ def test_scenes_are_deterministic_and_families_differ():
         random_style(rng, "other")
 
 
-def test_random_specs_are_valid_and_never_180():
+def test_random_specs_are_valid_and_include_about_180():
+    """Sweeps of about 180° too (start, centre and end nearly on a line), which the
+    reader rectifies its own way (pipeline.rectify.homography_layout_collinear)."""
     rng = np.random.default_rng(1)
+    sweeps = []
     for _ in range(200):
         spec, n_major = random_spec(rng, SceneParams(nonlinear_prob=0.5, ccw_prob=0.5))
-        assert abs(spec.layout.sweep_deg - 180.0) >= 20 and n_major >= 5
+        assert n_major >= 5
+        sweeps.append(spec.layout.sweep_deg)
+    assert np.sum(np.abs(np.array(sweeps) - 180.0) < 17.0) >= 5
 
 
 def test_gauge_crops_carry_the_scene_labels():
