@@ -330,8 +330,10 @@ def main(
     real_root: Path | None = None,
     threads: int = 2,
     modes: tuple[tuple[bool, bool], ...] = ((False, False), (False, True), (True, False)),
+    at_rest: bool = False,
 ) -> int:
-    """``modes``: (two_pass, dial refinement) pairs to measure."""
+    """``modes``: (two_pass, dial refinement) pairs to measure.  ``at_rest``: a third
+    set whose needles rest on the start or end mark (seed + 2, both families)."""
     require_our_datasets()
     from datasets.real_needles import load_split
     from datasets.scene import SceneParams, render_scene
@@ -343,7 +345,15 @@ def main(
         ],
         "train-style": [render_scene(np.random.default_rng([seed + 1, i]), SceneParams()) for i in range(n)],
     }
-    print(f"rendered {2 * n} held-out scenes in {time.perf_counter() - t0:.0f} s")
+    if at_rest:
+        sets["needle-at-rest"] = [
+            render_scene(
+                np.random.default_rng([seed + 2, i]),
+                SceneParams(family="heldout" if i % 2 else "train", rest_prob=1.0),
+            )
+            for i in range(n)
+        ]
+    print(f"rendered {sum(map(len, sets.values()))} held-out scenes in {time.perf_counter() - t0:.0f} s")
     real = []
     if real_root is not None and real_root.is_dir():
         for sub, split in (("pressure-gauges-v2", "valid"), ("labell-v5", "valid"), ("labell-v5", "test")):

@@ -53,6 +53,10 @@ class SceneParams:
     nonlinear_prob: float = 0.1
     ccw_prob: float = 0.1
     family: str = "train"
+    rest_prob: float = 0.0
+    """Chance that a gauge's needle rests on its start or end mark (an idle line, a
+    pegged gauge: the end mark under the needle).  0 draws nothing extra, so the
+    scenes of a seed stay as they were."""
 
 
 @dataclass(frozen=True)
@@ -230,6 +234,8 @@ def synthetic_face(rng: np.random.Generator, p: SceneParams) -> tuple[Face, Gaug
     style = random_style(rng, p.family)
     style = type(style)(**{**style.__dict__, "major_ticks": n_major})
     position = float(rng.uniform(0.0, 1.0))
+    if p.rest_prob > 0 and rng.random() < p.rest_prob:
+        position = float(rng.integers(0, 2))
     value = float(np.interp(position, spec.tick_table()[:, 0], spec.tick_table()[:, 1]))
     face = render_face(layout=spec.layout, position=position, spec=spec, size_px=384, style=style)
     return face, spec, value, position, p.family

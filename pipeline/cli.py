@@ -277,6 +277,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             seed=args.seed + 10_000,
             real_root=real,
             modes=modes,
+            at_rest=args.at_rest,
         )
     if args.what == "arch":
         from benchmarks.arch import main as bench_arch
@@ -730,6 +731,11 @@ def build_parser() -> argparse.ArgumentParser:
         "two (two-pass), two+refine",
     )
     bn.add_argument("--model", action="append", help="ONNX model(s) for 'model' (default: the bundled one)")
+    bn.add_argument(
+        "--at-rest",
+        action="store_true",
+        help="'model': also a set whose needles rest on the start or end mark (a gauge at zero)",
+    )
     bn.add_argument("--real", help="real-needles folder for 'model' (e.g. ../shared/data/real-needles)")
     bn.add_argument("--out", default="bench-out", help="folder for the plot and CSV")
     bn.add_argument(

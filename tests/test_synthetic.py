@@ -157,3 +157,15 @@ def test_train_refuses_missing_weights_before_importing_torch(tmp_path):
     r = run_gauge("train", tmp_path / "data.yaml", "--weights", tmp_path / "nope.pt")
     assert r.returncode != 0
     assert "no such file" in r.stderr and "nope.pt" in r.stderr
+
+
+def test_needles_at_rest_sit_on_an_end_mark():
+    rng = np.random.default_rng(4)
+    positions = [g.position for _ in range(4) for g in render_scene(rng, SceneParams(rest_prob=1.0)).gauges]
+    assert set(positions) <= {0.0, 1.0} and len(positions) >= 4
+    for g in render_scene(np.random.default_rng(9), SceneParams(rest_prob=1.0)).gauges:
+        # The tip points at the start (or end) mark: same dial angle about the centre.
+        mark = g.keypoints[0] if g.position == 0.0 else g.keypoints[2]
+        a = np.arctan2(*(g.keypoints[4] - g.keypoints[3])[::-1])
+        b = np.arctan2(*(mark - g.keypoints[3])[::-1])
+        assert abs((a - b + np.pi) % (2 * np.pi) - np.pi) < 0.01  # a face ray stays a ray in the image
