@@ -316,7 +316,11 @@ def _cmd_synth(args: argparse.Namespace) -> int:
         w, h = (int(v) for v in args.size.lower().split("x"))
     except ValueError as e:
         raise UsageError(f"--size must be WIDTHxHEIGHT, got {args.size!r}") from e
-    params = SceneParams(image_wh=(w, h), family=args.family, max_gauges=args.max_gauges)
+    if not 0.0 <= args.rest_prob <= 1.0:
+        raise UsageError(f"--rest-prob must be within 0..1, got {args.rest_prob}")
+    params = SceneParams(
+        image_wh=(w, h), family=args.family, max_gauges=args.max_gauges, rest_prob=args.rest_prob
+    )
     n_train = write_synthetic(
         out, n=args.train, seed=args.seed, split="train", params=params, crops_per_gauge=args.crops
     )
@@ -633,6 +637,12 @@ def build_parser() -> argparse.ArgumentParser:
     sy.add_argument("--family", choices=["train", "heldout"], default="train", help="style family")
     sy.add_argument("--size", default="640x480", help="scene size WIDTHxHEIGHT")
     sy.add_argument("--max-gauges", type=int, default=3)
+    sy.add_argument(
+        "--rest-prob",
+        type=float,
+        default=0.0,
+        help="chance a gauge's needle rests on its start or end mark (a gauge at zero), 0..1",
+    )
     sy.add_argument(
         "--crops", type=int, default=0, help="gauge-centred crops per training gauge (for two-pass inference)"
     )

@@ -181,3 +181,14 @@ def test_gauge_app_starts_on_the_demo_and_binds_localhost(tmp_path):
     finally:
         proc.terminate()
         proc.wait(timeout=20)
+
+
+def test_synth_writes_needles_at_rest_when_asked(tmp_path):
+    rc, out, err = gauge(
+        "synth", tmp_path / "ds", "--train", 3, "--val", 0, "--rest-prob", 1.0, "--size", "320x240"
+    )
+    assert rc == 0, err
+    rows = json_lines((tmp_path / "ds" / "gt_train.jsonl").read_text())
+    assert rows and {g["position"] for r in rows for g in r["gauges"]} <= {0.0, 1.0}
+    rc, _, err = gauge("synth", tmp_path / "bad", "--train", 1, "--rest-prob", 2)
+    assert rc != 0 and "--rest-prob" in err
