@@ -114,11 +114,15 @@ class RefineParams:
     beyond_frac: float = 0.3
     """...that stands out this much of the end mark it lies beyond (a weaker peak
     beside a strong mark is the filter's ringing or a numeral's stroke, not a mark)."""
-    max_sweep_error_deg: float = 3.0
-    max_sweep_error_frac: float = 0.015
+    max_sweep_error_deg: float = 5.0
+    max_sweep_error_frac: float = 0.03
     """The marks found must span the registered sweep to within the smaller of
     ``max_sweep_error_deg`` and this fraction of it (a narrow scale is read from
-    fewer degrees, so the same error in degrees is more of its range)."""
+    fewer degrees, so the same error in degrees is more of its range).  The view
+    found is off by a few degrees round the dial under strong perspective; the
+    other checks (outermost pair, arc standing out, no second arc) do the
+    refusing: on four development sets (1295 gauges) 5° / 3 % read 338 where
+    3° / 1.5 % read 288, confidently wrong 9 against 8 (6° / 4 %: 352, 13)."""
     min_ring_ratio: float = 0.93
     """A second ring for the perspective view must differ in radius by this factor."""
     min_second_ring_support: float = 0.7

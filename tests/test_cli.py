@@ -184,7 +184,7 @@ def test_gauge_app_starts_on_the_demo_and_binds_localhost(tmp_path):
 
 
 def test_synth_writes_needles_at_rest_when_asked(tmp_path):
-    rc, out, err = gauge(
+    rc, _, err = gauge(
         "synth", tmp_path / "ds", "--train", 3, "--val", 0, "--rest-prob", 1.0, "--size", "320x240"
     )
     assert rc == 0, err

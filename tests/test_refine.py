@@ -244,13 +244,14 @@ def test_a_weak_peak_beside_an_end_mark_is_not_a_mark_beyond_it():
     p = RefineParams()
     marks = np.arange(0, 271, 13.5) + 100.3
     angles, e = _energy(marks)
-    for ring in (marks[0] - 4.5, marks[-1] + 4.5):
+    for ring in (marks[0] - 5.5, marks[-1] + 5.5):
         d = np.abs(((angles - ring) + 180.0) % 360.0 - 180.0)
         e = e + 3.0 * np.exp(-0.5 * (d / 0.6) ** 2)  # 15 % of a mark
     (a0, a1), _ = _end_pair(e, _circ_smooth(e, 4), angles, 270.0, p)
     assert a0 == pytest.approx(100.3, abs=0.1) and a1 == pytest.approx(370.3, abs=0.1)
-    # A mark as strong 4.5° beyond the end: the pair is not the outermost one.
-    angles, e = _energy(np.append(marks, marks[-1] + 4.5))
+    # A mark as strong 5.5° beyond the end (too far to span the sweep itself):
+    # the pair is not the outermost one.
+    angles, e = _energy(np.append(marks, marks[-1] + 5.5))
     assert isinstance(_end_pair(e, _circ_smooth(e, 4), angles, 270.0, p), str)
 
 
