@@ -114,15 +114,16 @@ class RefineParams:
     beyond_frac: float = 0.3
     """...that stands out this much of the end mark it lies beyond (a weaker peak
     beside a strong mark is the filter's ringing or a numeral's stroke, not a mark)."""
-    max_sweep_error_deg: float = 5.0
-    max_sweep_error_frac: float = 0.03
+    max_sweep_error_deg: float = 4.0
+    max_sweep_error_frac: float = 0.02
     """The marks found must span the registered sweep to within the smaller of
     ``max_sweep_error_deg`` and this fraction of it (a narrow scale is read from
     fewer degrees, so the same error in degrees is more of its range).  The view
     found is off by a few degrees round the dial under strong perspective; the
-    other checks (outermost pair, arc standing out, no second arc) do the
-    refusing: on four development sets (1295 gauges) 5° / 3 % read 338 where
-    3° / 1.5 % read 288, confidently wrong 9 against 8 (6° / 4 %: 352, 13)."""
+    other checks (outermost pair, arc standing out, no second arc) do most of the
+    refusing.  Over five sets (1682 gauges, one of them fresh: bench seeds
+    60000/60001), 3° / 1.5 % read 384 with 14 confidently wrong, 4° / 2 % 412
+    with 13, 5° / 3 % 443 with 17 (the fresh set alone: 96 / 6, 102 / 6, 105 / 8)."""
     min_ring_ratio: float = 0.93
     """A second ring for the perspective view must differ in radius by this factor."""
     min_second_ring_support: float = 0.7
