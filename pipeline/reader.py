@@ -14,8 +14,9 @@ The checks, in order (seed paper §3.3.1 and §3.3.3, plus our own):
 7. ``degenerate_layout`` / ``degenerate_geometry``: the homography cannot be
    built (collinear points).  A layout within 17° of a 180° sweep puts start,
    centre and end (nearly) on a line, which leaves the perspective across it
-   open: read only with a view of the dial plane from the caller (the dial
-   refinement's, ``reference_homography``), and the keypoints lying as the
+   open: read only with a view of the dial plane, from the caller (the dial
+   refinement's, ``reference_homography``) or found in ``image`` about the
+   keypoints (:func:`pipeline.refine.dial_view`), and the keypoints lying as the
    layout has them to ``max_collinear_residual`` (flag ``collinear_layout_view``).
 8. ``virtual_point_outside``: with virtual points, S' or E' closer than
    ``boundary_margin_px`` to the image border (paper's boundary constraint).
@@ -236,6 +237,7 @@ def read_skeleton(
         params=params,
         flags=flags,
         reference_homography=reference_homography,
+        image=image,
     )
     if failure is not None:
         return failure.model_copy(update=base)
@@ -350,6 +352,7 @@ def _rectify(
     params: ValidityParams,
     flags: list[str],
     reference_homography: np.ndarray | None = None,
+    image: np.ndarray | None = None,
 ) -> tuple[Rectification | None, Method | None, Reading | None]:
     """Pick and build the homography; returns (rectification, method used, failure)."""
     if method == Method.ARUCO:
@@ -380,7 +383,15 @@ def _rectify(
                 return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, f"keypoints: {e}")
         # About 180°: start, centre and end (nearly) on a line leave the perspective
         # across that line open, or barely fixed (noise amplified many times): it
-        # comes from the dial's own view, and without one there is no number.
+        # comes from the dial's own view (given, or found in the image about the
+        # keypoints), and without one there is no number.
+        if reference_homography is None and image is not None:
+            from .refine import dial_view
+
+            span = xy[:4].max(axis=0) - xy[:4].min(axis=0)
+            half = 0.6 * float(max(span.max(), 1.0))
+            box = np.array([xy[3, 0] - half, xy[3, 1] - half, xy[3, 0] + half, xy[3, 1] + half])
+            reference_homography = dial_view(image, box, xy[3])
         if reference_homography is None:
             return (
                 None,
@@ -389,7 +400,7 @@ def _rectify(
                     Reason.DEGENERATE_LAYOUT,
                     f"the registered layout puts start, center and end (nearly) on a line "
                     f"(sweep {lay.sweep_deg:.0f}°): the keypoints leave the perspective across it "
-                    f"open; it needs a view of the dial (the dial refinement gives one)",
+                    f"open, and no view of the dial was given or found in the image",
                 ),
             )
         H_ref = np.asarray(reference_homography, float)

@@ -899,10 +899,29 @@ def refine_skeleton(
         return result
     done = _finish(result, gray, layout, p)
     assert done.skeleton_xy is not None
+    return replace(done, skeleton_xy=done.skeleton_xy + off, view=_image_view(result.G, off, result.tick_r))
+
+
+def _image_view(G: np.ndarray, off: np.ndarray, radius: float) -> np.ndarray:
+    """Image pixels -> the frontal plane of frame ``G`` (of the crop at ``off``),
+    ``radius`` (frame units) to 1."""
     shift = np.array([[1.0, 0.0, -off[0]], [0.0, 1.0, -off[1]], [0.0, 0.0, 1.0]])
-    view = np.linalg.inv(result.G) @ shift
-    view = np.diag([1.0 / result.tick_r, 1.0 / result.tick_r, 1.0]) @ view
-    return replace(done, skeleton_xy=done.skeleton_xy + off, view=view / view[2, 2])
+    view = np.diag([1.0 / radius, 1.0 / radius, 1.0]) @ np.linalg.inv(G) @ shift
+    return view / view[2, 2]
+
+
+def dial_view(
+    image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, params: RefineParams | None = None
+) -> np.ndarray | None:
+    """Step 1 only: the view of the dial plane found from a box and a centre,
+    (3, 3) image pixels -> a frontal view (its ring about the origin; scale and
+    rotation arbitrary), or None where no ring is found.  What a layout of about
+    180° needs besides its four keypoints (:func:`pipeline.reader.read_skeleton`)."""
+    view = _view(image, box_xyxy, center_xy, params or RefineParams())
+    if isinstance(view, Refinement):
+        return None
+    _, pol, off = view
+    return _image_view(pol.G, off, 1.0)
 
 
 def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: RefineParams):

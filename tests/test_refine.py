@@ -350,3 +350,17 @@ def test_a_180_degree_dial_is_read_with_the_refinements_view():
         assert reading.ok, reading.message
         assert "collinear_layout_view" in reading.flags
         assert reading.value == pytest.approx(10 * position, abs=0.06)
+
+
+def test_a_labelled_180_degree_dial_reads_with_the_view_found_in_its_image():
+    """Labelled keypoints of a 180° dial (the labeler, review) leave the perspective
+    across the start-end line open; with the image the reader finds the dial's
+    view about them itself."""
+    spec = _spec(180)
+    for position in (0.2, 0.7):
+        img, kp, _ = _photo(spec, DialStyle(), position, pitch=45, yaw=10)
+        assert read_skeleton(Skeleton.from_xy(kp), spec, image_wh=(800, 600)).reason == "degenerate_layout"
+        reading = read_skeleton(Skeleton.from_xy(kp), spec, image=img, image_wh=(800, 600))
+        assert reading.ok, reading.message
+        assert "collinear_layout_view" in reading.flags
+        assert reading.value == pytest.approx(10 * position, abs=0.06)
