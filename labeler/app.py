@@ -434,7 +434,7 @@ class ClientSession:
         try:
             if g is None or spec is None:
                 raise RegistryError("ticks: pick the gauge type in 'Edit' and a labelled gauge first")
-            pos = tick_position(g.keypoints, spec, px)
+            pos = tick_position(g.keypoints, spec, px, self.image)
             current = list(parse_ticks(self.reg_ticks.value) or ())
         except RegistryError as e:
             self.reg_info.content = f"**{e}**"

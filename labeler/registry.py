@@ -77,17 +77,20 @@ def format_ticks(ticks: tuple[Tick, ...] | None) -> str:
     return ", ".join(f"{t.position:.4g}={t.value:g}" for t in ticks or ())
 
 
-def tick_position(keypoints: np.ndarray, spec: GaugeSpec, xy: tuple[float, float]) -> float:
+def tick_position(
+    keypoints: np.ndarray, spec: GaugeSpec, xy: tuple[float, float], image: np.ndarray | None = None
+) -> float:
     """Position along the scale (0–1) of an image point, through the engine: the point is
-    read as if it were the needle tip of the labelled skeleton ``keypoints`` (5, 3)."""
+    read as if it were the needle tip of the labelled skeleton ``keypoints`` (5, 3).
+    ``image``: the photo, for the view a layout of about 180° needs (not the needle)."""
     from pipeline.reader import ValidityParams, read_skeleton
     from pipeline.schema import Skeleton
 
     kp = np.asarray(keypoints, float).copy()
     kp[4, :2] = xy
     unit_spec = spec.model_copy(update={"ticks": None, "min_value": 0.0, "max_value": 1.0})
-    lenient = ValidityParams(tip_radius_range=(0.0, 100.0), end_stop_tolerance=0.0)
-    r = read_skeleton(Skeleton.from_xy(kp[:, :2]), unit_spec, params=lenient)
+    lenient = ValidityParams(tip_radius_range=(0.0, 100.0), end_stop_tolerance=0.0, refine_needle=False)
+    r = read_skeleton(Skeleton.from_xy(kp[:, :2]), unit_spec, params=lenient, image=image)
     if not r.ok or r.position is None:
         raise RegistryError(f"ticks: cannot place that point on the scale ({r.reason.value}: {r.message})")
     return float(r.position)

@@ -101,3 +101,22 @@ def test_ticks_parse_format_and_click_position():
             sweep_deg=270,
             ticks=parse_ticks("0.5=20"),
         )
+
+
+def test_a_tick_on_a_180_degree_type_is_placed_with_the_photo():
+    """A 180° type's labelled start, centre and end are on a line: placing a tick
+    needs the dial's view, which the photo gives."""
+    from datasets.synthetic import DialStyle, face_to_image_homography, place_face, render_face
+    from labeler.registry import tick_position
+    from pipeline.geometry import dial_point, warp_points
+
+    spec = spec_from_form(name="t", unit="", min_value=0, max_value=100, direction="clockwise", sweep_deg=180)
+    face = render_face(layout=spec.layout, position=0.3, spec=spec, size_px=512, style=DialStyle())
+    H = face_to_image_homography(face, image_wh=(800, 600), radius_px=150, focal_px=900, pitch_deg=40)
+    img, kp = place_face(face, H, np.full((600, 800, 3), 90, np.uint8))
+    kp3 = np.column_stack([kp, np.full(5, 2.0)])
+    c, r = face.keypoints[3], face.radius_px
+    click = warp_points(H, dial_point(-90 + 180 * 0.6, 0.93 * r, c).reshape(1, 2))[0]  # a tick at 60 %
+    with pytest.raises(RegistryError, match="degenerate_layout"):
+        tick_position(kp3, spec, tuple(click))
+    assert tick_position(kp3, spec, tuple(click), img) == pytest.approx(0.6, abs=0.005)
