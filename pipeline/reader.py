@@ -70,6 +70,7 @@ from .rectify import (
 )
 from .schema import (
     KEYPOINT_NAMES,
+    DialLayout,
     GaugeSpec,
     Method,
     Reading,
@@ -381,50 +382,7 @@ def _rectify(
                 return homography_layout(xy, lay), Method.LAYOUT, None
             except GeometryError as e:
                 return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, f"keypoints: {e}")
-        # About 180°: start, centre and end (nearly) on a line leave the perspective
-        # across that line open, or barely fixed (noise amplified many times): it
-        # comes from the dial's own view (given, or found in the image about the
-        # keypoints), and without one there is no number.
-        if reference_homography is None and image is not None:
-            from .refine import dial_view
-
-            span = xy[:4].max(axis=0) - xy[:4].min(axis=0)
-            half = 0.6 * float(max(span.max(), 1.0))
-            box = np.array([xy[3, 0] - half, xy[3, 1] - half, xy[3, 0] + half, xy[3, 1] + half])
-            reference_homography = dial_view(image, box, xy[3])
-        if reference_homography is None:
-            return (
-                None,
-                None,
-                unavailable(
-                    Reason.DEGENERATE_LAYOUT,
-                    f"the registered layout puts start, center and end (nearly) on a line "
-                    f"(sweep {lay.sweep_deg:.0f}°): the keypoints leave the perspective across it "
-                    f"open, and no view of the dial was given or found in the image",
-                ),
-            )
-        H_ref = np.asarray(reference_homography, float)
-        plane_xy = warp_points(H_ref, xy)
-        try:
-            if not np.all(np.isfinite(plane_xy)):
-                raise GeometryError("a keypoint maps to infinity in the given view")
-            rect, residual = homography_layout_collinear(plane_xy, lay)
-        except GeometryError as e:
-            return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, f"keypoints: {e}")
-        H = rect.H @ H_ref
-        if residual > params.max_collinear_residual:
-            return (
-                None,
-                None,
-                unavailable(
-                    Reason.DEGENERATE_LAYOUT,
-                    f"the registered layout puts start, center and end (nearly) on a line "
-                    f"(sweep {lay.sweep_deg:.0f}°) and the keypoints are {residual:.1%} of the "
-                    f"radius off where it has them: they fit no view of it",
-                ),
-            )
-        flags.append("collinear_layout_view")
-        return Rectification(H=H, orientation_preserved=jacobian_det(H, xy[3]) > 0), Method.LAYOUT, None
+        return _rectify_collinear(xy, lay, params, flags, reference_homography, image)
     if method in (Method.AUTO, Method.VIRTUAL_POINTS, Method.VIRTUAL_POINTS_SWEEP):
         if method == Method.VIRTUAL_POINTS_SWEEP:
             if spec.layout is None:
@@ -471,3 +429,58 @@ def _rectify(
         except GeometryError as e:
             return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, f"virtual points: {e}")
     return homography_raw(xy), Method.RAW, None
+
+
+def _rectify_collinear(
+    xy: np.ndarray,
+    lay: DialLayout,
+    params: ValidityParams,
+    flags: list[str],
+    reference_homography: np.ndarray | None,
+    image: np.ndarray | None,
+) -> tuple[Rectification | None, Method | None, Reading | None]:
+    """A layout of about 180° (:func:`pipeline.rectify.layout_near_collinear`)."""
+    # About 180°: start, centre and end (nearly) on a line leave the perspective
+    # across that line open, or barely fixed (noise amplified many times): it
+    # comes from the dial's own view (given, or found in the image about the
+    # keypoints), and without one there is no number.
+    if reference_homography is None and image is not None:
+        from .refine import dial_view
+
+        span = xy[:4].max(axis=0) - xy[:4].min(axis=0)
+        half = 0.6 * float(max(span.max(), 1.0))
+        box = np.array([xy[3, 0] - half, xy[3, 1] - half, xy[3, 0] + half, xy[3, 1] + half])
+        reference_homography = dial_view(image, box, xy[3])
+    if reference_homography is None:
+        return (
+            None,
+            None,
+            unavailable(
+                Reason.DEGENERATE_LAYOUT,
+                f"the registered layout puts start, center and end (nearly) on a line "
+                f"(sweep {lay.sweep_deg:.0f}°): the keypoints leave the perspective across it "
+                f"open, and no view of the dial was given or found in the image",
+            ),
+        )
+    H_ref = np.asarray(reference_homography, float)
+    plane_xy = warp_points(H_ref, xy)
+    try:
+        if not np.all(np.isfinite(plane_xy)):
+            raise GeometryError("a keypoint maps to infinity in the given view")
+        rect, residual = homography_layout_collinear(plane_xy, lay)
+    except GeometryError as e:
+        return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, f"keypoints: {e}")
+    H = rect.H @ H_ref
+    if residual > params.max_collinear_residual:
+        return (
+            None,
+            None,
+            unavailable(
+                Reason.DEGENERATE_LAYOUT,
+                f"the registered layout puts start, center and end (nearly) on a line "
+                f"(sweep {lay.sweep_deg:.0f}°) and the keypoints are {residual:.1%} of the "
+                f"radius off where it has them: they fit no view of it",
+            ),
+        )
+    flags.append("collinear_layout_view")
+    return Rectification(H=H, orientation_preserved=jacobian_det(H, xy[3]) > 0), Method.LAYOUT, None
