@@ -107,6 +107,12 @@ class RefineParams:
     of the best arc of the registered sweep anywhere round the dial."""
     min_needle_contrast: float = 4.0
     """Needle peak over the robust spread of the needle profile."""
+    needle_cover: float = 0.8
+    """The needle stands out over this fraction of 40 to 75 % of the tick radius
+    (its profile is that quantile): a printed arrow or logo that covers part of
+    the band is not taken for it.  Over five sets (1682 gauges) 0.8 read 427 with
+    9 confidently wrong, the median (0.5) 412 with 13 (three of the fresh set's six
+    were a printed triangle under the mid mark taken for a faint needle)."""
     max_second_needle: float = 0.7
     step_deg: float = 0.5
     end_search_deg: float = 6.0
@@ -659,7 +665,7 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
     tick_r = float(rho[outer])
 
     # The needle: a consistent line from 40 to 75 % of the tick radius.
-    line = _needle_profile(P, rho, tick_r)
+    line = _needle_profile(P, rho, tick_r, p.needle_cover)
     needle, needle_fail = _find_needle(line, angles, p)
 
     # The scale: the first and last marks, a pair of clear marks the registered
@@ -784,15 +790,17 @@ def _end_pair(
     return (float(pos[i[b]]), float(pos[i[b]] + span[i[b], j[b]])), float(contrast[b])
 
 
-def _needle_profile(P: np.ndarray, rho: np.ndarray, tick_r: float) -> np.ndarray | None:
-    """How much each angle of the unwrapped frame stands out from its ring, as the
-    median over 40 to 75 % of the tick radius (the needle the whole way, not a
-    digit; the counterweight ends before), (n_a,); None when that band is too thin."""
+def _needle_profile(P: np.ndarray, rho: np.ndarray, tick_r: float, cover: float) -> np.ndarray | None:
+    """How much each angle of the unwrapped frame stands out from its ring over
+    ``cover`` of 40 to 75 % of the tick radius (the needle the whole way, not a
+    digit or a printed arrow; the counterweight ends before), (n_a,); None when
+    that band is too thin."""
     nb = (rho >= 0.4 * tick_r) & (rho <= 0.75 * tick_r)
     if nb.sum() < 3:
         return None
     Q = P[:, nb]
-    return _circ_smooth(np.median(np.abs(Q - np.median(Q, axis=0, keepdims=True)), axis=1), 2)
+    d = np.abs(Q - np.median(Q, axis=0, keepdims=True))
+    return _circ_smooth(np.percentile(d, 100.0 * (1.0 - cover), axis=1), 2)
 
 
 def _find_needle(
@@ -1012,7 +1020,7 @@ def find_needle(
     gray, pol, off = view
     _, outer = _tick_band(pol.hp)
     tick_r = float(pol.rho[outer])
-    needle, fail = _find_needle(_needle_profile(pol.P, pol.rho, tick_r), pol.angles, p)
+    needle, fail = _find_needle(_needle_profile(pol.P, pol.rho, tick_r, p.needle_cover), pol.angles, p)
     if fail is not None or needle is None:
         assert fail is not None
         return NeedleFind(fail.status, None, None, fail.detail, fail.needle_contrast)
