@@ -20,7 +20,10 @@ the printed dial, starting from the model's box and centre:
    proud of it) is the vanishing line.  Used when at least ``min_tick_lines``
    straight marks agree, from enough directions; twice, as the second unwrap
    sees the marks straighter.  Where the marks cannot fix it (dots, short
-   marks) but a second ring of a clearly different size is found, the two rings
+   marks), the hub (the needle's cap: a small disc, whose ellipse's centre is
+   the image of the centre to within its size squared) gives that centre, and
+   its polar with respect to the ring the vanishing line.  Else, where a second
+   ring of a clearly different size is found, the two rings
    give the perspective (the image of the centre is the eigenvector of C1⁻¹C2
    with the distinct eigenvalue, its polar the vanishing line), used when the
    second ring goes most of the way round and the correction is small.
@@ -28,14 +31,16 @@ the printed dial, starting from the model's box and centre:
    median of its ring over 8° (the face behind narrow marks); the ring with the
    most of it is the tick band, its outer edge the tick arc.
 3. **Needle.**  The ray, inside the tick band, whose pixels differ most
-   consistently from their ring's median (a line the whole way, not a digit).
+   consistently from their ring's median (over 80 % of its band: a line the
+   whole way, not a digit or a printed arrow).
    The counterweight ends near the hub, so a band from 40 to 75 % of the tick
    radius sees only the needle proper.  A second line nearly as strong: ambiguous.
 4. **Scale rotation.**  The band's angular energy peaks at every mark (the
    needle masked over its own width, the tail where it reaches that far out).
-   Of the pairs of clear marks that span the registered sweep (within 3° or
-   1.5 % of it), with no clear mark just beyond either end (they are the
-   outermost) and whose arc stands out from the gap nearly as well as the best
+   Of the pairs of clear marks that span the registered sweep (within 4° or
+   2 % of it), with no clear mark just beyond either end (they are the
+   outermost; a needle at rest on an end mark stands in for the mark it hides)
+   and whose arc stands out from the gap nearly as well as the best
    arc of that sweep anywhere (not two stray peaks in a quiet part of the
    dial), the one that stands out most is the first and the last mark; its
    bisector fixes the face's rotation.
@@ -148,6 +153,19 @@ class RefineParams:
     min_tick_ends: int = 8
     min_tick_arc_deg: float = 120.0
     """The marks' ends must cover this much of the dial to fix the ellipse."""
+    hub_centre: bool = True
+    """Where the marks do not fix the view: the projected centre from the hub (the
+    needle's cap, a small disc about the pivot, whose ellipse centre is the image
+    of the centre to within its size squared), with the ring's conic.  Over five
+    sets (1682 gauges) reads 427 -> 449, confidently wrong 9 -> 10, medians
+    0.25-0.40 -> 0.21-0.34 % FS (the fresh set: median / p90 0.36 / 2.23 ->
+    0.25 / 1.47)."""
+    hub_inliers: float = 0.4
+    """Fraction of rays round the hub that must see its edge at a consistent radius."""
+    hub_min_step: float = 2.0
+    """Grey-level step of the hub's edge (and at least half the rays' median)."""
+    hub_fit: float = 0.05
+    """Median misfit of the hub's ellipse, in its radii."""
     centre_on_needle: bool = True
     """Move the centre across onto the needle's line (the pivot lies on it)."""
     crop_margin: float = 2.2
@@ -932,6 +950,43 @@ def dial_view(
     return _image_view(pol.G, off, 1.0)
 
 
+def _hub_centre(gray: np.ndarray, G: np.ndarray, p: RefineParams) -> np.ndarray | None:
+    """The image of the dial's centre from the hub: the ellipse through the
+    strongest radial step within 2 to 35 % of the ring's radius on rays about
+    the frame's centre, fitted, then again on rays about that ellipse's centre
+    (from a point off the hub's centre the rays see its edge at varying radii);
+    accepted where enough rays see the edge and it fits (the needle and its tail
+    cross it: their rays are outliers); None otherwise."""
+    angles = np.arange(0.0, 360.0, 3.0)
+    rho = np.linspace(0.02, 0.35, 67)
+    centre = np.zeros(2)
+    for _ in range(2):
+        Gc = G @ np.array([[1.0, 0.0, centre[0]], [0.0, 1.0, centre[1]], [0.0, 0.0, 1.0]])
+        d = np.abs(np.diff(_polar(gray, Gc, angles, rho), axis=1))
+        j = np.argmax(d[:, 1:], axis=1) + 1  # skip the first step (the start's own pixels)
+        strength = d[np.arange(len(angles)), j]
+        seen = strength > max(0.5 * float(np.median(strength)), p.hub_min_step)
+        if seen.mean() < p.hub_inliers:
+            return None
+        pts = _to_image(Gc, angles[seen], 0.5 * (rho[j] + rho[j + 1])[seen])
+        ell = cv2.fitEllipseDirect(pts.astype(np.float32))
+        misfit = np.abs(_ellipse_radius(pts, ell) - 1.0)
+        if not np.all(np.isfinite(misfit)):
+            return None
+        inl = misfit < 3 * p.hub_fit
+        if inl.sum() < p.hub_inliers * len(angles) or inl.sum() < 6:
+            return None
+        ell = cv2.fitEllipseDirect(pts[inl].astype(np.float32))
+        misfit = np.abs(_ellipse_radius(pts[inl], ell) - 1.0)
+        if not np.all(np.isfinite(misfit)) or float(np.median(misfit)) > p.hub_fit:
+            return None
+        q = np.linalg.solve(G, np.array([ell[0][0], ell[0][1], 1.0]))
+        centre = q[:2] / q[2]
+        if np.linalg.norm(centre) > 0.3:
+            return None
+    return np.array(ell[0], dtype=np.float64)
+
+
 def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: RefineParams):
     """Step 1: the blurred grey crop about the dial, the dial unwrapped in the view
     found, and the crop's offset in the image; or the failure."""
@@ -985,6 +1040,13 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
                 break
             G, by_marks = Gt, True
             pol = _unwrap(gray, G, ring_r, p)
+    if not by_marks and p.hub_centre:
+        hub = _hub_centre(gray, G, p)
+        if hub is not None and np.linalg.norm(hub - ell[0]) <= p.max_tick_shift * ring_r:
+            Gh = _frame_from_centre(_conic(ell), hub)
+            if Gh is not None:
+                G, by_marks = Gh, True
+                pol = _unwrap(gray, G, ring_r, p)
     if not by_marks:
         second = _second_ring(steps, ell, p, contours, c0, r0)
         Gp = None if second is None else _perspective_frame(ell, second)

@@ -364,3 +364,31 @@ def test_a_labelled_180_degree_dial_reads_with_the_view_found_in_its_image():
         assert reading.ok, reading.message
         assert "collinear_layout_view" in reading.flags
         assert reading.value == pytest.approx(10 * position, abs=0.06)
+
+
+def test_the_hub_gives_the_projected_centre():
+    """A small disc about the pivot: its ellipse's centre is the image of the
+    dial's centre to within its size squared, where a ring's is several % off."""
+    import cv2
+
+    from pipeline.refine import RefineParams, _affine_frame, _gray, _hub_centre
+
+    style = DialStyle(cap_frac=0.08)
+    face = render_face(layout=DialLayout.symmetric(270), position=0.3, size_px=512, style=style)
+    H = face_to_image_homography(
+        face, image_wh=(800, 600), radius_px=150, focal_px=1400, pitch_deg=30, yaw_deg=20
+    )
+    img, kp = place_face(face, H, np.full((600, 800, 3), 90, np.uint8))
+    c_face, r = face.keypoints[3], face.radius_px
+    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    rim = warp_points(H, np.column_stack([c_face[0] + r * np.cos(a), c_face[1] + r * np.sin(a)]))
+    ring = cv2.fitEllipseDirect(rim.astype(np.float32))  # the tick arc's ellipse
+    assert np.linalg.norm(np.array(ring[0]) - kp[3]) > 0.04 * 150  # its centre is off
+    gray = cv2.GaussianBlur(_gray(img), (0, 0), 0.8)
+    hub = _hub_centre(gray, _affine_frame(ring), RefineParams())
+    assert hub is not None
+    assert np.linalg.norm(hub - kp[3]) < 0.005 * 150
+    # No hub (a blank face about the centre): none found.
+    blank = gray.copy()
+    cv2.circle(blank, tuple(int(v) for v in kp[3]), 90, float(np.median(gray)), -1)
+    assert _hub_centre(blank, _affine_frame(ring), RefineParams()) is None
