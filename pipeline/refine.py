@@ -19,10 +19,11 @@ the printed dial, starting from the model's box and centre:
    to the ellipse through their outer ends (on the face, where a bezel may stand
    proud of it) is the vanishing line.  Used when at least ``min_tick_lines``
    straight marks agree, from enough directions; twice, as the second unwrap
-   sees the marks straighter.  Where the marks cannot fix it (dots, short
-   marks), the hub (the needle's cap: a small disc, whose ellipse's centre is
-   the image of the centre to within its size squared) gives that centre, and
-   its polar with respect to the ring the vanishing line.  Else, where a second
+   sees the marks straighter.  Before the marks, the hub (the needle's cap: a
+   small disc, whose ellipse's centre is the image of the centre to within its
+   size squared) gives that centre where it is found, and its polar with
+   respect to the ring the vanishing line.  Where neither fixes it (dots, short
+   marks, no cap), where a second
    ring of a clearly different size is found, the two rings
    give the perspective (the image of the centre is the eigenvector of C1⁻¹C2
    with the distinct eigenvalue, its polar the vanishing line), used when the
@@ -154,12 +155,13 @@ class RefineParams:
     min_tick_arc_deg: float = 120.0
     """The marks' ends must cover this much of the dial to fix the ellipse."""
     hub_centre: bool = True
-    """Where the marks do not fix the view: the projected centre from the hub (the
-    needle's cap, a small disc about the pivot, whose ellipse centre is the image
-    of the centre to within its size squared), with the ring's conic.  Over five
-    sets (1682 gauges) reads 427 -> 449, confidently wrong 9 -> 10, medians
-    0.25-0.40 -> 0.21-0.34 % FS (the fresh set: median / p90 0.36 / 2.23 ->
-    0.25 / 1.47)."""
+    """The projected centre from the hub (the needle's cap, a small disc about the
+    pivot, whose ellipse centre is the image of the centre to within its size
+    squared), with the ring's conic, before the marks' lines are tried.  Over
+    five sets (1682 gauges) reads 427 -> 455, confidently wrong 9 -> 10, medians
+    0.25-0.40 -> 0.18-0.26 % FS (the fresh set: median / p90 0.36 / 2.23 ->
+    0.24 / 1.46); the views it gives are off by 0.28° round the dial (median of
+    the largest error; the marks' lines 0.87°, one ring's affine view 2.4°)."""
     hub_inliers: float = 0.4
     """Fraction of rays round the hub that must see its edge at a consistent radius."""
     hub_min_step: float = 2.0
@@ -1020,7 +1022,15 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
     G = _affine_frame(ell)
     pol = _unwrap(gray, G, ring_r, p)
     by_marks = False
-    if p.tick_centre:
+    if p.hub_centre:
+        # The view from the hub: its ellipse's centre is the image of the centre.
+        hub = _hub_centre(gray, G, p)
+        if hub is not None and np.linalg.norm(hub - ell[0]) <= p.max_tick_shift * ring_r:
+            Gh = _frame_from_centre(_conic(ell), hub)
+            if Gh is not None:
+                G, by_marks = Gh, True
+                pol = _unwrap(gray, G, ring_r, p)
+    if p.tick_centre and not by_marks:
         # The view from the marks: about where their lines meet, when they agree
         # on it, and from the ellipse through their outer ends where those go far
         # enough round (the marks are on the face; a bezel may stand proud of it).
@@ -1040,13 +1050,6 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
                 break
             G, by_marks = Gt, True
             pol = _unwrap(gray, G, ring_r, p)
-    if not by_marks and p.hub_centre:
-        hub = _hub_centre(gray, G, p)
-        if hub is not None and np.linalg.norm(hub - ell[0]) <= p.max_tick_shift * ring_r:
-            Gh = _frame_from_centre(_conic(ell), hub)
-            if Gh is not None:
-                G, by_marks = Gh, True
-                pol = _unwrap(gray, G, ring_r, p)
     if not by_marks:
         second = _second_ring(steps, ell, p, contours, c0, r0)
         Gp = None if second is None else _perspective_frame(ell, second)
