@@ -525,6 +525,7 @@ class _Frame:
     rot: float
     contrast: float
     needle_contrast: float
+    centre_known: bool = False
 
 
 @dataclass(frozen=True)
@@ -537,6 +538,8 @@ class _Polar:
     rho: np.ndarray
     P: np.ndarray
     hp: np.ndarray
+    centre_known: bool = False
+    """The frame's centre is the hub's (the pivot itself): not moved onto the needle."""
 
 
 def _unwrap(gray: np.ndarray, G: np.ndarray, ring_r: float, p: RefineParams) -> _Polar:
@@ -719,7 +722,7 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
     rot = bisector_frame - (layout.start_deg + sign * sweep / 2.0)  # frame angle = layout angle + rot
 
     tip_r = _tip_radius(gray, pol, needle_deg, tick_r)
-    return _Frame(G, tick_r, needle_deg, tip_r, rot, contrast, n_contrast)
+    return _Frame(G, tick_r, needle_deg, tip_r, rot, contrast, n_contrast, pol.centre_known)
 
 
 def _tip_radius(gray: np.ndarray, pol: _Polar, needle_deg: float, tick_r: float) -> float:
@@ -881,17 +884,20 @@ def _finish(f: _Frame, gray: np.ndarray, layout, p: RefineParams) -> Refinement:
         G, np.array([layout.start_deg, layout.mid_deg, layout.end_deg]) + f.rot, np.full(3, f.tick_r)
     )
     tip = _to_image(G, np.array([f.needle_deg]), np.array([f.tip_r]))
-    centre = _pivot(gray, G, f.needle_deg, f.tick_r, p)
+    centre = _pivot(gray, G, f.needle_deg, f.tick_r, p, f.centre_known)
     xy = np.vstack([marks, centre[None, :], tip])
     return Refinement("refined", xy, "", arc_contrast=f.contrast, needle_contrast=f.needle_contrast)
 
 
-def _pivot(gray: np.ndarray, G: np.ndarray, needle_deg: float, tick_r: float, p: RefineParams) -> np.ndarray:
+def _pivot(
+    gray: np.ndarray, G: np.ndarray, needle_deg: float, tick_r: float, p: RefineParams, known: bool = False
+) -> np.ndarray:
     """The centre (image): the frame's, moved across onto the needle's own line
     where it can be followed (the pivot is on the needle; the one error of a
-    ring's centre that the needle's angle feels most)."""
+    ring's centre that the needle's angle feels most), unless ``known`` (the
+    hub's: on five sets the medians 0.18-0.26 -> 0.16-0.26 % FS left so)."""
     centre = _to_image(G, np.array([0.0]), np.array([0.0]))[0]
-    if p.centre_on_needle:
+    if p.centre_on_needle and not known:
         line = _needle_line(gray, G, needle_deg, tick_r)
         if line is not None:
             offset, _ = line
@@ -1029,7 +1035,7 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
             Gh = _frame_from_centre(_conic(ell), hub)
             if Gh is not None:
                 G, by_marks = Gh, True
-                pol = _unwrap(gray, G, ring_r, p)
+                pol = replace(_unwrap(gray, G, ring_r, p), centre_known=True)
     if p.tick_centre and not by_marks:
         # The view from the marks: about where their lines meet, when they agree
         # on it, and from the ellipse through their outer ends where those go far
@@ -1091,7 +1097,7 @@ def find_needle(
         return NeedleFind(fail.status, None, None, fail.detail, fail.needle_contrast)
     deg, contrast = needle
     tip = _to_image(pol.G, np.array([deg]), np.array([_tip_radius(gray, pol, deg, tick_r)]))[0]
-    centre = _pivot(gray, pol.G, deg, tick_r, p)
+    centre = _pivot(gray, pol.G, deg, tick_r, p, pol.centre_known)
     return NeedleFind("refined", centre + off, tip + off, "", contrast)
 
 
