@@ -39,7 +39,7 @@ the printed dial, starting from the model's box and centre:
 4. **Scale rotation.**  The band's angular energy peaks at every mark (the
    needle masked over its own width, the tail where it reaches that far out).
    Of the pairs of clear marks that span the registered sweep (within 4° or
-   2 % of it), with no clear mark just beyond either end (they are the
+   2 % of it), with no clear mark within 15° beyond either end (they are the
    outermost; a needle at rest on an end mark stands in for the mark it hides)
    and whose arc stands out from the gap nearly as well as the best
    arc of that sweep anywhere (not two stray peaks in a quiet part of the
@@ -121,8 +121,11 @@ class RefineParams:
     were a printed triangle under the mid mark taken for a faint needle)."""
     max_second_needle: float = 0.7
     step_deg: float = 0.5
-    end_search_deg: float = 6.0
-    """No clear mark may lie this close beyond the first or the last..."""
+    end_search_deg: float = 15.0
+    """No clear mark may lie this close beyond the first or the last (a pair a
+    mark or two inside the true ends spans the sweep under a view a few degrees
+    off; over five sets, 1682 gauges, 6° read 455 with 10 confidently wrong, 12°
+    439 with 7, 15° 435 with 6)..."""
     beyond_frac: float = 0.3
     """...that stands out this much of the end mark it lies beyond (a weaker peak
     beside a strong mark is the filter's ringing or a numeral's stroke, not a mark)."""
