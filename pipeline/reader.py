@@ -451,36 +451,31 @@ def _rectify_collinear(
         half = 0.6 * float(max(span.max(), 1.0))
         box = np.array([xy[3, 0] - half, xy[3, 1] - half, xy[3, 0] + half, xy[3, 1] + half])
         reference_homography = dial_view(image, box, xy[3])
-    if reference_homography is None:
+
+    def refused(why: str) -> tuple[None, None, Reading]:
         return (
             None,
             None,
             unavailable(
                 Reason.DEGENERATE_LAYOUT,
                 f"the registered layout puts start, center and end (nearly) on a line "
-                f"(sweep {lay.sweep_deg:.0f}°): the keypoints leave the perspective across it "
-                f"open, and no view of the dial was given or found in the image",
+                f"(sweep {lay.sweep_deg:.0f}°){why}",
             ),
         )
-    H_ref = np.asarray(reference_homography, float)
-    plane_xy = warp_points(H_ref, xy)
+
+    if reference_homography is None:
+        return refused(
+            ": the keypoints leave the perspective across it open, "
+            "and no view of the dial was given or found in the image"
+        )
     try:
-        if not np.all(np.isfinite(plane_xy)):
-            raise GeometryError("a keypoint maps to infinity in the given view")
-        rect, residual = homography_layout_collinear(plane_xy, lay)
+        rect, residual = homography_layout_collinear(xy, lay, reference_homography)
     except GeometryError as e:
         return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, f"keypoints: {e}")
-    H = rect.H @ H_ref
     if residual > params.max_collinear_residual:
-        return (
-            None,
-            None,
-            unavailable(
-                Reason.DEGENERATE_LAYOUT,
-                f"the registered layout puts start, center and end (nearly) on a line "
-                f"(sweep {lay.sweep_deg:.0f}°) and the keypoints are {residual:.1%} of the "
-                f"radius off where it has them: they fit no view of it",
-            ),
+        return refused(
+            f" and the keypoints are {residual:.1%} of the radius off where it has them: "
+            "they fit no view of it"
         )
     flags.append("collinear_layout_view")
-    return Rectification(H=H, orientation_preserved=jacobian_det(H, xy[3]) > 0), Method.LAYOUT, None
+    return rect, Method.LAYOUT, None

@@ -173,7 +173,9 @@ def layout_near_collinear(layout: DialLayout) -> bool:
     return abs(np.cos(np.radians(layout.sweep_deg) / 2.0)) < NEAR_COLLINEAR
 
 
-def homography_layout_collinear(skeleton_xy: np.ndarray, layout: DialLayout) -> tuple[Rectification, float]:
+def homography_layout_collinear(
+    skeleton_xy: np.ndarray, layout: DialLayout, view: np.ndarray | None = None
+) -> tuple[Rectification, float]:
     """For a layout whose start, centre and end are on a line, or nearly (a sweep
     of about 180°).  There the four points fix a homography up to one parameter,
     or barely (the exact four-point map amplifies keypoint noise many times):
@@ -185,10 +187,15 @@ def homography_layout_collinear(skeleton_xy: np.ndarray, layout: DialLayout) -> 
     or below, an error that grows with the tilt and the closeness (1 % of full
     scale at 30°, 3 % close up).  Also returns the largest residual over the mean
     mark radius: the image points must lie as the layout has them (lines stay
-    lines), else the skeleton fits no view of it.  Raises GeometryError when the
-    points leave even this view undetermined."""
+    lines), else the skeleton fits no view of it.  ``view`` (3, 3): source pixels
+    to a view of the dial plane (up to a similarity) to fit in; the homography
+    returned maps the source.  Raises GeometryError when the points leave even
+    this view undetermined or a point maps to infinity in ``view``."""
     xy = as_points(skeleton_xy)
-    src = xy[:4]
+    pre = np.eye(3) if view is None else np.asarray(view, dtype=np.float64)
+    src = warp_points(pre, xy[:4])
+    if not np.all(np.isfinite(src)):
+        raise GeometryError("a keypoint maps to infinity in the given view")
     frontal = np.vstack(
         [frame_points([layout.start_deg, layout.mid_deg, layout.end_deg]), FRAME_CENTER_PX[None, :]]
     )
@@ -214,7 +221,7 @@ def homography_layout_collinear(skeleton_xy: np.ndarray, layout: DialLayout) -> 
     back = warp_points(to_image, frontal)
     scale = float(np.mean(np.linalg.norm(src[:3] - src[3], axis=1)))
     residual = float(np.max(np.linalg.norm(back - src, axis=1)) / max(scale, 1e-9))
-    H = np.linalg.inv(to_image)
+    H = np.linalg.inv(to_image) @ pre
     return _finish(H / H[2, 2], xy[3]), residual
 
 

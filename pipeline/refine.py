@@ -166,7 +166,7 @@ class RefineParams:
     0.24 / 1.46); the views it gives are off by 0.28° round the dial (median of
     the largest error; the marks' lines 0.87°, one ring's affine view 2.4°)."""
     hub_inliers: float = 0.4
-    """Fraction of rays round the hub that must see its edge at a consistent radius."""
+    """Fraction of rays round the hub that must see its edge, and fit its ellipse."""
     hub_min_step: float = 2.0
     """Grey-level step of the hub's edge (and at least half the rays' median)."""
     hub_fit: float = 0.05
@@ -1029,7 +1029,7 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
     if support < p.min_ray_support:
         return _fail("no_dial_edge", f"best ring on {support:.0%} of the rays")
     G = _affine_frame(ell)
-    pol = _unwrap(gray, G, ring_r, p)
+    pol = None
     by_marks = False
     if p.hub_centre:
         # The view from the hub: its ellipse's centre is the image of the centre.
@@ -1039,6 +1039,8 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
             if Gh is not None:
                 G, by_marks = Gh, True
                 pol = replace(_unwrap(gray, G, ring_r, p), centre_known=True)
+    if pol is None:
+        pol = _unwrap(gray, G, ring_r, p)
     if p.tick_centre and not by_marks:
         # The view from the marks: about where their lines meet, when they agree
         # on it, and from the ellipse through their outer ends where those go far
