@@ -336,6 +336,43 @@ def _support_many(steps: np.ndarray, ells: list, tol: float) -> np.ndarray:
     return on.any(axis=2).mean(axis=1)
 
 
+_DROP_ONE_OF_SIX = np.array([[j for j in range(6) if j != i] for i in range(6)])
+_ALTERNATE_SIGNS = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+
+
+def _ellipses_through(samples: np.ndarray) -> list:
+    """The ellipse through each sample's five points, (M, 5, 2), in OpenCV's form
+    ((cx, cy), (w, h), angle in degrees); samples whose conic is not a real ellipse
+    (a hyperbola, five points on one line) are left out.  All at once, where a
+    call of ``cv2.fitEllipseDirect`` per sample costs most of the RANSAC."""
+    if len(samples) == 0:
+        return []
+    mu = samples.mean(axis=1, keepdims=True)
+    sc = np.maximum(np.abs(samples - mu).max(axis=(1, 2), keepdims=True), 1e-9)
+    q = (samples - mu) / sc  # centred and scaled: a well-conditioned design matrix
+    x, y = q[..., 0], q[..., 1]
+    D = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=-1)  # (M, 5, 6)
+    # The conic's coefficients, D's null vector: its signed 5x5 minors (cofactors).
+    minors = np.linalg.det(np.moveaxis(D[:, :, _DROP_ONE_OF_SIX], 2, 1))  # (M, 6)
+    A, B, C, Dx, Ey, F = np.moveaxis(minors * _ALTERNATE_SIGNS, -1, 0)
+    M = np.stack([np.stack([A, B / 2], -1), np.stack([B / 2, C], -1)], -2)  # (M, 2, 2)
+    ok = 4 * A * C - B * B > 1e-12 * (A * A + C * C)  # an ellipse, not a hyperbola or a line pair
+    M, Dx, Ey, F, s_ = M[ok], Dx[ok], Ey[ok], F[ok], sc[ok, 0, 0]
+    c = np.linalg.solve(M, -0.5 * np.stack([Dx, Ey], -1)[..., None])[..., 0]  # (K, 2)
+    f = F + 0.5 * (Dx * c[:, 0] + Ey * c[:, 1])
+    lam, vec = np.linalg.eigh(M)
+    semi = -f[:, None] / lam
+    real = np.all(semi > 0, axis=1)  # not an imaginary ellipse
+    ax = 2.0 * np.sqrt(np.where(real[:, None], semi, 1.0)) * s_[:, None]
+    ang = np.degrees(np.arctan2(vec[:, 1, 0], vec[:, 0, 0]))
+    ctr = c * s_[:, None] + mu[ok, 0]
+    keep = real & (ax.min(axis=1) > 1)
+    return [
+        ((float(ctr[k, 0]), float(ctr[k, 1])), (float(ax[k, 0]), float(ax[k, 1])), float(ang[k]))
+        for k in np.flatnonzero(keep)
+    ]
+
+
 def _fit_ring(
     steps: np.ndarray, p: RefineParams, hypotheses: list, c0: np.ndarray, r0: float, accept=lambda e: True
 ):
@@ -352,14 +389,11 @@ def _fit_ring(
         return None
     tol = p.ring_tolerance
     cands = [e for e in hypotheses if _plausible(e, c0, r0, p) and accept(e)]
-    # Samples of five steps on five different rays, drawn all at once.
+    # Samples of five steps on five different rays, drawn all at once, and the
+    # ellipse through each sample's five points.
     draws = rng.integers(0, len(pts), (p.ransac_iters, 5))
     distinct = np.all(np.diff(np.sort(rays[draws], axis=1), axis=1) > 0, axis=1)
-    pts32 = pts.astype(np.float32)
-    for idx in draws[distinct]:
-        ell = cv2.fitEllipseDirect(pts32[idx])
-        if not np.all(np.isfinite(ell[1])) or min(ell[1]) <= 1:
-            continue
+    for ell in _ellipses_through(pts[draws[distinct]]):
         if _plausible(ell, c0, r0, p) and accept(ell):
             cands.append(ell)
     if not cands:
@@ -502,15 +536,34 @@ def _fine_structure(P: np.ndarray, k: int, stride: int = 2) -> np.ndarray:
     n = P.shape[0]
     pad = k // 2
     wrapped = np.concatenate([P[-pad:], P, P[:pad]], axis=0)
-    win = np.lib.stride_tricks.sliding_window_view(wrapped, k, axis=0)[::stride, ..., ::2]
-    m = win.shape[-1] // 2  # the window holds an odd count: its median is one order statistic
-    coarse = np.partition(win, m, axis=-1)[..., m]  # (ceil(n / stride), n_radii), at angles 0, stride, ...
+    n_coarse = -(-n // stride)
+    # Every second sample of the window: an odd count, whose median is one order statistic.
+    taps = [wrapped[j : j + stride * (n_coarse - 1) + 1 : stride] for j in range(0, k, 2)]
+    if len(taps) == 9:
+        coarse = _median9(taps)  # a sorting network: exact, several times faster than a partition
+    else:
+        coarse = np.median(np.stack(taps, axis=-1), axis=-1)
     pos = np.arange(n) / stride
     i0 = np.floor(pos).astype(int) % len(coarse)
     i1 = (i0 + 1) % len(coarse)
     f = (pos - np.floor(pos))[:, None]
     face = coarse[i0] * (1 - f) + coarse[i1] * f
     return np.abs(P - face).astype(np.float32)
+
+
+_MEDIAN9_NETWORK = (
+    (1, 2), (4, 5), (7, 8), (0, 1), (3, 4), (6, 7), (1, 2), (4, 5), (7, 8), (0, 3),
+    (5, 8), (4, 7), (3, 6), (1, 4), (2, 5), (4, 7), (4, 2), (6, 4), (4, 2),
+)  # fmt: skip
+"""Compare-exchange pairs that leave the median of nine in the fifth (Paeth's network)."""
+
+
+def _median9(taps: list[np.ndarray]) -> np.ndarray:
+    """The elementwise median of nine equally shaped arrays."""
+    p = list(taps)
+    for a, b in _MEDIAN9_NETWORK:
+        p[a], p[b] = np.minimum(p[a], p[b]), np.maximum(p[a], p[b])
+    return p[4]
 
 
 def _fail(status: Status, detail: str, **kw) -> Refinement:

@@ -392,3 +392,38 @@ def test_the_hub_gives_the_projected_centre():
     blank = gray.copy()
     cv2.circle(blank, tuple(int(v) for v in kp[3]), 90, float(np.median(gray)), -1)
     assert _hub_centre(blank, _affine_frame(ring), RefineParams()) is None
+
+
+def test_the_fine_structure_is_the_distance_from_the_rings_running_median():
+    """The sorting network gives exactly the median the definition names."""
+    from pipeline.refine import _fine_structure
+
+    rng = np.random.default_rng(3)
+    P = (rng.random((720, 40)) * 255).astype(np.float32)
+    P[:, 5] = 7.0  # ties
+    k, stride = 17, 2
+    wrapped = np.concatenate([P[-(k // 2) :], P, P[: k // 2]])
+    coarse = np.array([np.median(wrapped[i : i + k : 2], axis=0) for i in range(0, len(P), stride)])
+    face = np.empty_like(P)
+    face[0::2] = coarse
+    face[1::2] = 0.5 * (coarse + np.roll(coarse, -1, axis=0))  # halfway between its neighbours
+    assert np.allclose(_fine_structure(P, k, stride), np.abs(P - face), atol=1e-3)
+
+
+def test_the_ransac_ellipse_passes_through_its_five_points():
+    from pipeline.refine import _ellipse_radius, _ellipses_through
+
+    rng = np.random.default_rng(4)
+    samples, truth = [], []
+    for _ in range(50):
+        c, a, b, t = rng.uniform(50, 300, 2), rng.uniform(20, 100), rng.uniform(10, 100), rng.uniform(0, np.pi)
+        phi = rng.uniform(0, 2 * np.pi, 5)
+        u, v = a * np.cos(phi), b * np.sin(phi)
+        samples.append(c + np.stack([u * np.cos(t) - v * np.sin(t), u * np.sin(t) + v * np.cos(t)], 1))
+        truth.append((c, sorted((2 * a, 2 * b))))
+    hyperbola = np.array([[1.0, 1.0], [2.0, 0.5], [4.0, 0.25], [-1.0, -1.0], [-2.0, -0.5]]) * 50 + 200
+    ells = _ellipses_through(np.array([*samples, hyperbola]))
+    assert len(ells) == 50  # the hyperbola's five points have no ellipse through them
+    for ell, pts, (c, axes) in zip(ells, samples, truth, strict=True):
+        assert np.allclose(_ellipse_radius(pts, ell), 1.0, atol=1e-6)
+        assert np.allclose(ell[0], c, atol=1e-6) and np.allclose(sorted(ell[1]), axes, rtol=1e-6)
