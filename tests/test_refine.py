@@ -416,7 +416,8 @@ def test_the_ransac_ellipse_passes_through_its_five_points():
     rng = np.random.default_rng(4)
     samples, truth = [], []
     for _ in range(50):
-        c, a, b, t = rng.uniform(50, 300, 2), rng.uniform(20, 100), rng.uniform(10, 100), rng.uniform(0, np.pi)
+        c, t = rng.uniform(50, 300, 2), rng.uniform(0, np.pi)
+        a, b = rng.uniform(20, 100), rng.uniform(10, 100)
         phi = rng.uniform(0, 2 * np.pi, 5)
         u, v = a * np.cos(phi), b * np.sin(phi)
         samples.append(c + np.stack([u * np.cos(t) - v * np.sin(t), u * np.sin(t) + v * np.cos(t)], 1))
