@@ -44,6 +44,19 @@ that way and learnt the centre (near its anchor) but not the marks or the tip.  
 sits next to the anchor, so it keeps a tight 0.05: at 0.2 for every point the centre
 error doubled (model v2, 25 epochs); 8 more epochs at 0.05 for it brought it back
 (v2b, the bundled model)."""
+FINETUNE_KPT_SIGMAS = (0.07, 0.07, 0.07, 0.05, 0.07)
+"""The loss's sigmas when trained weights are fine-tuned (``train(init_weights=...)``).
+From trained weights the marks and the tip are a fifth to a third of the radius off,
+where the loose :data:`TRAIN_KPT_SIGMAS` leave the loss almost flat (e ≈ 0.04 at a
+quarter of the radius: it stops pulling them closer) and these tight ones do not
+saturate it (e ≈ 0.3; it saturates past three quarters of the radius).  Measured on
+the onboarding benchmark (docs/onboarding.md, 3 new types, 10 epochs from v4): the
+new types' marks 36 / 30 / 36 → 24 / 23 / 24 % of the radius off (loose sigmas:
+32 / 27 / 28), OKS-AP 0.21 → 0.31 (loose 0.26), the old types' OKS-AP 0.26 → 0.27
+(loose 0.22)."""
+FINETUNE_WARMUP_EPOCHS = 1.0
+"""Warmup of a fine-tune, without Ultralytics' bias warmup (its lr of 0.1 for the
+biases, meant for weights from scratch, undoes part of what trained weights know)."""
 MODEL_YAMLS = {"p2": "yolo11n-pose-p2.yaml", "baseline": "yolo11n-pose.yaml"}
 
 
@@ -234,11 +247,15 @@ def train(
     lr0: float = 1e-3,
     init_weights: Path | None = None,
     mosaic: float = 1.0,
+    kpt_sigmas: tuple[float, ...] | None = None,
 ) -> Path:
     """Train offline; returns the path of best.pt.  From scratch, or from
     ``init_weights`` (a .pt of ours, e.g. the bundled model, to train it further or
-    fine-tune it on new gauge types).  ``resume`` continues an interrupted run from
-    its last.pt with the same settings."""
+    fine-tune it on new gauge types): then with the fine-tune's tight loss sigmas
+    (:data:`FINETUNE_KPT_SIGMAS`, unless ``kpt_sigmas`` says otherwise; the run's
+    own copy of the data yaml carries them) and a short warmup without the bias
+    warmup.  ``resume`` continues an interrupted run from its last.pt with the same
+    settings."""
     if init_weights is not None and not Path(init_weights).is_file():
         raise SystemExit(f"--weights: no such file: {init_weights}")
     os.environ.setdefault("YOLO_OFFLINE", "1")
@@ -270,6 +287,12 @@ def train(
     else:
         raise ValueError(f"model must be one of {sorted(MODEL_YAMLS)}, got {model!r}")
     dev = device or ("0" if torch.cuda.is_available() else "cpu")
+    extra: dict = {}
+    if init_weights is not None:
+        extra = {"warmup_epochs": FINETUNE_WARMUP_EPOCHS, "warmup_bias_lr": 0.0}
+        kpt_sigmas = kpt_sigmas or FINETUNE_KPT_SIGMAS
+    if kpt_sigmas is not None:
+        data_yaml = with_kpt_sigmas(data_yaml, kpt_sigmas, run_dir / "data.yaml")
     yolo.train(
         data=str(data_yaml),
         imgsz=imgsz,
@@ -291,8 +314,31 @@ def train(
         patience=0,
         seed=0,
         deterministic=False,
+        **extra,
     )
     return run_dir / "weights" / "best.pt"
+
+
+def with_kpt_sigmas(data_yaml: Path, sigmas: tuple[float, ...], dest: Path) -> Path:
+    """A copy of ``data_yaml`` at ``dest`` whose ``kpt_oks_sigmas`` (the keypoint
+    loss's, in Ultralytics) are ``sigmas``; its dataset ``path`` made absolute, so
+    the copy names the same images wherever it lies."""
+    import yaml
+
+    data = yaml.safe_load(Path(data_yaml).read_text())
+    if not isinstance(data, dict) or "kpt_shape" not in data:
+        raise SystemExit(f"{data_yaml}: not a YOLO-pose data yaml (no kpt_shape)")
+    n_kpt = int(data["kpt_shape"][0])
+    if len(sigmas) != n_kpt or min(sigmas) <= 0:
+        raise ValueError(f"kpt_sigmas must be {n_kpt} positive values, got {list(sigmas)}")
+    root = Path(data.get("path") or Path(data_yaml).parent)
+    if not root.is_absolute() and (Path(data_yaml).parent / root).is_dir():
+        root = Path(data_yaml).parent / root
+    data["path"] = str(root.resolve()) if root.exists() else str(root)
+    data["kpt_oks_sigmas"] = [float(v) for v in sigmas]
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    dest.write_text(yaml.safe_dump(data, sort_keys=False))
+    return dest
 
 
 def export_onnx(weights: Path, dest: Path, *, imgsz: int, status: str = "") -> Path:

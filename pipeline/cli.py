@@ -556,6 +556,18 @@ def _cmd_clone(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sigmas(text: str | None) -> tuple[float, ...] | None:
+    if text is None:
+        return None
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise UsageError(f"--kpt-sigmas: five numbers separated by commas, got {text!r}") from None
+    if len(vals) != 5 or min(vals) <= 0:
+        raise UsageError(f"--kpt-sigmas: five positive numbers (start,mid,end,center,tip), got {text!r}")
+    return vals
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from .compat import require_our_datasets
 
@@ -575,6 +587,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         lr0=args.lr0,
         init_weights=Path(args.weights) if args.weights else None,
         mosaic=args.mosaic,
+        kpt_sigmas=_sigmas(args.kpt_sigmas),
     )
     print(f"best weights: {best}")
     if args.export:
@@ -722,7 +735,16 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", default="runs")
     tr.add_argument("--name", default="gauge-pose")
     tr.add_argument("--resume", action="store_true", help="continue an interrupted run from last.pt")
-    tr.add_argument("--weights", help="start from these .pt weights (train further / fine-tune)")
+    tr.add_argument(
+        "--weights",
+        help="start from these .pt weights (train further / fine-tune: tight keypoint sigmas, short warmup)",
+    )
+    tr.add_argument(
+        "--kpt-sigmas",
+        metavar="S,S,S,S,S",
+        help="the keypoint loss's sigmas, start,mid,end,center,tip (default: the data yaml's from scratch, "
+        "0.07,0.07,0.07,0.05,0.07 with --weights)",
+    )
     tr.add_argument("--lr0", type=float, default=1e-3, help="initial learning rate (AdamW)")
     tr.add_argument("--mosaic", type=float, default=1.0, help="mosaic probability (crops: lower)")
     tr.add_argument("--device", help="cpu, or a CUDA device index (default: GPU when present)")

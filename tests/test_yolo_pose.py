@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -134,3 +136,24 @@ def test_written_real_needles_carry_the_marks_pivot(tmp_path):
         moved = np.linalg.norm(lbl.keypoints[3] - polygon_centre)
         assert lbl.visibility[3] == 2
         assert (moved > 5.0) if pivots else (moved < 0.5)
+
+
+def test_a_fine_tunes_data_yaml_carries_its_sigmas_and_names_the_same_images(tmp_path):
+    import yaml
+
+    from datasets.training import FINETUNE_KPT_SIGMAS, data_yaml_text, with_kpt_sigmas
+
+    ds = tmp_path / "ds"
+    (ds / "images" / "train").mkdir(parents=True)
+    text = data_yaml_text(ds, {0: "gauge"}).replace(f"path: {ds.resolve()}", "path: .")
+    (ds / "data.yaml").write_text(text)
+    out = with_kpt_sigmas(ds / "data.yaml", FINETUNE_KPT_SIGMAS, tmp_path / "run" / "data.yaml")
+    data = yaml.safe_load(out.read_text())
+    assert data["kpt_oks_sigmas"] == list(FINETUNE_KPT_SIGMAS)
+    assert Path(data["path"]) == ds.resolve()  # relative to the yaml it came from, made absolute
+    assert data["kpt_shape"] == [5, 3] and data["train"] == "images/train"
+    with pytest.raises(ValueError, match="5 positive"):
+        with_kpt_sigmas(ds / "data.yaml", (0.1, 0.1), tmp_path / "x.yaml")
+    (tmp_path / "det.yaml").write_text("path: .\nnames: {0: a}\n")
+    with pytest.raises(SystemExit, match="not a YOLO-pose"):
+        with_kpt_sigmas(tmp_path / "det.yaml", FINETUNE_KPT_SIGMAS, tmp_path / "y.yaml")
