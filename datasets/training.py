@@ -50,10 +50,10 @@ From trained weights the marks and the tip are a fifth to a third of the radius 
 where the loose :data:`TRAIN_KPT_SIGMAS` leave the loss almost flat (e ≈ 0.04 at a
 quarter of the radius: it stops pulling them closer) and these tight ones do not
 saturate it (e ≈ 0.3; it saturates past three quarters of the radius).  Measured on
-the onboarding benchmark (docs/onboarding.md, 3 new types, 10 epochs from v4): the
-new types' marks 36 / 30 / 36 → 24 / 23 / 24 % of the radius off (loose sigmas:
+the onboarding benchmark (docs/onboarding.md, 3 new types, from v4): after 10 epochs
+the new types' marks 38 / 30 / 36 → 24 / 23 / 24 % of the radius off (loose sigmas:
 32 / 27 / 28), OKS-AP 0.21 → 0.31 (loose 0.26), the old types' OKS-AP 0.26 → 0.27
-(loose 0.22)."""
+(loose 0.22); after 30 epochs 22 / 19 / 20 %, OKS-AP 0.36, the old types' 0.31."""
 FINETUNE_WARMUP_EPOCHS = 1.0
 """Warmup of a fine-tune, without Ultralytics' bias warmup (its lr of 0.1 for the
 biases, meant for weights from scratch, undoes part of what trained weights know)."""
