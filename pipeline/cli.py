@@ -26,7 +26,7 @@ from pydantic import ValidationError
 from .errors import AnnotationFileError, GaugeError, ImageFileError, ModelFileError
 from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
 from .report import reading_to_json
-from .schema import DialLayout, Direction, GaugeSpec, Method, Reason, Skeleton, unavailable
+from .schema import KEYPOINT_NAMES, DialLayout, Direction, GaugeSpec, Method, Reason, Skeleton, unavailable
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 DEFAULT_MODEL = STATIC_DIR / "models" / "gauge-pose.onnx"
@@ -562,9 +562,11 @@ def _sigmas(text: str | None) -> tuple[float, ...] | None:
     try:
         vals = tuple(float(v) for v in text.split(","))
     except ValueError:
-        raise UsageError(f"--kpt-sigmas: five numbers separated by commas, got {text!r}") from None
-    if len(vals) != 5 or min(vals) <= 0:
-        raise UsageError(f"--kpt-sigmas: five positive numbers (start,mid,end,center,tip), got {text!r}")
+        raise UsageError(f"--kpt-sigmas: numbers separated by commas, got {text!r}") from None
+    if len(vals) != len(KEYPOINT_NAMES) or min(vals) <= 0:
+        raise UsageError(
+            f"--kpt-sigmas: {len(KEYPOINT_NAMES)} positive numbers ({','.join(KEYPOINT_NAMES)}), got {text!r}"
+        )
     return vals
 
 

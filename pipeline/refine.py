@@ -1083,18 +1083,18 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
         return _fail("no_dial_edge", f"best ring on {support:.0%} of the rays")
     G = _affine_frame(ell)
     pol = None
-    by_marks = False
+    centre_fixed = False  # the projected centre fixed, by the hub or by the marks' lines
     if p.hub_centre:
         # The view from the hub: its ellipse's centre is the image of the centre.
         hub = _hub_centre(gray, G, p)
         if hub is not None and np.linalg.norm(hub - ell[0]) <= p.max_tick_shift * ring_r:
             Gh = _frame_from_centre(_conic(ell), hub)
             if Gh is not None:
-                G, by_marks = Gh, True
+                G, centre_fixed = Gh, True
                 pol = replace(_unwrap(gray, G, ring_r, p), centre_known=True)
     if pol is None:
         pol = _unwrap(gray, G, ring_r, p)
-    if p.tick_centre and not by_marks:
+    if p.tick_centre and not centre_fixed:
         # The view from the marks: about where their lines meet, when they agree
         # on it, and from the ellipse through their outer ends where those go far
         # enough round (the marks are on the face; a bezel may stand proud of it).
@@ -1112,9 +1112,9 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
             Gt = _frame_from_centre(C, centre)
             if Gt is None:
                 break
-            G, by_marks = Gt, True
+            G, centre_fixed = Gt, True
             pol = _unwrap(gray, G, ring_r, p)
-    if not by_marks:
+    if not centre_fixed:
         second = _second_ring(steps, ell, p, contours, c0, r0)
         Gp = None if second is None else _perspective_frame(ell, second)
         # The perspective view from two rings, where it is a small, sane correction.
