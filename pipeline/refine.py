@@ -29,8 +29,9 @@ the printed dial, starting from the model's box and centre:
    with the distinct eigenvalue, its polar the vanishing line), used when the
    second ring goes most of the way round and the correction is small.
 2. **Tick band.**  In that frontal frame, each pixel's difference from the
-   median of its ring over 8° (the face behind narrow marks); the ring with the
-   most of it is the tick band, its outer edge the tick arc.
+   median of its ring over 8° (the face behind narrow marks); the rings inside
+   the ring found with the most of it are the tick band, its outer edge the
+   tick arc.
 3. **Needle.**  The ray, inside the tick band, whose pixels differ most
    consistently from their ring's median (over 80 % of its band: a line the
    whole way, not a digit or a printed arrow).
@@ -40,8 +41,9 @@ the printed dial, starting from the model's box and centre:
    needle masked over its own width, the tail where it reaches that far out).
    Of the pairs of clear marks that span the registered sweep (within 4° or
    2 % of it), with no clear mark within 15° beyond either end (they are the
-   outermost; a needle at rest on an end mark stands in for the mark it hides)
-   and whose arc stands out from the gap nearly as well as the best
+   outermost; nor the needle, which may hide one; a needle at rest on an end
+   mark stands in for the mark it hides) and whose arc, the end marks
+   included, stands out from the gap nearly as well as the best
    arc of that sweep anywhere (not two stray peaks in a quiet part of the
    dial), the one that stands out most is the first and the last mark; its
    bisector fixes the face's rotation.
@@ -55,7 +57,8 @@ skeleton like any other (and refines the needle again to a fraction of a
 degree).  Each step checks itself and says why it gave up:
 
 - ``no_layout``: the spec has no registered layout (nothing fixes the marks);
-- ``too_small``: the dial is under ``min_radius_px`` (not enough pixels);
+- ``too_small``: the dial is under ``min_radius_px``, or its tick arc under
+  ``min_tick_radius_px`` (marks a few pixels apart cannot be told apart);
 - ``no_dial_edge``: no round ring about the model's centre on enough rays;
 - ``no_scale_arc``: no pair of outermost clear marks spans the registered
   sweep, or their arc does not stand out from the gap (a blank or cluttered
@@ -104,8 +107,21 @@ class RefineParams:
     min_axis_ratio: float = 0.35
     """Minor over major axis (about cos 70°)."""
     min_radius_px: float = 12.0
+    min_tick_radius_px: float = 24.0
+    """The tick arc found must be this large (pixels, from the centre): on smaller
+    dials a mark's neighbour is a few pixels off and the pair found is often one
+    mark out.  Over six sets (2115 gauges, two with needles at rest): no floor
+    read 721 with 8 confidently wrong, 20 px 718 / 8, 24 px 699 / 7, 28 px
+    666 / 7, 32 px 627 / 7."""
     min_arc_contrast: float = 2.0
     """Mean angular energy over the scale arc over that over the gap."""
+    end_pad_deg: float = 1.5
+    """A pair's arc reaches this far past the centres of its end marks (the end
+    marks belong to the scale: without it half of each counts as the gap, and a
+    box a mark's width off scores higher than the true pair).  Over six sets
+    (2115 gauges, two with needles at rest) 0° read 531 with 5 confidently wrong,
+    1° 683 / 6, 1.5° 699 / 7, 2° 702 / 7 (before this and the band inside the
+    ring, the floor and the needle's check: 529 / 6)."""
     max_second_arc: float = 0.8
     """A second pair of end marks whose arc stands out this much of the first's: ambiguous."""
     min_arc_score: float = 0.9
@@ -121,6 +137,11 @@ class RefineParams:
     were a printed triangle under the mid mark taken for a faint needle)."""
     max_second_needle: float = 0.7
     step_deg: float = 0.5
+    max_band_rho: float = 1.0
+    """The tick band's centre lies inside the ring found (of its radius): the marks
+    are printed on the face; beyond it are the bezel and the scene."""
+    max_arc_rho: float = 1.03
+    """...and the tick arc (its outer edge) within this."""
     end_search_deg: float = 15.0
     """No clear mark may lie this close beyond the first or the last (a pair a
     mark or two inside the true ends spans the sweep under a view a few degrees
@@ -605,17 +626,25 @@ def _unwrap(gray: np.ndarray, G: np.ndarray, ring_r: float, p: RefineParams) -> 
     return _Polar(G, angles, rho, P, _fine_structure(P, int(8 / p.step_deg) | 1))
 
 
-def _tick_band(hp: np.ndarray) -> tuple[slice, int]:
-    """The tick band of an unwrapped frame's fine structure (n_a, n_rho): the rows
-    with the most of it, and the row of its outer edge (the tick arc)."""
+def _tick_band(hp: np.ndarray, rho: np.ndarray, p: RefineParams) -> tuple[slice, int]:
+    """The tick band of an unwrapped frame's fine structure (n_a, n_rho) at radii
+    ``rho`` (of the ring's): the rows with the most of it inside the ring (the
+    marks are printed on the face; outside it are the bezel and the scene), and
+    the row of its outer edge (the tick arc).  A rim's edge just inside the ring
+    can still win over faint or sparse marks (on about 40 % of three synthetic
+    sets' dials); the rows standing out most above their own median avoid it
+    there but take the numerals for the marks on real dials with dense minor
+    marks, so the mean stays."""
     n_rho = hp.shape[1]
     row_energy = hp.mean(axis=0)
     win = max(3, n_rho // 10)
     band_energy = np.convolve(row_energy, np.ones(win) / win, mode="same")
-    j0 = int(np.argmax(band_energy[win // 2 : -(win // 2) or None])) + win // 2
+    top = max(win // 2 + 1, min(n_rho - win // 2, int(np.searchsorted(rho, p.max_band_rho))))
+    j0 = int(np.argmax(band_energy[win // 2 : top])) + win // 2
     band = slice(max(0, j0 - win // 2), min(n_rho, j0 + win // 2 + 1))
     outer = j0
-    while outer + 1 < n_rho and row_energy[outer + 1] > 0.5 * row_energy[j0]:
+    last = min(n_rho, int(np.searchsorted(rho, p.max_arc_rho)))
+    while outer + 1 < last and row_energy[outer + 1] > 0.5 * row_energy[j0]:
         outer += 1
     return band, outer
 
@@ -627,7 +656,7 @@ def _tick_centre(pol: _Polar, p: RefineParams) -> tuple[np.ndarray, int, np.ndar
     marks' lines meet at the image of the centre exactly, where a ring's ellipse
     centre is off by the perspective."""
     G, angles, rho, hp = pol.G, pol.angles, pol.rho, pol.hp
-    band, outer = _tick_band(hp)
+    band, outer = _tick_band(hp, rho, p)
     rows = np.arange(band.start, min(len(rho) - 1, max(outer, band.stop - 1) + 4) + 1)
     if len(rows) < 4:
         return None
@@ -740,7 +769,7 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
     """Tick band, needle and scale rotation in one unwrapped frame."""
     G, angles, rho, P, hp = pol.G, pol.angles, pol.rho, pol.P, pol.hp
     n_a = len(angles)
-    band, outer = _tick_band(hp)
+    band, outer = _tick_band(hp, rho, p)
     tick_r = float(rho[outer])
 
     # The needle: a consistent line from 40 to 75 % of the tick radius.
@@ -757,7 +786,7 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
     if not 10 <= sweep / p.step_deg <= n_a - 10:
         return _fail("no_scale_arc", f"sweep {sweep:.0f}° leaves no gap to find")
     e_s = _circ_smooth(e, int(2 / p.step_deg))
-    found = _end_pair(e, e_s, angles, sweep, p)
+    found = _end_pair(e, e_s, angles, sweep, p, needle_deg=None if needle is None else needle[0])
     if isinstance(found, str) and needle is not None:
         # A needle at rest on its stop hides the end mark under it: try it as that mark.
         at_rest = _end_pair(e, e_s, angles, sweep, p, hidden_deg=needle[0])
@@ -801,12 +830,15 @@ def _end_pair(
     sweep: float,
     p: RefineParams,
     hidden_deg: float | None = None,
+    needle_deg: float | None = None,
 ):
     """The first and last marks: of the pairs of clear marks that span the registered
     sweep, with no clear mark just beyond either end, and whose arc stands out about
     as well as the best arc of that sweep anywhere, the one that stands out most.
     ``hidden_deg``: a mark taken to lie there, hidden (the needle at rest on an end
-    mark covers it); then only pairs with it as one end.
+    mark covers it, as tall as most clear marks); then only pairs with it as one end.
+    ``needle_deg``: the needle (masked in ``e``), which may hide a mark: no pair
+    with it just beyond an end (within ``end_search_deg`` and its 5° mask).
     ((from, to) frame angles, arc contrast), or why none."""
     n_a = len(angles)
     level = float(np.percentile(e, 90))
@@ -819,7 +851,8 @@ def _end_pair(
     pos = angles[idx] + np.where(den < 0, 0.5 * (v0 - v2) / np.where(den < 0, den, -1.0), 0.0) * p.step_deg
     height = v1
     if hidden_deg is not None:
-        pos, height = np.append(pos, hidden_deg % 360.0), np.append(height, level)
+        hidden_height = max(level, float(np.percentile(height, 90))) if len(height) else level
+        pos, height = np.append(pos, hidden_deg % 360.0), np.append(height, hidden_height)
     tol = min(p.max_sweep_error_deg, p.max_sweep_error_frac * sweep)
     span = (pos[None, :] - pos[:, None]) % 360.0  # (from i, to j)
     spans = np.abs(span - sweep) <= tol
@@ -842,17 +875,23 @@ def _end_pair(
         (after > 0.5) & (after <= p.end_search_deg) & (height[None, :] >= p.beyond_frac * height[j][:, None])
     )
     ok = ~(beyond_i | beyond_j).any(axis=1)
+    if needle_deg is not None:
+        reach = p.end_search_deg + 5.0  # the needle's mask is up to 5° each side
+        before_n = (pos[i] - needle_deg) % 360.0
+        after_n = (needle_deg - pos[j]) % 360.0
+        ok &= ~(((before_n > 0.5) & (before_n <= reach)) | ((after_n > 0.5) & (after_n <= reach)))
     if not ok.any():
         return f"no first and last marks span the registered sweep {sweep:.1f}° (other marks beyond them)"
     i, j = i[ok], j[ok]
     cs = np.concatenate([[0.0], np.cumsum(np.concatenate([e_s, e_s]))])
-    k0 = np.round(pos[i] / p.step_deg).astype(int) % n_a
-    n_in = np.maximum(np.round(span[i, j] / p.step_deg).astype(int), 1)
+    pad = p.end_pad_deg
+    k0 = np.round((pos[i] - pad) / p.step_deg).astype(int) % n_a
+    n_in = np.maximum(np.round((span[i, j] + 2 * pad) / p.step_deg).astype(int), 1)
     inside = (cs[k0 + n_in + 1] - cs[k0]) / (n_in + 1)
     outside = (cs[-1] / 2 - (cs[k0 + n_in + 1] - cs[k0])) / np.maximum(n_a - n_in - 1, 1)
     # The pair's arc must stand out about as well as the best arc of its sweep
     # anywhere: a pair in a quiet part of the dial is two stray peaks.
-    n_box = int(round(sweep / p.step_deg))
+    n_box = int(round((sweep + 2 * pad) / p.step_deg))
     box_in = (cs[np.arange(n_a) + n_box] - cs[np.arange(n_a)]) / n_box
     best = float(np.max(box_in - (cs[-1] / 2 - box_in * n_box) / (n_a - n_box)))
     score = inside - outside
@@ -942,6 +981,9 @@ def _finish(f: _Frame, gray: np.ndarray, layout, p: RefineParams) -> Refinement:
     tip = _to_image(G, np.array([f.needle_deg]), np.array([f.tip_r]))
     centre = _pivot(gray, G, f.needle_deg, f.tick_r, p, f.centre_known)
     xy = np.vstack([marks, centre[None, :], tip])
+    r_px = float(np.median(np.linalg.norm(marks - centre, axis=1)))
+    if r_px < p.min_tick_radius_px:
+        return _fail("too_small", f"tick arc radius {r_px:.0f} px")
     return Refinement("refined", xy, "", arc_contrast=f.contrast, needle_contrast=f.needle_contrast)
 
 
@@ -988,7 +1030,8 @@ def refine_skeleton(
     if isinstance(result, Refinement):
         return result
     done = _finish(result, gray, layout, p)
-    assert done.skeleton_xy is not None
+    if done.skeleton_xy is None:
+        return done
     return replace(done, skeleton_xy=done.skeleton_xy + off, view=_image_view(result.G, off, result.tick_r))
 
 
@@ -1147,7 +1190,7 @@ def find_needle(
     if isinstance(view, Refinement):
         return NeedleFind(view.status, None, None, view.detail)
     gray, pol, off = view
-    _, outer = _tick_band(pol.hp)
+    _, outer = _tick_band(pol.hp, pol.rho, p)
     tick_r = float(pol.rho[outer])
     needle, fail = _find_needle(_needle_profile(pol.P, pol.rho, tick_r, p.needle_cover), pol.angles, p)
     if fail is not None or needle is None:

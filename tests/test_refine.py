@@ -255,6 +255,72 @@ def test_a_weak_peak_beside_an_end_mark_is_not_a_mark_beyond_it():
     assert isinstance(_end_pair(e, _circ_smooth(e, 4), angles, 270.0, p), str)
 
 
+def test_the_end_marks_belong_to_the_scales_arc():
+    """The pair's arc reaches past the centres of its end marks: without that, half
+    of each end mark counts as the gap, and a wide start mark makes a box a mark's
+    width off stand out more than the true pair (refused as not where the scale
+    stands out)."""
+    from dataclasses import replace
+
+    from pipeline.refine import RefineParams, _circ_smooth, _end_pair
+
+    marks = np.arange(0, 301, 30.0) + 30.0  # 11 marks over 300°
+    angles, e = _energy(marks)
+    d = np.abs(((angles - marks[0]) + 180.0) % 360.0 - 180.0)
+    e = e + 20.0 * np.exp(-0.5 * (d / 1.5) ** 2)  # a wide start mark
+    p = RefineParams()
+    (a0, a1), _ = _end_pair(e, _circ_smooth(e, 4), angles, 300.0, p)
+    assert a0 == pytest.approx(30.0, abs=0.2) and a1 == pytest.approx(330.0, abs=0.2)
+    found = _end_pair(e, _circ_smooth(e, 4), angles, 300.0, replace(p, end_pad_deg=0.0))
+    assert isinstance(found, str) and "stands out" in found
+
+
+def test_a_needle_just_beyond_an_end_may_hide_the_true_end():
+    """The needle is masked out of the marks' energy, so a mark under it cannot be
+    seen: a pair with the needle just beyond one of its ends is not known to be
+    the outermost one."""
+    from pipeline.refine import RefineParams, _circ_smooth, _end_pair
+
+    p = RefineParams()
+    angles, e = _energy(np.arange(0, 271, 13.5) + 100.3)
+    assert not isinstance(_end_pair(e, _circ_smooth(e, 4), angles, 270.0, p, needle_deg=200.0), str)
+    for needle in (100.3 - 13.5, 10.3 + 13.5):  # one mark spacing beyond the start, the end
+        assert isinstance(_end_pair(e, _circ_smooth(e, 4), angles, 270.0, p, needle_deg=needle), str)
+
+
+def test_the_tick_band_is_inside_the_ring():
+    """The marks are printed on the face: the busy scene or a bezel beyond the ring
+    found, with more fine structure than the marks, is not the tick band."""
+    from dataclasses import replace
+
+    from pipeline.refine import RefineParams, _tick_band
+
+    p = RefineParams()
+    rho = np.linspace(0.2, 1.25, 60)
+    hp = np.full((720, 60), 0.2, np.float32)
+    marks = (np.arange(720) % 27) < 2  # a mark every 13.5°
+    hp[np.ix_(marks, (rho > 0.72) & (rho < 0.82))] += 12.0
+    outside = rho > 1.05
+    hp[:, outside] += 25.0 * np.random.default_rng(0).random((720, int(outside.sum())), dtype=np.float32)
+    band, outer = _tick_band(hp, rho, p)
+    assert 0.72 < rho[outer] < 0.85
+    assert 0.72 < rho[(band.start + band.stop) // 2] < 0.82
+    # Were the band allowed anywhere, the scene would be taken for it.
+    _, anywhere = _tick_band(hp, rho, replace(p, max_band_rho=2.0, max_arc_rho=2.0))
+    assert rho[anywhere] > 1.05
+
+
+def test_a_dial_whose_marks_are_a_few_pixels_apart_is_too_small():
+    """Its box is big enough to look at, its tick arc (18 px) under the floor; at
+    30 px the same dial is read."""
+    spec = _spec(270)
+    img, kp, box = _photo(spec, DialStyle(), 0.4, radius_px=18)
+    ref = refine_skeleton(img, box, _seed(kp), spec)
+    assert ref.status == "too_small" and "tick arc" in ref.detail, (ref.status, ref.detail)
+    img, kp, box = _photo(spec, DialStyle(), 0.4, radius_px=30)
+    assert refine_skeleton(img, box, _seed(kp), spec).status == "refined"
+
+
 def test_a_needle_at_rest_on_an_end_mark_reads_that_end():
     """A gauge at zero has its needle on the start mark (and at full scale on the
     end mark), hiding it: the commonest reading of an idle line, read all the same."""
