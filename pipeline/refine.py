@@ -129,6 +129,12 @@ class RefineParams:
     of the best arc of the registered sweep anywhere round the dial."""
     min_needle_contrast: float = 4.0
     """Needle peak over the robust spread of the needle profile."""
+    min_needle_step: float = 3.0
+    """...and it must stand this many grey levels out of its rings (the contrast
+    above is relative: on a face with nothing else in the needle's band any speck
+    is thousands of spreads out).  Over six sets (2115 gauges) 0 read 699 with 7
+    confidently wrong (one a faint needle invisible in its band, a printed
+    triangle 2 levels out taken for it), 3 698 / 6, 6 696 / 6, 10 677 / 6."""
     needle_cover: float = 0.8
     """The needle stands out over this fraction of 40 to 75 % of the tick radius
     (its profile is that quantile): a printed arrow or logo that covers part of
@@ -933,6 +939,9 @@ def _find_needle(
     n_contrast = float((line[kn] - np.median(line)) / spread)
     if n_contrast < p.min_needle_contrast:
         return None, _fail("no_needle", f"needle contrast {n_contrast:.1f}")
+    step = float(line[kn] - np.median(line))
+    if step < p.min_needle_step:
+        return None, _fail("no_needle", f"the strongest line stands {step:.1f} grey levels out")
     # The strongest other line: a separate local maximum outside the needle's own lobe.
     lobe = np.zeros(n_a, dtype=bool)
     for step in (1, -1):

@@ -494,3 +494,18 @@ def test_the_ransac_ellipse_passes_through_its_five_points():
     for ell, pts, (c, axes) in zip(ells, samples, truth, strict=True):
         assert np.allclose(_ellipse_radius(pts, ell), 1.0, atol=1e-6)
         assert np.allclose(ell[0], c, atol=1e-6) and np.allclose(sorted(ell[1]), axes, rtol=1e-6)
+
+
+def test_a_line_a_grey_level_or_two_out_is_not_a_needle():
+    """The needle's contrast is relative to the spread of its profile, which is
+    nothing on a blank face: a speck must still stand out in grey levels."""
+    from pipeline.refine import RefineParams, _find_needle
+
+    angles = np.arange(720) * 0.5
+    line = np.zeros(720)
+    line[100] = 2.0
+    needle, fail = _find_needle(line, angles, RefineParams())
+    assert needle is None and fail is not None and fail.status == "no_needle"
+    line[100] = 40.0
+    needle, fail = _find_needle(line, angles, RefineParams())
+    assert fail is None and needle is not None and needle[0] == pytest.approx(50.0)
