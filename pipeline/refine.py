@@ -637,10 +637,11 @@ def _tick_band(hp: np.ndarray, rho: np.ndarray, p: RefineParams) -> tuple[slice,
     ``rho`` (of the ring's): the rows with the most of it inside the ring (the
     marks are printed on the face; outside it are the bezel and the scene), and
     the row of its outer edge (the tick arc).  A rim's edge just inside the ring
-    can still win over faint or sparse marks (on about 40 % of three synthetic
-    sets' dials); the rows standing out most above their own median avoid it
-    there but take the numerals for the marks on real dials with dense minor
-    marks, so the mean stays."""
+    can still win over faint or sparse marks; the rows standing out most above
+    their own median avoid that on synthetic dials, but take the numerals inside
+    dense minor marks for the band on a real one (``static/samples/real-1.jpg``),
+    so the mean stays.  (With the true tick radius instead, three development
+    sets read no more: the band is not what refuses most dials now.)"""
     n_rho = hp.shape[1]
     row_energy = hp.mean(axis=0)
     win = max(3, n_rho // 10)
@@ -939,9 +940,9 @@ def _find_needle(
     n_contrast = float((line[kn] - np.median(line)) / spread)
     if n_contrast < p.min_needle_contrast:
         return None, _fail("no_needle", f"needle contrast {n_contrast:.1f}")
-    step = float(line[kn] - np.median(line))
-    if step < p.min_needle_step:
-        return None, _fail("no_needle", f"the strongest line stands {step:.1f} grey levels out")
+    stands_out = float(line[kn] - np.median(line))
+    if stands_out < p.min_needle_step:
+        return None, _fail("no_needle", f"the strongest line stands {stands_out:.1f} grey levels out")
     # The strongest other line: a separate local maximum outside the needle's own lobe.
     lobe = np.zeros(n_a, dtype=bool)
     for step in (1, -1):
