@@ -33,8 +33,9 @@ the printed dial, starting from the model's box and centre:
    the ring found with the most of it are the tick band, its outer edge the
    tick arc.
 3. **Needle.**  The ray, inside the tick band, whose pixels differ most
-   consistently from their ring's median (over 80 % of its band: a line the
-   whole way, not a digit or a printed arrow).
+   consistently from the face about them (their ring's median over 30°: a glare
+   streak or a shaded face is broad) over 80 % of its band (a line the whole
+   way, not a digit or a printed arrow).
    The counterweight ends near the hub, so a band from 40 to 75 % of the tick
    radius sees only the needle proper.  A second line nearly as strong: ambiguous.
 4. **Scale rotation.**  The band's angular energy peaks at every mark (the
@@ -141,6 +142,14 @@ class RefineParams:
     the band is not taken for it.  Over five sets (1682 gauges) 0.8 read 427 with
     9 confidently wrong, the median (0.5) 412 with 13 (three of the fresh set's six
     were a printed triangle under the mid mark taken for a faint needle)."""
+    needle_face_deg: float = 30.0
+    """The needle stands out from the face within this window of its ring (the
+    running median), not from the whole ring's: a glare streak, a shadow or a
+    shaded face is broad, a needle a few degrees.  Six development sets (2115
+    gauges): the whole ring read 698 with 6 confidently wrong (46 of 1069 on three
+    of them refused as two needles), 15° 787 / 8, 20° 799 / 8, 30° 789 / 6, 40°
+    788 / 9, 60° 769 / 7; real needles (valid split) found 67 -> 77, within 3° of
+    the label 55 -> 65 %."""
     max_second_needle: float = 0.7
     step_deg: float = 0.5
     max_band_rho: float = 1.0
@@ -780,7 +789,7 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
     tick_r = float(rho[outer])
 
     # The needle: a consistent line from 40 to 75 % of the tick radius.
-    line = _needle_profile(P, rho, tick_r, p.needle_cover)
+    line = _needle_profile(P, rho, tick_r, p)
     needle, needle_fail = _find_needle(line, angles, p)
 
     # The scale: the first and last marks, a pair of clear marks the registered
@@ -915,17 +924,18 @@ def _end_pair(
     return (float(pos[i[b]]), float(pos[i[b]] + span[i[b], j[b]])), float(contrast[b])
 
 
-def _needle_profile(P: np.ndarray, rho: np.ndarray, tick_r: float, cover: float) -> np.ndarray | None:
-    """How much each angle of the unwrapped frame stands out from its ring over
-    ``cover`` of 40 to 75 % of the tick radius (the needle the whole way, not a
-    digit or a printed arrow; the counterweight ends before), (n_a,); None when
-    that band is too thin."""
+def _needle_profile(P: np.ndarray, rho: np.ndarray, tick_r: float, p: RefineParams) -> np.ndarray | None:
+    """How much each angle of the unwrapped frame stands out from the face about
+    it (its ring's median over ``needle_face_deg``) over ``needle_cover`` of 40
+    to 75 % of the tick radius (the needle the whole way, not a digit or a
+    printed arrow; the counterweight ends before), (n_a,); None when that band
+    is too thin."""
     nb = (rho >= 0.4 * tick_r) & (rho <= 0.75 * tick_r)
     if nb.sum() < 3:
         return None
     Q = P[:, nb]
-    d = np.abs(Q - np.median(Q, axis=0, keepdims=True))
-    return _circ_smooth(np.percentile(d, 100.0 * (1.0 - cover), axis=1), 2)
+    d = _fine_structure(Q, int(round(p.needle_face_deg / p.step_deg)) | 1, stride=8)
+    return _circ_smooth(np.percentile(d, 100.0 * (1.0 - p.needle_cover), axis=1), 2)
 
 
 def _find_needle(
@@ -1202,7 +1212,7 @@ def find_needle(
     gray, pol, off = view
     _, outer = _tick_band(pol.hp, pol.rho, p)
     tick_r = float(pol.rho[outer])
-    needle, fail = _find_needle(_needle_profile(pol.P, pol.rho, tick_r, p.needle_cover), pol.angles, p)
+    needle, fail = _find_needle(_needle_profile(pol.P, pol.rho, tick_r, p), pol.angles, p)
     if fail is not None or needle is None:
         assert fail is not None
         return NeedleFind(fail.status, None, None, fail.detail, fail.needle_contrast)
