@@ -69,7 +69,8 @@ degree).  Each step checks itself and says why it gave up:
 Limits (measured in ``gauge bench model``, see static/models/MODEL_CARD.md):
 small dials whose marks are a few pixels (no arc stands out); scales of dots or
 sparse marks, and coloured bands over the end marks; text in the gap as strong as the ticks;
-a glare streak or printed line stronger than the needle.  A refined
+printing lined up like a needle (on small dials the brand text and a logo over
+the centre, beside a faint needle).  A refined
 gauge carries the view found (``Refinement.view``): what a 180° layout, whose
 start, centre and end are on one line, needs from the dial to be read.
 """
