@@ -36,7 +36,7 @@ the printed dial, starting from the model's box and centre:
    consistently from the face about them (their ring's median over 30°: a glare
    streak or a shaded face is broad) over 80 % of its band (a line the whole
    way, not a digit or a printed arrow).
-   The counterweight ends near the hub, so a band from 40 to 75 % of the tick
+   The counterweight ends near the hub, so a band from 30 to 75 % of the tick
    radius sees only the needle proper.  A second line nearly as strong: ambiguous.
 4. **Scale rotation.**  The band's angular energy peaks at every mark (the
    needle masked over its own width, the tail where it reaches that far out).
@@ -138,11 +138,17 @@ class RefineParams:
     confidently wrong (one a faint needle invisible in its band, a printed
     triangle 2 levels out taken for it), 3 698 / 6, 6 696 / 6, 10 677 / 6."""
     needle_cover: float = 0.8
-    """The needle stands out over this fraction of 40 to 75 % of the tick radius
+    """The needle stands out over this fraction of ``needle_inner`` to 75 % of the tick radius
     (its profile is that quantile): a printed arrow or logo that covers part of
     the band is not taken for it.  Over five sets (1682 gauges) 0.8 read 427 with
     9 confidently wrong, the median (0.5) 412 with 13 (three of the fresh set's six
     were a printed triangle under the mid mark taken for a faint needle)."""
+    needle_inner: float = 0.3
+    """The needle's band starts this far out (of the tick radius): the needle runs
+    in from there, where printing over the centre (a brand name, a logo) stops
+    short of it.  Seven development sets (2487 gauges): 0.4 read 938 with 10
+    confidently wrong (four of them such printing on 22-41 px dials), 0.35 942 /
+    9, 0.3 950 / 8, 0.25 954 / 11, 0.2 949 / 9."""
     needle_face_deg: float = 30.0
     """The needle stands out from the face within this window of its ring (the
     running median), not from the whole ring's: a glare streak, a shadow or a
@@ -789,7 +795,7 @@ def _read_frame(gray: np.ndarray, pol: _Polar, layout, p: RefineParams) -> _Fram
     band, outer = _tick_band(hp, rho, p)
     tick_r = float(rho[outer])
 
-    # The needle: a consistent line from 40 to 75 % of the tick radius.
+    # The needle: a consistent line from 30 to 75 % of the tick radius (needle_inner).
     line = _needle_profile(P, rho, tick_r, p)
     needle, needle_fail = _find_needle(line, angles, p)
 
@@ -927,11 +933,11 @@ def _end_pair(
 
 def _needle_profile(P: np.ndarray, rho: np.ndarray, tick_r: float, p: RefineParams) -> np.ndarray | None:
     """How much each angle of the unwrapped frame stands out from the face about
-    it (its ring's median over ``needle_face_deg``) over ``needle_cover`` of 40
-    to 75 % of the tick radius (the needle the whole way, not a digit or a
-    printed arrow; the counterweight ends before), (n_a,); None when that band
-    is too thin."""
-    nb = (rho >= 0.4 * tick_r) & (rho <= 0.75 * tick_r)
+    it (its ring's median over ``needle_face_deg``) over ``needle_cover`` of
+    ``needle_inner`` to 75 % of the tick radius (the needle the whole way, not a
+    digit or a printed arrow; the counterweight ends before), (n_a,); None when
+    that band is too thin."""
+    nb = (rho >= p.needle_inner * tick_r) & (rho <= 0.75 * tick_r)
     if nb.sum() < 3:
         return None
     Q = P[:, nb]
