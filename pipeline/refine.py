@@ -874,7 +874,7 @@ def _end_pair(
     pos = angles[idx] + np.where(den < 0, 0.5 * (v0 - v2) / np.where(den < 0, den, -1.0), 0.0) * p.step_deg
     height = v1
     if hidden_deg is not None:
-        hidden_height = max(level, float(np.percentile(height, 90))) if len(height) else level
+        hidden_height = max(level, float(np.percentile(height, 90)))  # idx holds a peak at least
         pos, height = np.append(pos, hidden_deg % 360.0), np.append(height, hidden_height)
     tol = min(p.max_sweep_error_deg, p.max_sweep_error_frac * sweep)
     span = (pos[None, :] - pos[:, None]) % 360.0  # (from i, to j)
@@ -899,7 +899,7 @@ def _end_pair(
     )
     ok = ~(beyond_i | beyond_j).any(axis=1)
     if needle_deg is not None:
-        reach = p.end_search_deg + 5.0  # the needle's mask is up to 5° each side
+        reach = p.end_search_deg + _NEEDLE_MASK_DEG  # the needle's mask reaches this far each side
         before_n = (pos[i] - needle_deg) % 360.0
         after_n = (needle_deg - pos[j]) % 360.0
         ok &= ~(((before_n > 0.5) & (before_n <= reach)) | ((after_n > 0.5) & (after_n <= reach)))
@@ -952,12 +952,13 @@ def _find_needle(
     n_a = len(angles)
     if line is None:
         return None, _fail("no_needle", "tick band too close to the centre")
-    spread = float(np.median(np.abs(line - np.median(line)))) + 1e-3
+    floor = float(np.median(line))
+    spread = float(np.median(np.abs(line - floor))) + 1e-3
     kn = int(np.argmax(line))
-    n_contrast = float((line[kn] - np.median(line)) / spread)
+    stands_out = float(line[kn] - floor)
+    n_contrast = stands_out / spread
     if n_contrast < p.min_needle_contrast:
         return None, _fail("no_needle", f"needle contrast {n_contrast:.1f}")
-    stands_out = float(line[kn] - np.median(line))
     if stands_out < p.min_needle_step:
         return None, _fail("no_needle", f"the strongest line stands {stands_out:.1f} grey levels out")
     # The strongest other line: a separate local maximum outside the needle's own lobe.
@@ -969,8 +970,7 @@ def _find_needle(
             lobe[i % n_a] = True
     lobe |= np.abs(((angles - angles[kn]) + 180.0) % 360.0 - 180.0) < 8.0
     is_max = (line >= np.roll(line, 1)) & (line >= np.roll(line, -1)) & ~lobe
-    floor = np.median(line)
-    second = float(line[is_max].max() - floor) / max(line[kn] - floor, 1e-6) if is_max.any() else 0.0
+    second = float(line[is_max].max() - floor) / max(stands_out, 1e-6) if is_max.any() else 0.0
     if second > p.max_second_needle:
         k2 = int(np.flatnonzero(is_max)[np.argmax(line[is_max])])
         detail = (
@@ -978,6 +978,10 @@ def _find_needle(
         )
         return (float(angles[kn]), n_contrast), _fail("ambiguous_needle", detail, needle_contrast=n_contrast)
     return (float(angles[kn]), n_contrast), None
+
+
+_NEEDLE_MASK_DEG = 5.0
+"""How far each side of the needle (and of its tail) :func:`_needle_mask` may reach."""
 
 
 def _needle_mask(line: np.ndarray, angles: np.ndarray, needle_deg: float) -> np.ndarray:
@@ -991,12 +995,12 @@ def _needle_mask(line: np.ndarray, angles: np.ndarray, needle_deg: float) -> np.
     mask = np.zeros(len(angles), dtype=bool)
     for centre in (needle_deg, needle_deg + 180.0):
         dc = np.abs(((angles - centre) + 180.0) % 360.0 - 180.0)
-        near = dc < 5.0
+        near = dc < _NEEDLE_MASK_DEG
         strong = near & (line - floor > 0.5 * half)
         if centre != needle_deg and not strong.any():
             continue  # the tail ends before the needle band: nothing hidden there
         w = float(dc[strong].max()) if strong.any() else 0.0
-        mask |= dc <= float(np.clip(w + 1.0, 1.0, 5.0))
+        mask |= dc <= float(np.clip(w + 1.0, 1.0, _NEEDLE_MASK_DEG))
     return mask
 
 
