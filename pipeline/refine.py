@@ -21,8 +21,9 @@ the printed dial, starting from the model's box and centre:
    straight marks agree, from enough directions; twice, as the second unwrap
    sees the marks straighter.  Before the marks, the hub (the needle's cap: a
    small disc, whose ellipse's centre is the image of the centre to within its
-   size squared) gives that centre where it is found, and its polar with
-   respect to the ring the vanishing line.  Where neither fixes it (dots, short
+   size squared; looked for about the ring's centre, then about the model's)
+   gives that centre where it is found, and its polar with respect to the ring
+   the vanishing line.  Where neither fixes it (dots, short
    marks, no cap), where a second
    ring of a clearly different size is found, the two rings
    give the perspective (the image of the centre is the eigenvector of C1⁻¹C2
@@ -214,6 +215,17 @@ class RefineParams:
     """Grey-level step of the hub's edge (and at least half the rays' median)."""
     hub_fit: float = 0.05
     """Median misfit of the hub's ellipse, in its radii."""
+    hub_model_seed: bool = True
+    """Look for the hub about the model's centre too, where not found about the ring's
+    (the ring's centre is off the dial's by the perspective, 0.1-0.2 of its radius
+    on close views, more than a cap's radius)."""
+    hub_iters: int = 3
+    """Rounds of rays about the last round's hub."""
+    hub_first_inliers: float = 0.25
+    """``hub_inliers`` for the rounds before the last, which only bring the rays'
+    centre onto the hub (from off its centre the rays see its edge unevenly)."""
+    hub_polarity: float = 0.9
+    """Fraction of the hub's edge that must step the same way (darker or lighter)."""
     centre_on_needle: bool = True
     """Move the centre across onto the needle's line (the pivot lies on it)."""
     crop_margin: float = 2.2
@@ -1088,23 +1100,36 @@ def dial_view(
     return _image_view(pol.G, off, 1.0)
 
 
-def _hub_centre(gray: np.ndarray, G: np.ndarray, p: RefineParams) -> np.ndarray | None:
+def _hub_centre(gray: np.ndarray, G: np.ndarray, p: RefineParams, seeds: list) -> np.ndarray | None:
     """The image of the dial's centre from the hub: the ellipse through the
     strongest radial step within 2 to 35 % of the ring's radius on rays about
-    the frame's centre, fitted, then again on rays about that ellipse's centre
-    (from a point off the hub's centre the rays see its edge at varying radii);
-    accepted where enough rays see the edge and it fits (the needle and its tail
-    cross it: their rays are outliers); None otherwise."""
+    a seed (frame coordinates), fitted, then again on rays about that ellipse's
+    centre, ``hub_iters`` rounds in all (from a point off the hub's centre the
+    rays see its edge at varying radii); accepted where enough rays see the edge
+    in the last round and it fits (the needle and its tail cross it: their rays
+    are outliers).  The first of ``seeds`` to give one, or None."""
+    for seed in seeds:
+        hub = _hub_from(gray, G, p, np.asarray(seed, dtype=np.float64))
+        if hub is not None:
+            return hub
+    return None
+
+
+def _hub_from(gray: np.ndarray, G: np.ndarray, p: RefineParams, centre: np.ndarray) -> np.ndarray | None:
+    """:func:`_hub_centre` from one seed."""
     angles = np.arange(0.0, 360.0, 3.0)
     rho = np.linspace(0.02, 0.35, 67)
-    centre = np.zeros(2)
-    for _ in range(2):
+    n = np.arange(len(angles))
+    for it in range(p.hub_iters):
+        # The first rounds only move the rays' centre onto the hub: looser.
+        need = p.hub_inliers if it == p.hub_iters - 1 else p.hub_first_inliers
         Gc = G @ np.array([[1.0, 0.0, centre[0]], [0.0, 1.0, centre[1]], [0.0, 0.0, 1.0]])
-        d = np.abs(np.diff(_polar(gray, Gc, angles, rho), axis=1))
+        sd = np.diff(_polar(gray, Gc, angles, rho), axis=1)
+        d = np.abs(sd)
         j = np.argmax(d[:, 1:], axis=1) + 1  # skip the first step (the start's own pixels)
-        strength = d[np.arange(len(angles)), j]
+        strength = d[n, j]
         seen = strength > max(0.5 * float(np.median(strength)), p.hub_min_step)
-        if seen.mean() < p.hub_inliers:
+        if seen.mean() < need:
             return None
         pts = _to_image(Gc, angles[seen], 0.5 * (rho[j] + rho[j + 1])[seen])
         ell = cv2.fitEllipseDirect(pts.astype(np.float32))
@@ -1112,8 +1137,11 @@ def _hub_centre(gray: np.ndarray, G: np.ndarray, p: RefineParams) -> np.ndarray 
         if not np.all(np.isfinite(misfit)):
             return None
         inl = misfit < 3 * p.hub_fit
-        if inl.sum() < p.hub_inliers * len(angles) or inl.sum() < 6:
+        if inl.sum() < need * len(angles) or inl.sum() < 6:
             return None
+        up = float(np.mean(sd[n, j][seen][inl] > 0))
+        if max(up, 1.0 - up) < p.hub_polarity:
+            return None  # a cap is a disc, darker or lighter than the face all round
         ell = cv2.fitEllipseDirect(pts[inl].astype(np.float32))
         misfit = np.abs(_ellipse_radius(pts[inl], ell) - 1.0)
         if not np.all(np.isfinite(misfit)) or float(np.median(misfit)) > p.hub_fit:
@@ -1160,7 +1188,11 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
     centre_fixed = False  # the projected centre fixed, by the hub or by the marks' lines
     if p.hub_centre:
         # The view from the hub: its ellipse's centre is the image of the centre.
-        hub = _hub_centre(gray, G, p)
+        seeds = [np.zeros(2)]
+        if p.hub_model_seed:
+            q = np.linalg.solve(G, np.array([c0[0], c0[1], 1.0]))
+            seeds.append(q[:2] / q[2])
+        hub = _hub_centre(gray, G, p, seeds)
         if hub is not None and np.linalg.norm(hub - ell[0]) <= p.max_tick_shift * ring_r:
             Gh = _frame_from_centre(_conic(ell), hub)
             if Gh is not None:

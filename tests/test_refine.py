@@ -451,13 +451,42 @@ def test_the_hub_gives_the_projected_centre():
     ring = cv2.fitEllipseDirect(rim.astype(np.float32))  # the tick arc's ellipse
     assert np.linalg.norm(np.array(ring[0]) - kp[3]) > 0.04 * 150  # its centre is off
     gray = cv2.GaussianBlur(_gray(img), (0, 0), 0.8)
-    hub = _hub_centre(gray, _affine_frame(ring), RefineParams())
+    hub = _hub_centre(gray, _affine_frame(ring), RefineParams(), [np.zeros(2)])
     assert hub is not None
     assert np.linalg.norm(hub - kp[3]) < 0.005 * 150
     # No hub (a blank face about the centre): none found.
     blank = gray.copy()
     cv2.circle(blank, tuple(int(v) for v in kp[3]), 90, float(np.median(gray)), -1)
-    assert _hub_centre(blank, _affine_frame(ring), RefineParams()) is None
+    assert _hub_centre(blank, _affine_frame(ring), RefineParams(), [np.zeros(2)]) is None
+
+
+def test_a_small_hub_off_the_rings_centre_is_found_about_the_models():
+    """A cap smaller than the perspective's offset of the ring's centre: rays about
+    the ring's centre do not see it round; about a centre a few pixels off the
+    pivot's (the model's keypoint) they do, and its centre is the pivot's."""
+    import cv2
+
+    from pipeline.refine import RefineParams, _affine_frame, _gray, _hub_centre
+
+    face = render_face(
+        layout=DialLayout.symmetric(270), position=0.3, size_px=512, style=DialStyle(cap_frac=0.05)
+    )
+    H = face_to_image_homography(
+        face, image_wh=(800, 600), radius_px=150, focal_px=1400, pitch_deg=30, yaw_deg=20
+    )
+    img, kp = place_face(face, H, np.full((600, 800, 3), 90, np.uint8))
+    c_face, r = face.keypoints[3], face.radius_px
+    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    rim = warp_points(H, np.column_stack([c_face[0] + r * np.cos(a), c_face[1] + r * np.sin(a)]))
+    ring = cv2.fitEllipseDirect(rim.astype(np.float32))
+    assert np.linalg.norm(np.array(ring[0]) - kp[3]) > 0.04 * 150  # near the cap's radius, 0.05 * 150
+    G = _affine_frame(ring)
+    gray = cv2.GaussianBlur(_gray(img), (0, 0), 0.8)
+    assert _hub_centre(gray, G, RefineParams(), [np.zeros(2)]) is None
+    q = np.linalg.solve(G, [kp[3][0] + 3.0, kp[3][1] - 2.0, 1.0])
+    hub = _hub_centre(gray, G, RefineParams(), [np.zeros(2), q[:2] / q[2]])
+    assert hub is not None
+    assert np.linalg.norm(hub - kp[3]) < 0.5
 
 
 def test_the_fine_structure_is_the_distance_from_the_rings_running_median():
