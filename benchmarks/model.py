@@ -32,6 +32,8 @@ from pipeline.inference import read_image
 from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Reason
 
 TILT_BANDS = ((0, 20), (20, 40), (40, 60), (60, 71))
+RADIUS_BANDS = ((0, 30), (30, 45), (45, 60), (60, 90), (90, float("inf")))
+"""Tick-arc radius bands (pixels in the image) of the by-size table."""
 SIGMAS = np.array(KPT_OKS_SIGMAS)
 WRONG_FS = 5.0
 
@@ -149,6 +151,7 @@ def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool, refine
         rows.append(
             {
                 "tilt": m.gt.camera["tilt_deg"],
+                "radius_px": radius,
                 "err": err,
                 "kerr_px": kerr,
                 "kerr_pct": kerr / radius * 100,
@@ -269,6 +272,22 @@ def print_synthetic(name: str, res: dict) -> dict:
             f"{_fmt(np.percentile(e, 90) if e.size else None)} | {_fmt(e.max() if e.size else None)} | "
             f"{un:.1f} % | {wrong:.1f} % |"
         )
+    # The same gauges (tilt up to 60°) by the size of their tick arc in the image:
+    # what a camera must give for the dial to be read.
+    print("| tick-arc radius (tilt ≤ 60°) | gauges | median % FS | p90 | unavailable | confident-but-wrong |")
+    print("|---|---|---|---|---|---|")
+    by_radius = {}
+    for lo, hi in RADIUS_BANDS:
+        sel = [r for r in rows if r["tilt"] < 61 and lo <= r.get("radius_px", 0.0) < hi]
+        e = np.array([r["err"] for r in sel if r["err"] is not None])
+        label = f"{lo}–{hi - 1} px" if np.isfinite(hi) else f"≥ {lo} px"
+        un = 100 * (len(sel) - len(e)) / max(len(sel), 1)
+        wrong = 100 * float(np.sum(e > WRONG_FS)) / max(len(sel), 1)
+        by_radius[label] = {"gauges": len(sel), "unavailable_pct": un, "confident_but_wrong_pct": wrong}
+        print(
+            f"| {label} | {len(sel)} | {_fmt(np.median(e) if e.size else None)} | "
+            f"{_fmt(np.percentile(e, 90) if e.size else None)} | {un:.1f} % | {wrong:.1f} % |"
+        )
     whys: dict[str, int] = {}
     for r in rows:
         if r.get("why"):
@@ -294,6 +313,7 @@ def print_synthetic(name: str, res: dict) -> dict:
         "t_bare_ms": res["t_bare_ms"],
         "all_unavailable_pct": unav,
         "all_cbw_pct": cbw,
+        "by_radius": by_radius,
     }
 
 
