@@ -225,6 +225,13 @@ class RefineParams:
     """``hub_inliers`` for the rounds before the last, which only bring the rays'
     centre onto the hub (from off its centre the rays see its edge unevenly)."""
     hub_polarity: float = 0.9
+    hub_votes: bool = True
+    """Where neither seed finds the hub, look again about the likeliest disc within
+    ``hub_votes_half`` (frame units) of the model's centre (:func:`_hub_vote`).
+    Seven development sets (2487 gauges): read 978 -> 1020, confidently wrong
+    8 -> 8 (the two likeliest discs: 1018 / 11; within 0.1 / 0.2: 1015 / 7,
+    1023 / 8; within 0.3 of the ring's centre: 1011 / 8)."""
+    hub_votes_half: float = 0.15
     """Fraction of the hub's edge that must step the same way (darker or lighter)."""
     centre_on_needle: bool = True
     """Move the centre across onto the needle's line (the pivot lies on it)."""
@@ -1115,6 +1122,38 @@ def _hub_centre(gray: np.ndarray, G: np.ndarray, p: RefineParams, seeds: list) -
     return None
 
 
+def _hub_vote(gray: np.ndarray, G: np.ndarray, ring_r: float, about: np.ndarray, half: float) -> np.ndarray:
+    """Where a disc of 2-15 % of the ring's radius most likely is within ``half``
+    (frame units) of ``about`` (frame coordinates): the strongest edges vote
+    along their gradients at each such radius, bright discs and dark ones apart
+    (a disc's votes meet at its centre; a needle's or a digit's spread along
+    lines).  Frame coordinates."""
+    size = int(np.clip(2 * half * ring_r, 24, 96))
+    s = size / (2 * half)  # patch pixels per frame unit
+    u = (np.arange(size) + 0.5) / s - half
+    uu, vv = np.meshgrid(u + about[0], u + about[1])
+    w = G[2, 0] * uu + G[2, 1] * vv + G[2, 2]
+    x, y = (G[0, 0] * uu + G[0, 1] * vv + G[0, 2]) / w, (G[1, 0] * uu + G[1, 1] * vv + G[1, 2]) / w
+    patch = _sample(gray, x, y)
+    gx = cv2.Sobel(patch, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(patch, cv2.CV_32F, 0, 1, ksize=3)
+    mag = np.hypot(gx, gy)
+    iy, ix = np.nonzero(mag > max(float(np.percentile(mag, 85)), 8.0))  # 8: a grey level a pixel
+    if len(ix) == 0:
+        return np.asarray(about, dtype=np.float64)
+    dx, dy = gx[iy, ix] / mag[iy, ix], gy[iy, ix] / mag[iy, ix]
+    radii = np.unique(np.round(np.linspace(max(2.0, 0.02 * s), 0.15 * s, 12)))[:, None]
+    acc = []
+    for sign in (1.0, -1.0):  # a bright disc's edges' gradients point in, a dark one's out
+        cx = np.rint(ix + sign * radii * dx).astype(int).ravel()
+        cy = np.rint(iy + sign * radii * dy).astype(int).ravel()
+        ok = (cx >= 0) & (cx < size) & (cy >= 0) & (cy < size)
+        votes = np.bincount(cy[ok] * size + cx[ok], minlength=size * size).reshape(size, size)
+        acc.append(cv2.GaussianBlur(votes.astype(np.float32), (0, 0), 1.0))
+    _, py, px = np.unravel_index(int(np.argmax(np.stack(acc))), (2, size, size))
+    return np.asarray(about, dtype=np.float64) + np.array([(px + 0.5) / s - half, (py + 0.5) / s - half])
+
+
 def _hub_from(gray: np.ndarray, G: np.ndarray, p: RefineParams, centre: np.ndarray) -> np.ndarray | None:
     """:func:`_hub_centre` from one seed."""
     angles = np.arange(0.0, 360.0, 3.0)
@@ -1193,6 +1232,9 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
             q = np.linalg.solve(G, np.array([c0[0], c0[1], 1.0]))
             seeds.append(q[:2] / q[2])
         hub = _hub_centre(gray, G, p, seeds)
+        if hub is None and p.hub_votes:
+            # Neither seed on the cap: the likeliest disc near the model's centre.
+            hub = _hub_centre(gray, G, p, [_hub_vote(gray, G, ring_r, seeds[-1], p.hub_votes_half)])
         if hub is not None and np.linalg.norm(hub - ell[0]) <= p.max_tick_shift * ring_r:
             Gh = _frame_from_centre(_conic(ell), hub)
             if Gh is not None:

@@ -489,6 +489,38 @@ def test_a_small_hub_off_the_rings_centre_is_found_about_the_models():
     assert np.linalg.norm(hub - kp[3]) < 0.5
 
 
+def test_the_likeliest_disc_near_the_models_centre_is_the_cap():
+    """The edges' votes along their gradients meet at the cap's centre, from a
+    centre 8 % of the radius off it (a model's keypoint far out), past the needle
+    crossing it; rays about that place then find the cap."""
+    import cv2
+
+    from pipeline.refine import RefineParams, _affine_frame, _gray, _hub_centre, _hub_vote
+
+    face = render_face(
+        layout=DialLayout.symmetric(270), position=0.3, size_px=512, style=DialStyle(cap_frac=0.05)
+    )
+    H = face_to_image_homography(
+        face, image_wh=(800, 600), radius_px=150, focal_px=1400, pitch_deg=30, yaw_deg=20
+    )
+    img, kp = place_face(face, H, np.full((600, 800, 3), 90, np.uint8))
+    c_face, r = face.keypoints[3], face.radius_px
+    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    rim = warp_points(H, np.column_stack([c_face[0] + r * np.cos(a), c_face[1] + r * np.sin(a)]))
+    ring = cv2.fitEllipseDirect(rim.astype(np.float32))
+    G = _affine_frame(ring)
+    gray = cv2.GaussianBlur(_gray(img), (0, 0), 0.8)
+    q = np.linalg.solve(G, [kp[3][0], kp[3][1], 1.0])
+    pivot = q[:2] / q[2]
+    far = pivot + np.array([0.06, -0.05])  # off by more than the cap's radius
+    assert _hub_centre(gray, G, RefineParams(), [far]) is None
+    vote = _hub_vote(gray, G, 0.5 * max(ring[1]), far, 0.15)
+    assert np.linalg.norm(vote - pivot) < 0.02
+    hub = _hub_centre(gray, G, RefineParams(), [vote])
+    assert hub is not None
+    assert np.linalg.norm(hub - kp[3]) < 0.5
+
+
 def test_the_fine_structure_is_the_distance_from_the_rings_running_median():
     """The sorting network gives exactly the median the definition names."""
     from pipeline.refine import _fine_structure
