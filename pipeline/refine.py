@@ -232,6 +232,15 @@ class RefineParams:
     8 -> 8 (the two likeliest discs: 1018 / 11; within 0.1 / 0.2: 1015 / 7,
     1023 / 8; within 0.3 of the ring's centre: 1011 / 8)."""
     hub_votes_half: float = 0.15
+    hub_tick_arc: bool = True
+    """With the hub's centre, take the view's ellipse through the marks' outer ends
+    where enough straight marks are found and they go ``hub_arc_deg`` round (a
+    ring may be a bezel standing proud of the face, or fitted loosely).  Seven
+    development sets: read 1020 -> 1026, confidently wrong 8 -> 8."""
+    hub_arc_deg: float = 200.0
+    """The marks' ends must cover more than half the dial for their ellipse to beat
+    the ring's (180°: 1030 / 8, but a 180° dial seen closely at 45° reads 1.2 %
+    FS off, ``tests/test_refine.py``; 240°: 1021 / 8)."""
     """Fraction of the hub's edge that must step the same way (darker or lighter)."""
     centre_on_needle: bool = True
     """Move the centre across onto the needle's line (the pivot lies on it)."""
@@ -1240,6 +1249,16 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
             if Gh is not None:
                 G, centre_fixed = Gh, True
                 pol = replace(_unwrap(gray, G, ring_r, p), centre_known=True)
+                if p.hub_tick_arc and p.tick_arc:
+                    # The ring may be a bezel standing proud of the face: with the
+                    # hub's centre, the ellipse through the marks' outer ends.
+                    tc = _tick_centre(pol, p)
+                    q = replace(p, min_tick_arc_deg=p.hub_arc_deg)
+                    arc = None if tc is None or tc[1] < p.min_tick_lines else _tick_arc(tc[2], hub, G, q)
+                    Ga = None if arc is None else _frame_from_centre(_conic(arc), hub)
+                    if Ga is not None:
+                        G = Ga
+                        pol = replace(_unwrap(gray, G, ring_r, p), centre_known=True)
     if pol is None:
         pol = _unwrap(gray, G, ring_r, p)
     if p.tick_centre and not centre_fixed:
