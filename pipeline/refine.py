@@ -21,9 +21,12 @@ the printed dial, starting from the model's box and centre:
    straight marks agree, from enough directions; twice, as the second unwrap
    sees the marks straighter.  Before the marks, the hub (the needle's cap: a
    small disc, whose ellipse's centre is the image of the centre to within its
-   size squared; looked for about the ring's centre, then about the model's)
-   gives that centre where it is found, and its polar with respect to the ring
-   the vanishing line.  Where neither fixes it (dots, short
+   size squared; looked for about the ring's centre, then about the model's,
+   then about the likeliest disc near the model's centre, where the edges'
+   votes along their gradients meet) gives that centre where it is found, and
+   its polar with respect to the ring the vanishing line, or with respect to
+   the ellipse through the marks' outer ends where those go more than 200°
+   round.  Where neither fixes it (dots, short
    marks, no cap), where a second
    ring of a clearly different size is found, the two rings
    give the perspective (the image of the centre is the eigenvector of C1⁻¹C2
