@@ -228,6 +228,7 @@ class RefineParams:
     """``hub_inliers`` for the rounds before the last, which only bring the rays'
     centre onto the hub (from off its centre the rays see its edge unevenly)."""
     hub_polarity: float = 0.9
+    """Fraction of the hub's edge that must step the same way (darker or lighter)."""
     hub_votes: bool = True
     """Where neither seed finds the hub, look again about the likeliest disc within
     ``hub_votes_half`` (frame units) of the model's centre (:func:`_hub_vote`).
@@ -235,6 +236,7 @@ class RefineParams:
     8 -> 8 (the two likeliest discs: 1018 / 11; within 0.1 / 0.2: 1015 / 7,
     1023 / 8; within 0.3 of the ring's centre: 1011 / 8)."""
     hub_votes_half: float = 0.15
+    """Half the side of the square about the model's centre the disc is looked for in."""
     hub_tick_arc: bool = True
     """With the hub's centre, take the view's ellipse through the marks' outer ends
     where enough straight marks are found and they go ``hub_arc_deg`` round (a
@@ -244,7 +246,6 @@ class RefineParams:
     """The marks' ends must cover more than half the dial for their ellipse to beat
     the ring's (180°: 1030 / 8, but a 180° dial seen closely at 45° reads 1.2 %
     FS off, ``tests/test_refine.py``; 240°: 1021 / 8)."""
-    """Fraction of the hub's edge that must step the same way (darker or lighter)."""
     centre_on_needle: bool = True
     """Move the centre across onto the needle's line (the pivot lies on it)."""
     crop_margin: float = 2.2
