@@ -25,8 +25,8 @@ the printed dial, starting from the model's box and centre:
    then about the likeliest disc near the model's centre, where the edges'
    votes along their gradients meet) gives that centre where it is found, and
    its polar with respect to the ring the vanishing line, or with respect to
-   the ellipse through the marks' outer ends (the dots' middles where the marks
-   have no lines) where those go more than 200° round.  Where neither fixes it (dots, short
+   the ellipse through the marks' outer ends where those go more than 200°
+   round.  Where neither fixes it (dots, short
    marks, no cap), where a second
    ring of a clearly different size is found, the two rings
    give the perspective (the image of the centre is the eigenvector of C1⁻¹C2
@@ -242,11 +242,6 @@ class RefineParams:
     where enough straight marks are found and they go ``hub_arc_deg`` round (a
     ring may be a bezel standing proud of the face, or fitted loosely).  Seven
     development sets: read 1020 -> 1026, confidently wrong 8 -> 8."""
-    hub_dot_arc: bool = True
-    """Where the marks' lines do not give that ellipse, the one through the marks'
-    middles (:func:`_mark_points`: dots have no lines to meet).  Seven
-    development sets: 1026 -> 1034, confidently wrong 8 -> 8 (as the second ring
-    without the hub, for the perspective: 1037 / 12, not used)."""
     hub_arc_deg: float = 200.0
     """The marks' ends must cover more than half the dial for their ellipse to beat
     the ring's (180°: 1030 / 8, but a 180° dial seen closely at 45° reads 1.2 %
@@ -796,22 +791,6 @@ def _tick_centre(pol: _Polar, p: RefineParams) -> tuple[np.ndarray, int, np.ndar
     return x, int(agree.sum()), np.array(ends)[agree]
 
 
-def _mark_points(pol: _Polar, p: RefineParams) -> np.ndarray:
-    """The marks' middles (image, (M, 2)): at each clear peak of the tick band's
-    angular energy, the radial centroid of its fine structure over the band.  A
-    dot's centre lies on a circle about the dial's centre, and dots have no
-    lines to meet."""
-    band, outer = _tick_band(pol.hp, pol.rho, p)
-    rows = np.arange(band.start, min(len(pol.rho), max(outer, band.stop - 1) + 4))
-    e = pol.hp[:, band].mean(axis=1)
-    level = 0.35 * float(np.percentile(e, 90))
-    peaks = np.flatnonzero((e >= np.roll(e, 1)) & (e > np.roll(e, -1)) & (e > level))
-    prof = pol.hp[peaks][:, rows]
-    w = np.clip(prof - 0.5 * prof.max(axis=1, keepdims=True), 0.0, None)
-    r = (w * pol.rho[rows]).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-9)
-    return _to_image(pol.G, pol.angles[peaks], r)
-
-
 def _tick_arc(ends: np.ndarray, centre: np.ndarray, G: np.ndarray, p: RefineParams):
     """The ellipse through the marks' outer ends (image), or None when they are too
     few, cover too little of the dial, or do not lie on one ellipse."""
@@ -1280,8 +1259,6 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
                     tc = _tick_centre(pol, p)
                     q = replace(p, min_tick_arc_deg=p.hub_arc_deg)
                     arc = None if tc is None or tc[1] < p.min_tick_lines else _tick_arc(tc[2], hub, G, q)
-                    if arc is None and p.hub_dot_arc:
-                        arc = _tick_arc(_mark_points(pol, p), hub, G, q)
                     Ga = None if arc is None else _frame_from_centre(_conic(arc), hub)
                     if Ga is not None:
                         G = Ga

@@ -521,46 +521,6 @@ def test_the_likeliest_disc_near_the_models_centre_is_the_cap():
     assert np.linalg.norm(hub - kp[3]) < 0.5
 
 
-def test_a_dotted_scales_ellipse_comes_from_its_dots_middles():
-    """Dots have no lines to meet; their middles lie on a circle about the dial's
-    centre, and the ellipse through them (with the hub's centre, the view) is
-    that circle's image to a fraction of a percent."""
-    import cv2
-
-    from pipeline.refine import (
-        RefineParams,
-        _affine_frame,
-        _ellipse_radius,
-        _gray,
-        _mark_points,
-        _tick_arc,
-        _unwrap,
-    )
-
-    face = render_face(
-        layout=DialLayout.symmetric(270), position=0.3, size_px=512, style=DialStyle(tick_style="dot")
-    )
-    H = face_to_image_homography(
-        face, image_wh=(800, 600), radius_px=150, focal_px=1400, pitch_deg=30, yaw_deg=20
-    )
-    img, kp = place_face(face, H, np.full((600, 800, 3), 90, np.uint8))
-    c_face, r = face.keypoints[3], face.radius_px
-    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
-    rim = warp_points(H, np.column_stack([c_face[0] + r * np.cos(a), c_face[1] + r * np.sin(a)]))
-    ring = cv2.fitEllipseDirect(rim.astype(np.float32))
-    G = _affine_frame(ring)
-    gray = cv2.GaussianBlur(_gray(img), (0, 0), 0.8)
-    p = RefineParams()
-    pts = _mark_points(_unwrap(gray, G, 0.5 * max(ring[1]), p), p)
-    on_face = np.linalg.norm(warp_points(np.linalg.inv(H), pts) - c_face, axis=1)
-    dots_r = float(np.median(on_face))
-    assert np.mean(np.abs(on_face - dots_r) < 0.005 * r) > 0.6  # most are the dots' middles
-    arc = _tick_arc(pts, kp[3], G, p)
-    assert arc is not None
-    circle = warp_points(H, np.column_stack([c_face[0] + dots_r * np.cos(a), c_face[1] + dots_r * np.sin(a)]))
-    assert np.max(np.abs(_ellipse_radius(circle, arc) - 1.0)) < 0.0025  # the ring scaled to it: 0.0048
-
-
 def test_the_fine_structure_is_the_distance_from_the_rings_running_median():
     """The sorting network gives exactly the median the definition names."""
     from pipeline.refine import _fine_structure
