@@ -432,15 +432,18 @@ def test_a_labelled_180_degree_dial_reads_with_the_view_found_in_its_image():
         assert reading.value == pytest.approx(10 * position, abs=0.06)
 
 
-def test_the_hub_gives_the_projected_centre():
-    """A small disc about the pivot: its ellipse's centre is the image of the
-    dial's centre to within its size squared, where a ring's is several % off."""
+def _capped_dial(cap_frac: float):
+    """A 270° dial with a cap of ``cap_frac`` of its radius, seen at 30° / 20°
+    (radius 150 px): its keypoints, the ellipse of its tick arc (whose centre the
+    perspective moves off the pivot), and the blurred grey image the refinement
+    looks at."""
     import cv2
 
-    from pipeline.refine import RefineParams, _affine_frame, _gray, _hub_centre
+    from pipeline.refine import _gray
 
-    style = DialStyle(cap_frac=0.08)
-    face = render_face(layout=DialLayout.symmetric(270), position=0.3, size_px=512, style=style)
+    face = render_face(
+        layout=DialLayout.symmetric(270), position=0.3, size_px=512, style=DialStyle(cap_frac=cap_frac)
+    )
     H = face_to_image_homography(
         face, image_wh=(800, 600), radius_px=150, focal_px=1400, pitch_deg=30, yaw_deg=20
     )
@@ -448,9 +451,19 @@ def test_the_hub_gives_the_projected_centre():
     c_face, r = face.keypoints[3], face.radius_px
     a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
     rim = warp_points(H, np.column_stack([c_face[0] + r * np.cos(a), c_face[1] + r * np.sin(a)]))
-    ring = cv2.fitEllipseDirect(rim.astype(np.float32))  # the tick arc's ellipse
+    ring = cv2.fitEllipseDirect(rim.astype(np.float32))
+    return kp, ring, cv2.GaussianBlur(_gray(img), (0, 0), 0.8)
+
+
+def test_the_hub_gives_the_projected_centre():
+    """A small disc about the pivot: its ellipse's centre is the image of the
+    dial's centre to within its size squared, where a ring's is several % off."""
+    import cv2
+
+    from pipeline.refine import RefineParams, _affine_frame, _hub_centre
+
+    kp, ring, gray = _capped_dial(0.08)
     assert np.linalg.norm(np.array(ring[0]) - kp[3]) > 0.04 * 150  # its centre is off
-    gray = cv2.GaussianBlur(_gray(img), (0, 0), 0.8)
     hub = _hub_centre(gray, _affine_frame(ring), RefineParams(), [np.zeros(2)])
     assert hub is not None
     assert np.linalg.norm(hub - kp[3]) < 0.005 * 150
@@ -464,24 +477,12 @@ def test_a_small_hub_off_the_rings_centre_is_found_about_the_models():
     """A cap smaller than the perspective's offset of the ring's centre: rays about
     the ring's centre do not see it round; about a centre a few pixels off the
     pivot's (the model's keypoint) they do, and its centre is the pivot's."""
-    import cv2
 
-    from pipeline.refine import RefineParams, _affine_frame, _gray, _hub_centre
+    from pipeline.refine import RefineParams, _affine_frame, _hub_centre
 
-    face = render_face(
-        layout=DialLayout.symmetric(270), position=0.3, size_px=512, style=DialStyle(cap_frac=0.05)
-    )
-    H = face_to_image_homography(
-        face, image_wh=(800, 600), radius_px=150, focal_px=1400, pitch_deg=30, yaw_deg=20
-    )
-    img, kp = place_face(face, H, np.full((600, 800, 3), 90, np.uint8))
-    c_face, r = face.keypoints[3], face.radius_px
-    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
-    rim = warp_points(H, np.column_stack([c_face[0] + r * np.cos(a), c_face[1] + r * np.sin(a)]))
-    ring = cv2.fitEllipseDirect(rim.astype(np.float32))
+    kp, ring, gray = _capped_dial(0.05)
     assert np.linalg.norm(np.array(ring[0]) - kp[3]) > 0.04 * 150  # near the cap's radius, 0.05 * 150
     G = _affine_frame(ring)
-    gray = cv2.GaussianBlur(_gray(img), (0, 0), 0.8)
     assert _hub_centre(gray, G, RefineParams(), [np.zeros(2)]) is None
     q = np.linalg.solve(G, [kp[3][0] + 3.0, kp[3][1] - 2.0, 1.0])
     hub = _hub_centre(gray, G, RefineParams(), [np.zeros(2), q[:2] / q[2]])
@@ -493,23 +494,11 @@ def test_the_likeliest_disc_near_the_models_centre_is_the_cap():
     """The edges' votes along their gradients meet at the cap's centre, from a
     centre 8 % of the radius off it (a model's keypoint far out), past the needle
     crossing it; rays about that place then find the cap."""
-    import cv2
 
-    from pipeline.refine import RefineParams, _affine_frame, _gray, _hub_centre, _hub_vote
+    from pipeline.refine import RefineParams, _affine_frame, _hub_centre, _hub_vote
 
-    face = render_face(
-        layout=DialLayout.symmetric(270), position=0.3, size_px=512, style=DialStyle(cap_frac=0.05)
-    )
-    H = face_to_image_homography(
-        face, image_wh=(800, 600), radius_px=150, focal_px=1400, pitch_deg=30, yaw_deg=20
-    )
-    img, kp = place_face(face, H, np.full((600, 800, 3), 90, np.uint8))
-    c_face, r = face.keypoints[3], face.radius_px
-    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
-    rim = warp_points(H, np.column_stack([c_face[0] + r * np.cos(a), c_face[1] + r * np.sin(a)]))
-    ring = cv2.fitEllipseDirect(rim.astype(np.float32))
+    kp, ring, gray = _capped_dial(0.05)
     G = _affine_frame(ring)
-    gray = cv2.GaussianBlur(_gray(img), (0, 0), 0.8)
     q = np.linalg.solve(G, [kp[3][0], kp[3][1], 1.0])
     pivot = q[:2] / q[2]
     far = pivot + np.array([0.06, -0.05])  # off by more than the cap's radius
