@@ -581,8 +581,11 @@ def _to_image(G: np.ndarray, deg: np.ndarray, r: np.ndarray) -> np.ndarray:
 def _to_image_xy(G: np.ndarray, deg: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_to_image` as separate x and y arrays, broadcasting ``deg`` against ``r``."""
     a = np.radians(deg)
-    s, c = np.sin(a), np.cos(a)
-    u, v = r * s, -r * c
+    return _frame_to_image_xy(G, r * np.sin(a), -r * np.cos(a))
+
+
+def _frame_to_image_xy(G: np.ndarray, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Frame points (``u``, ``v``: x right, y down) -> image x and y arrays."""
     w = G[2, 0] * u + G[2, 1] * v + G[2, 2]
     return (G[0, 0] * u + G[0, 1] * v + G[0, 2]) / w, (G[1, 0] * u + G[1, 1] * v + G[1, 2]) / w
 
@@ -1144,10 +1147,7 @@ def _hub_vote(gray: np.ndarray, G: np.ndarray, ring_r: float, about: np.ndarray,
     size = int(np.clip(2 * half * ring_r, 24, 96))
     s = size / (2 * half)  # patch pixels per frame unit
     u = (np.arange(size) + 0.5) / s - half
-    uu, vv = np.meshgrid(u + about[0], u + about[1])
-    w = G[2, 0] * uu + G[2, 1] * vv + G[2, 2]
-    x, y = (G[0, 0] * uu + G[0, 1] * vv + G[0, 2]) / w, (G[1, 0] * uu + G[1, 1] * vv + G[1, 2]) / w
-    patch = _sample(gray, x, y)
+    patch = _sample(gray, *_frame_to_image_xy(G, *np.meshgrid(u + about[0], u + about[1])))
     gx = cv2.Sobel(patch, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(patch, cv2.CV_32F, 0, 1, ksize=3)
     mag = np.hypot(gx, gy)
