@@ -231,13 +231,18 @@ def _fmt(v: float, spec: str = ".2f") -> str:
     return "–" if v is None or not np.isfinite(v) else format(v, spec)
 
 
+def _rates(sel: list) -> tuple[np.ndarray, float, float]:
+    """The ok readings' errors (% FS) of rows ``sel``, and the unavailable and
+    confident-but-wrong rates (% of the rows)."""
+    e = np.array([r["err"] for r in sel if r["err"] is not None])
+    n = max(len(sel), 1)
+    return e, 100 * (len(sel) - len(e)) / n, 100 * float(np.sum(e > WRONG_FS)) / n
+
+
 def print_synthetic(name: str, res: dict) -> dict:
     rows = res["rows"]
-    errs = np.array([r["err"] for r in rows if r["err"] is not None])
-    ok = len(errs)
     n = len(rows)
-    unav = 100 * (n - ok) / max(n, 1)
-    cbw = 100 * float(np.sum(errs > WRONG_FS)) / max(n, 1)
+    _, unav, cbw = _rates(rows)
     kpx = np.array([r["kerr_px"] for r in rows]) if rows else np.zeros((0, 5))
     kpc = np.array([r["kerr_pct"] for r in rows]) if rows else np.zeros((0, 5))
     print(f"\n### {name}")
@@ -263,10 +268,8 @@ def print_synthetic(name: str, res: dict) -> dict:
     print("|---|---|---|---|---|---|---|")
     for lo, hi in (*TILT_BANDS, (0, 61)):
         sel = [r for r in rows if lo <= r["tilt"] < hi]
-        e = np.array([r["err"] for r in sel if r["err"] is not None])
+        e, un, wrong = _rates(sel)
         label = f"{lo}–{hi - 1}°" if (lo, hi) != (0, 61) else "**0–60°**"
-        un = 100 * (len(sel) - len(e)) / max(len(sel), 1)
-        wrong = 100 * float(np.sum(e > WRONG_FS)) / max(len(sel), 1)
         print(
             f"| {label} | {len(sel)} | {_fmt(np.median(e) if e.size else None)} | "
             f"{_fmt(np.percentile(e, 90) if e.size else None)} | {_fmt(e.max() if e.size else None)} | "
@@ -278,11 +281,9 @@ def print_synthetic(name: str, res: dict) -> dict:
     print("|---|---|---|---|---|---|")
     by_radius = {}
     for lo, hi in RADIUS_BANDS:
-        sel = [r for r in rows if r["tilt"] < 61 and lo <= r.get("radius_px", 0.0) < hi]
-        e = np.array([r["err"] for r in sel if r["err"] is not None])
+        sel = [r for r in rows if r["tilt"] < 61 and lo <= r["radius_px"] < hi]
+        e, un, wrong = _rates(sel)
         label = f"{lo}–{hi - 1} px" if np.isfinite(hi) else f"≥ {lo} px"
-        un = 100 * (len(sel) - len(e)) / max(len(sel), 1)
-        wrong = 100 * float(np.sum(e > WRONG_FS)) / max(len(sel), 1)
         by_radius[label] = {"gauges": len(sel), "unavailable_pct": un, "confident_but_wrong_pct": wrong}
         print(
             f"| {label} | {len(sel)} | {_fmt(np.median(e) if e.size else None)} | "
@@ -299,16 +300,15 @@ def print_synthetic(name: str, res: dict) -> dict:
         f"time per image: reader {res['t_reader_ms']:.1f} ms, bare inference {res['t_bare_ms']:.1f} ms "
         f"(ratio {res['t_reader_ms'] / max(res['t_bare_ms'], 1e-9):.2f})"
     )
-    sel = [r for r in rows if r["tilt"] < 61]
-    e = np.array([r["err"] for r in sel if r["err"] is not None])
+    e, un, wrong = _rates([r for r in rows if r["tilt"] < 61])
     return {
         "recall": res["recall"],
         "precision": res["precision"],
         "oks_ap": res["oks_ap"],
         "median_fs": float(np.median(e)) if e.size else None,
         "p90_fs": float(np.percentile(e, 90)) if e.size else None,
-        "unavailable_pct": 100 * (len(sel) - len(e)) / max(len(sel), 1),
-        "confident_but_wrong_pct": 100 * float(np.sum(e > WRONG_FS)) / max(len(sel), 1),
+        "unavailable_pct": un,
+        "confident_but_wrong_pct": wrong,
         "t_reader_ms": res["t_reader_ms"],
         "t_bare_ms": res["t_bare_ms"],
         "all_unavailable_pct": unav,
