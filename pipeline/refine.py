@@ -794,9 +794,10 @@ def _tick_centre(pol: _Polar, p: RefineParams) -> tuple[np.ndarray, int, np.ndar
     return x, int(agree.sum()), np.array(ends)[agree]
 
 
-def _tick_arc(ends: np.ndarray, centre: np.ndarray, G: np.ndarray, p: RefineParams):
+def _tick_arc(ends: np.ndarray, centre: np.ndarray, G: np.ndarray, p: RefineParams, min_arc_deg: float = 0.0):
     """The ellipse through the marks' outer ends (image), or None when they are too
-    few, cover too little of the dial, or do not lie on one ellipse."""
+    few, cover too little of the dial (``min_tick_arc_deg``, or ``min_arc_deg``
+    where more), or do not lie on one ellipse."""
     if len(ends) < p.min_tick_ends:
         return None
     Gi = np.linalg.inv(G)
@@ -805,7 +806,7 @@ def _tick_arc(ends: np.ndarray, centre: np.ndarray, G: np.ndarray, p: RefinePara
     g = Gi @ np.array([centre[0], centre[1], 1.0])
     a = np.sort(np.degrees(np.arctan2(f[:, 0] - g[0] / g[2], -(f[:, 1] - g[1] / g[2]))) % 360.0)
     gaps = np.diff(np.concatenate([a, [a[0] + 360.0]]))
-    if 360.0 - gaps.max() < p.min_tick_arc_deg:
+    if 360.0 - gaps.max() < max(p.min_tick_arc_deg, min_arc_deg):
         return None
     pts = ends.astype(np.float32)
     for tol in (0.06, 0.02, 0.02):  # a digit's end or a long mark's fits loosely: refit without
@@ -1257,8 +1258,8 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
                     # The ring may be a bezel standing proud of the face: with the
                     # hub's centre, the ellipse through the marks' outer ends.
                     tc = _tick_centre(pol, p)
-                    q = replace(p, min_tick_arc_deg=p.hub_arc_deg)
-                    arc = None if tc is None or tc[1] < p.min_tick_lines else _tick_arc(tc[2], hub, G, q)
+                    enough = tc is not None and tc[1] >= p.min_tick_lines
+                    arc = _tick_arc(tc[2], hub, G, p, p.hub_arc_deg) if enough else None
                     Ga = None if arc is None else _frame_from_centre(_conic(arc), hub)
                     if Ga is not None:
                         G = Ga
