@@ -31,7 +31,10 @@ the printed dial, starting from the model's box and centre:
    ring of a clearly different size is found, the two rings
    give the perspective (the image of the centre is the eigenvector of C1⁻¹C2
    with the distinct eigenvalue, its polar the vanishing line), used when the
-   second ring goes most of the way round and the correction is small.
+   second ring goes most of the way round and the correction is small.  Last,
+   where still nothing fixed the centre, the view in which the marks are
+   evenly spaced (a view centred off the pivot spreads a linear scale's marks
+   on one side and crowds them on the other), where they then are.
 2. **Tick band.**  In that frontal frame, each pixel's difference from the
    median of its ring over 8° (the face behind narrow marks); the rings inside
    the ring found with the most of it are the tick band, its outer edge the
@@ -246,6 +249,24 @@ class RefineParams:
     """The marks' ends must cover more than half the dial for their ellipse to beat
     the ring's (180°: 1030 / 8, but a 180° dial seen closely at 45° reads 1.2 %
     FS off, ``tests/test_refine.py``; 240°: 1021 / 8)."""
+    regular_view: bool = True
+    """Where neither the hub nor the marks' lines fixed the centre: the view in
+    which the marks are evenly spaced, where they are (a linear scale's marks
+    are equal angles apart on the face; a view whose centre is off spreads them
+    on one side and crowds them on the other).  Seven development sets: 1026 / 8
+    -> 1063 / 7; 130 of 2,362 views taken so, their largest angle error round
+    the dial 3.33° -> 0.38° (median), 8.32° -> 1.81° (p90), 4 of them worse by
+    more than 0.5°.  Also after the hub or the lines: 1064 / 7 there, but on the
+    real photos it moved the centre off a cap found (two scales in one band, a
+    sub-dial in it) and lost 2 needles within 3° of 82."""
+    regular_cv: float = 0.03
+    """Taken where the spacings vary by at most this (robust coefficient of
+    variation; 0.05: 1061 / 9) ..."""
+    regular_gain: float = 0.8
+    """... and by at most this much of what they varied by before (0.6: the same)."""
+    regular_min_pairs: int = 8
+    """Neighbouring marks needed (with the search's first, non-robust form: 6 the same,
+    12: 1053 / 8 against 1060 / 7)."""
     centre_on_needle: bool = True
     """Move the centre across onto the needle's line (the pivot lies on it)."""
     crop_margin: float = 2.2
@@ -882,6 +903,19 @@ def _tip_radius(gray: np.ndarray, pol: _Polar, needle_deg: float, tick_r: float)
     return float(rho[j])
 
 
+def _mark_peaks(e: np.ndarray, angles: np.ndarray, p: RefineParams) -> tuple[np.ndarray, np.ndarray, float]:
+    """The clear marks in the band's angular energy ``e``: its peaks over 0.35 of
+    its 90th percentile, their angles placed between samples (a parabola through
+    the peak and its neighbours), their heights, and that percentile."""
+    n_a = len(angles)
+    level = float(np.percentile(e, 90))
+    idx = np.flatnonzero((e >= np.roll(e, 1)) & (e > np.roll(e, -1)) & (e > 0.35 * level))
+    v0, v1, v2 = e[(idx - 1) % n_a], e[idx], e[(idx + 1) % n_a]
+    den = v0 - 2 * v1 + v2
+    pos = angles[idx] + np.where(den < 0, 0.5 * (v0 - v2) / np.where(den < 0, den, -1.0), 0.0) * p.step_deg
+    return pos, v1, level
+
+
 def _end_pair(
     e: np.ndarray,
     e_s: np.ndarray,
@@ -900,15 +934,9 @@ def _end_pair(
     with it just beyond an end (within ``end_search_deg`` and its 5° mask).
     ((from, to) frame angles, arc contrast), or why none."""
     n_a = len(angles)
-    level = float(np.percentile(e, 90))
-    is_peak = (e >= np.roll(e, 1)) & (e > np.roll(e, -1)) & (e > 0.35 * level)
-    idx = np.flatnonzero(is_peak)
-    if len(idx) < 2 - (hidden_deg is not None):
+    pos, height, level = _mark_peaks(e, angles, p)
+    if len(pos) < 2 - (hidden_deg is not None):
         return "no clear first or last mark"
-    v0, v1, v2 = e[(idx - 1) % n_a], e[idx], e[(idx + 1) % n_a]
-    den = v0 - 2 * v1 + v2
-    pos = angles[idx] + np.where(den < 0, 0.5 * (v0 - v2) / np.where(den < 0, den, -1.0), 0.0) * p.step_deg
-    height = v1
     if hidden_deg is not None:
         hidden_height = max(level, float(np.percentile(height, 90)))  # idx holds a peak at least
         pos, height = np.append(pos, hidden_deg % 360.0), np.append(height, hidden_height)
@@ -1206,6 +1234,109 @@ def _hub_from(gray: np.ndarray, G: np.ndarray, p: RefineParams, centre: np.ndarr
     return np.array(ell[0], dtype=np.float64)
 
 
+def _regular_view(pol: _Polar, p: RefineParams) -> np.ndarray | None:
+    """The frame, from the same ring's conic as ``pol``'s, whose centre makes the
+    scale's marks most evenly spaced, where they then are (``regular_cv``), or None.
+
+    The marks are the clear peaks of the band's angular energy, a peak within 0.4
+    of the marks' spacing of a higher one dropped (noise on one mark).  Each pair
+    of neighbours one to four spacings apart (a mark hidden, or too faint to
+    peak) measures the spacing.  A view whose centre is off stretches the
+    spacings on one side of the dial and shrinks them on the other; Gauss-Newton
+    on the image of the centre (two unknowns; the conic fixes the rest of the
+    view), the pairs far off the rest weighted down (a numeral, a mark counted
+    once too often), evens them out, the steps between neighbours counted again
+    in each round's view.  Spread is measured robustly (1.4826 × the median
+    absolute deviation of the spacings over their median).  Marks that are not
+    evenly spaced (a non-linear scale, two scales in one band, numerals) stay
+    uneven in every view and are left as they were."""
+    G0, angles, rho = pol.G, pol.angles, pol.rho
+    band, _ = _tick_band(pol.hp, rho, p)
+    pos, h, _ = _mark_peaks(pol.hp[:, band].mean(axis=1), angles, p)
+    if len(pos) <= p.regular_min_pairs:
+        return None
+    for _ in range(2):
+        d = (np.roll(pos, -1) - pos) % 360.0
+        close = np.flatnonzero(d < 0.4 * float(np.median(d)))
+        if len(close) == 0:
+            break
+        nxt = (close + 1) % len(pos)
+        keep = np.ones(len(pos), bool)
+        keep[np.where(h[close] >= h[nxt], nxt, close)] = False
+        pos, h = pos[keep], h[keep]
+    if len(pos) <= p.regular_min_pairs:
+        return None
+    x, y = _to_image_xy(G0, pos, np.full(len(pos), float(rho[(band.start + band.stop - 1) // 2])))
+    Gi = np.linalg.inv(G0)
+    C = Gi.T @ np.diag([1.0, 1.0, -1.0]) @ Gi  # the ring: the frame's unit circle
+    nxt = (np.arange(len(pos)) + 1) % len(pos)
+
+    def gaps(q: np.ndarray):
+        """The neighbouring marks' angles apart (degrees) in the frame centred on
+        ``q`` (frame coordinates of ``pol``), and that frame; or (None, None)."""
+        c = G0 @ np.array([q[0], q[1], 1.0])
+        G = _frame_from_centre(C, c[:2] / c[2])
+        if G is None:
+            return None, None
+        u, v = _frame_to_image_xy(np.linalg.inv(G), x, y)  # image -> frame: the inverse map
+        th = np.degrees(np.arctan2(u, -v))
+        return np.abs((th[nxt] - th + 180.0) % 360.0 - 180.0), G
+
+    def count_steps(d: np.ndarray):
+        """Which neighbours are whole spacings apart, and how many; or None."""
+        base = float(np.median(d))
+        for _ in range(2):
+            n = np.round(d / base)
+            pair = (n >= 1) & (n <= 4) & (np.abs(d / base - n) < 0.25)
+            if pair.sum() < p.regular_min_pairs:
+                return None
+            base = float(np.median(d[pair] / n[pair]))
+        return pair, n
+
+    def spread(d: np.ndarray, pair: np.ndarray, n: np.ndarray) -> np.ndarray:
+        s = d[pair] / n[pair]
+        return s / np.median(s) - 1.0
+
+    def mad(r: np.ndarray) -> float:
+        return 1.4826 * float(np.median(np.abs(r)))
+
+    d, _ = gaps(np.zeros(2))
+    counted = None if d is None else count_steps(d)
+    if counted is None:
+        return None
+    before = mad(spread(d, *counted))
+    q, eps = np.zeros(2), 0.003
+    for _ in range(3):
+        d, _ = gaps(q)
+        counted = None if d is None else count_steps(d)
+        if counted is None:
+            return None
+        for _ in range(4):
+            d, _ = gaps(q)
+            if d is None:
+                return None
+            r = spread(d, *counted)
+            w = np.sqrt(np.minimum(1.0, 2.0 * max(mad(r), 1e-3) / np.maximum(np.abs(r), 1e-12)))
+            J = np.empty((len(r), 2))
+            for k in range(2):
+                dk, _ = gaps(q + eps * np.eye(2)[k])
+                if dk is None:
+                    return None
+                J[:, k] = (spread(dk, *counted) - r) / eps
+            step = np.linalg.lstsq(J * w[:, None], -r * w, rcond=None)[0]
+            q = q + step
+            if np.linalg.norm(q) > p.max_tick_shift:
+                return None
+            if np.linalg.norm(step) < 1e-4:
+                break
+    d, G = gaps(q)
+    counted = None if d is None else count_steps(d)
+    if counted is None:
+        return None
+    after = mad(spread(d, *counted))
+    return G if after <= p.regular_cv and after <= p.regular_gain * before else None
+
+
 def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: RefineParams):
     """Step 1: the blurred grey crop about the dial, the dial unwrapped in the view
     found, and the crop's offset in the image; or the failure."""
@@ -1295,6 +1426,10 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
             if shift < p.max_perspective_shift:
                 G = Gp
                 pol = _unwrap(gray, G, ring_r, p)
+    if p.regular_view and not centre_fixed:
+        Gr = _regular_view(pol, p)
+        if Gr is not None:
+            pol = _unwrap(gray, Gr, ring_r, p)
 
     return gray, pol, off
 

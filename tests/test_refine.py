@@ -559,3 +559,51 @@ def test_a_line_a_grey_level_or_two_out_is_not_a_needle():
     line[100] = 40.0
     needle, fail = _find_needle(line, angles, RefineParams())
     assert fail is None and needle is not None and needle[0] == pytest.approx(50.0)
+
+
+def _dotted_dial(spec: GaugeSpec):
+    """Dots round a 270° scale with no cap (nothing about the pivot to find, no
+    straight marks whose lines meet), seen closely at 40° / 30° (radius 150 px):
+    its keypoints, the ellipse of the face's rim (whose centre the perspective
+    moves off the pivot), and the blurred grey image the refinement looks at."""
+    import cv2
+
+    from pipeline.refine import _gray
+
+    style = DialStyle(tick_style="dot", cap_frac=0.0, numbers=False, arc_line=False)
+    face = render_face(layout=spec.layout, position=0.3, spec=spec, size_px=512, style=style)
+    H = face_to_image_homography(
+        face, image_wh=(800, 600), radius_px=150, focal_px=700, pitch_deg=40, yaw_deg=30
+    )
+    img, kp = place_face(face, H, np.full((600, 800, 3), 90, np.uint8))
+    c_face, r = face.keypoints[3], 1.15 * face.radius_px
+    a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    rim = warp_points(H, np.column_stack([c_face[0] + r * np.cos(a), c_face[1] + r * np.sin(a)]))
+    return kp, cv2.fitEllipseDirect(rim.astype(np.float32)), cv2.GaussianBlur(_gray(img), (0, 0), 0.8)
+
+
+def test_evenly_spaced_marks_give_the_projected_centre():
+    """A view whose centre is off spreads a linear scale's marks on one side and
+    crowds them on the other: the view that spaces them evenly is centred on the
+    pivot, where the ring's own centre is several % of the radius off."""
+    from pipeline.refine import RefineParams, _affine_frame, _regular_view, _to_image, _unwrap
+
+    kp, ring, gray = _dotted_dial(_spec(270))
+    ring_r = 0.5 * max(ring[1])
+    assert np.linalg.norm(np.array(ring[0]) - kp[3]) > 0.05 * 150
+    G = _regular_view(_unwrap(gray, _affine_frame(ring), ring_r, RefineParams()), RefineParams())
+    assert G is not None
+    assert np.linalg.norm(_to_image(G, [0.0], [0.0])[0] - kp[3]) < 0.01 * 150
+
+
+def test_marks_that_are_not_evenly_spaced_leave_the_view_alone():
+    """A non-linear scale (marks crowded towards its start): no view spaces them
+    evenly, and none is taken from them."""
+    from pipeline.refine import RefineParams, _affine_frame, _regular_view, _unwrap
+    from pipeline.schema import Tick
+
+    ticks = tuple(Tick(position=(k / 10) ** 0.5, value=k) for k in range(11))
+    spec = _spec(270).model_copy(update={"ticks": ticks, "min_value": 0, "max_value": 10})
+    _, ring, gray = _dotted_dial(spec)
+    G = _regular_view(_unwrap(gray, _affine_frame(ring), 0.5 * max(ring[1]), RefineParams()), RefineParams())
+    assert G is None
