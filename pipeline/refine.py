@@ -254,11 +254,12 @@ class RefineParams:
     which the marks are evenly spaced, where they are (a linear scale's marks
     are equal angles apart on the face; a view whose centre is off spreads them
     on one side and crowds them on the other).  Seven development sets: 1026 / 8
-    -> 1063 / 7; 130 of 2,362 views taken so, their largest angle error round
-    the dial 3.33° -> 0.38° (median), 8.32° -> 1.81° (p90), 4 of them worse by
-    more than 0.5°.  Also after the hub or the lines: 1064 / 7 there, but on the
-    real photos it moved the centre off a cap found (two scales in one band, a
-    sub-dial in it) and lost 2 needles within 3° of 82."""
+    -> 1066 / 7; 133 of 2,362 views taken so, their largest angle error round
+    the dial 3.30° -> 0.40° (median), 8.45° -> 1.70° (p90), 5 of them worse by
+    more than 0.5°.  Also after the hub or the lines: 1064 / 7 there (an
+    earlier form), but on the real photos it moved the centre off a cap found
+    (two scales in one band, a sub-dial in it) and lost 2 needles within 3° of
+    82; as it is, the real photos' needles are found as without it."""
     regular_cv: float = 0.03
     """Taken where the spacings vary by at most this (robust coefficient of
     variation; 0.05: 1061 / 9) ..."""
@@ -1273,14 +1274,29 @@ def _regular_view(pol: _Polar, p: RefineParams) -> np.ndarray | None:
 
     def gaps(q: np.ndarray):
         """The neighbouring marks' angles apart (degrees) in the frame centred on
-        ``q`` (frame coordinates of ``pol``), and that frame; or (None, None)."""
+        ``q`` (frame coordinates of ``pol``), or None.  That frame up to a rotation
+        (all the angles apart need; :func:`_frame_from_centre` builds it whole):
+        the centre's polar sent to infinity, then the ring made round by a
+        Cholesky factor of its shape."""
         c = G0 @ np.array([q[0], q[1], 1.0])
-        G = _frame_from_centre(C, c[:2] / c[2])
-        if G is None:
-            return None, None
-        u, v = _frame_to_image_xy(np.linalg.inv(G), x, y)  # image -> frame: the inverse map
-        th = np.degrees(np.arctan2(u, -v))
-        return np.abs((th[nxt] - th + 180.0) % 360.0 - 180.0), G
+        c = np.array([c[0] / c[2], c[1] / c[2], 1.0])
+        line = C @ c
+        if abs(line[2]) < 1e-12:
+            return None
+        line = line / line[2]
+        inv = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-line[0], -line[1], 1.0]])
+        A = (inv.T @ C @ inv)[:2, :2]
+        if A[0, 0] < 0:
+            A = -A
+        det = A[0, 0] * A[1, 1] - A[0, 1] ** 2
+        if A[0, 0] <= 0 or det <= 0:
+            return None
+        den = line[0] * x + line[1] * y + 1.0
+        dc = line @ c
+        dx, dy = x / den - c[0] / dc, y / den - c[1] / dc
+        sa = np.sqrt(A[0, 0])
+        th = np.degrees(np.arctan2(sa * dx + A[0, 1] / sa * dy, np.sqrt(det) / sa * dy))
+        return np.abs((th[nxt] - th + 180.0) % 360.0 - 180.0)
 
     def count_steps(d: np.ndarray):
         """Which neighbours are whole spacings apart, and how many; or None."""
@@ -1300,41 +1316,44 @@ def _regular_view(pol: _Polar, p: RefineParams) -> np.ndarray | None:
     def mad(r: np.ndarray) -> float:
         return 1.4826 * float(np.median(np.abs(r)))
 
-    d, _ = gaps(np.zeros(2))
+    q, eps = np.zeros(2), 0.003
+    d = gaps(q)
     counted = None if d is None else count_steps(d)
     if counted is None:
         return None
     before = mad(spread(d, *counted))
-    q, eps = np.zeros(2), 0.003
     for _ in range(3):
-        d, _ = gaps(q)
-        counted = None if d is None else count_steps(d)
-        if counted is None:
-            return None
-        for _ in range(4):
-            d, _ = gaps(q)
-            if d is None:
+        # Gauss-Newton with the Jacobian of the round's start (it hardly changes
+        # over a round's steps), the steps between neighbours counted again after.
+        r = spread(d, *counted)
+        J = np.empty((len(r), 2))
+        for k in range(2):
+            dk = gaps(q + eps * np.eye(2)[k])
+            if dk is None:
                 return None
-            r = spread(d, *counted)
+            J[:, k] = (spread(dk, *counted) - r) / eps
+        for _ in range(4):
             w = np.sqrt(np.minimum(1.0, 2.0 * max(mad(r), 1e-3) / np.maximum(np.abs(r), 1e-12)))
-            J = np.empty((len(r), 2))
-            for k in range(2):
-                dk, _ = gaps(q + eps * np.eye(2)[k])
-                if dk is None:
-                    return None
-                J[:, k] = (spread(dk, *counted) - r) / eps
             step = np.linalg.lstsq(J * w[:, None], -r * w, rcond=None)[0]
             q = q + step
             if np.linalg.norm(q) > p.max_tick_shift:
                 return None
+            d = gaps(q)
+            if d is None:
+                return None
+            r = spread(d, *counted)
             if np.linalg.norm(step) < 1e-4:
                 break
-    d, G = gaps(q)
-    counted = None if d is None else count_steps(d)
-    if counted is None:
+        counted = count_steps(d)
+        if counted is None:
+            return None
+        after = mad(spread(d, *counted))
+        if after > 2 * p.regular_cv:
+            return None  # far from even after a round: it will not get there (three dev sets: none did)
+    if after > p.regular_cv or after > p.regular_gain * before:
         return None
-    after = mad(spread(d, *counted))
-    return G if after <= p.regular_cv and after <= p.regular_gain * before else None
+    c = G0 @ np.array([q[0], q[1], 1.0])
+    return _frame_from_centre(C, c[:2] / c[2])
 
 
 def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: RefineParams):
