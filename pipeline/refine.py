@@ -1242,15 +1242,16 @@ def _regular_view(pol: _Polar, p: RefineParams) -> np.ndarray | None:
     The marks are the clear peaks of the band's angular energy, a peak within 0.4
     of the marks' spacing of a higher one dropped (noise on one mark).  Each pair
     of neighbours one to four spacings apart (a mark hidden, or too faint to
-    peak) measures the spacing.  A view whose centre is off stretches the
-    spacings on one side of the dial and shrinks them on the other; Gauss-Newton
-    on the image of the centre (two unknowns; the conic fixes the rest of the
-    view), the pairs far off the rest weighted down (a numeral, a mark counted
-    once too often), evens them out, the steps between neighbours counted again
-    in each round's view.  Spread is measured robustly (1.4826 × the median
-    absolute deviation of the spacings over their median).  Marks that are not
-    evenly spaced (a non-linear scale, two scales in one band, numerals) stay
-    uneven in every view and are left as they were."""
+    peak) measures the spacing, the marks taken at the band's middle radius.  A
+    view whose centre is off stretches the spacings on one side of the dial and
+    shrinks them on the other; Gauss-Newton on the image of the centre (two
+    unknowns; the conic fixes the rest of the view), the pairs far off the rest
+    weighted down (a numeral, the needle, a mark counted once too often), evens
+    them out, the steps between neighbours counted again in each round's view.
+    Spread is measured robustly (1.4826 × the median absolute deviation of the
+    spacings over their median).  Marks that are not evenly spaced (a non-linear
+    scale, two scales in one band, numerals) stay uneven in every view and are
+    left as they were."""
     G0, angles, rho = pol.G, pol.angles, pol.rho
     band, _ = _tick_band(pol.hp, rho, p)
     pos, h, _ = _mark_peaks(pol.hp[:, band].mean(axis=1), angles, p)
@@ -1261,9 +1262,9 @@ def _regular_view(pol: _Polar, p: RefineParams) -> np.ndarray | None:
         close = np.flatnonzero(d < 0.4 * float(np.median(d)))
         if len(close) == 0:
             break
-        nxt = (close + 1) % len(pos)
+        right = (close + 1) % len(pos)
         keep = np.ones(len(pos), bool)
-        keep[np.where(h[close] >= h[nxt], nxt, close)] = False
+        keep[np.where(h[close] >= h[right], right, close)] = False
         pos, h = pos[keep], h[keep]
     if len(pos) <= p.regular_min_pairs:
         return None
