@@ -9,6 +9,8 @@ read such a set back (``gauge import-labels``).
   ``data.yaml`` (kpt_shape [5, 3], kpt_names, flip_idx, names, kpt_oks_sigmas).
   COCO: ``annotations/{split}.json`` with the same images and content.
 - Classes are the workspace's gauge types (class 0 ``gauge`` for untyped ones).
+- A model's proposal that nobody has confirmed (pre-labelling in the app) is not a
+  label: it is left out unless ``include_unverified``.
 """
 
 from __future__ import annotations
@@ -68,12 +70,14 @@ def export_workspace(
     split: tuple[float, float, float] = (0.7, 0.15, 0.15),
     seed: int = 0,
     progress: Progress | None = None,
+    include_unverified: bool = False,
 ) -> dict[str, int]:
-    """Write the labelled images of ``ws`` to ``out``; returns images written per split."""
+    """Write the labelled images of ``ws`` to ``out``; returns images written per split.
+    Unconfirmed model proposals are left out unless ``include_unverified``."""
     if fmt not in ("yolo-pose", "coco"):
         raise ValueError(f"format must be 'yolo-pose' or 'coco', got {fmt!r}")
     class_of, names = _classes(ws)
-    instances = ws.instances()
+    instances = [i for i in ws.instances() if include_unverified or i.verified]
     by_image: dict[int, list] = {}
     for inst in instances:
         by_image.setdefault(inst.image_id, []).append(inst)

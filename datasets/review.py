@@ -290,8 +290,9 @@ def decide(
     keypoints: np.ndarray | None = None,
 ) -> Decision:
     """Store a review decision with who and when.  ``correct`` needs ``keypoints``: the
-    engine reads them again for the value, and they are saved as a gauge instance of
-    the image (source ``review``), so the next training export carries them.
+    engine reads them again for the value (a skeleton that is still unavailable is
+    refused with its reason), and they are saved as a gauge instance of the image
+    (source ``review``), so the next training export carries them.
     ``manual`` needs a finite ``value``."""
     if action not in ACTIONS:
         raise ReviewError(f"action must be one of {ACTIONS}, got {action!r}")
@@ -308,7 +309,13 @@ def decide(
         if not np.all(np.isfinite(kp)):
             raise ReviewError("correct: keypoints must be finite")
         r = reread(ws, it, kp)
-        value = r.value if r.ok else None
+        if not r.ok:
+            # Stored as "correct" it would claim a value that does not exist.
+            raise ReviewError(
+                f"correct: the corrected skeleton still reads as unavailable ({r.reason.value}: "
+                f"{r.message}); move the points, reject the reading, or save a manual value"
+            )
+        value = r.value
         kp_json = json.dumps([[float(x), float(y), int(v)] for x, y, v in kp])
         previous = ws.conn.execute("SELECT instance_id FROM readings WHERE id = ?", (reading_id,)).fetchone()[
             0

@@ -117,12 +117,24 @@ MIGRATIONS: tuple[str, ...] = (
     """
     ALTER TABLE images ADD COLUMN captured_at TEXT;
     """,
+    # 5: a version per gauge instance (a write names the version it read, so a stale
+    # tab cannot overwrite or delete another's work), and the keypoints of a model
+    # proposal nobody has confirmed yet.
+    """
+    ALTER TABLE gauge_instances ADD COLUMN version INTEGER NOT NULL DEFAULT 1;
+    ALTER TABLE gauge_instances ADD COLUMN unverified_json TEXT NOT NULL DEFAULT '[]';
+    """,
 )
 SCHEMA_VERSION = len(MIGRATIONS)
 
 
 class WorkspaceError(GaugeError):
     """A workspace operation that cannot be done (bad path, duplicate name, unknown id)."""
+
+
+class StaleWriteError(WorkspaceError):
+    """A write that names a version of a gauge instance that is no longer the stored one
+    (changed or deleted meanwhile, e.g. in another browser tab): nothing was written."""
 
 
 def _now() -> str:
@@ -149,8 +161,32 @@ class InstanceRow:
     box_xyxy: np.ndarray
     box_manual: bool
     source: str
+    """``human``, ``model`` (a pre-label: see ``unverified``), ``review``, ``import``."""
     author: str
     updated_at: str
+    version: int = 1
+    """Incremented by every write; writes from the app name the version they read."""
+    unverified: tuple[int, ...] = ()
+    """Keypoint indices of a model proposal nobody has confirmed (empty: all confirmed)."""
+
+    @property
+    def verified(self) -> bool:
+        return not self.unverified
+
+
+@dataclass(frozen=True)
+class InstanceWrite:
+    """One gauge instance to insert (``instance_id`` None) or to update from the
+    version ``expected_version`` (see :meth:`Workspace.write_instances`)."""
+
+    keypoints: np.ndarray
+    """(5, 3): x, y, visibility."""
+    gauge_type_id: int | None = None
+    source: str = "human"
+    author: str = ""
+    unverified: tuple[int, ...] = ()
+    instance_id: int | None = None
+    expected_version: int | None = None
 
 
 @dataclass(frozen=True)
@@ -327,34 +363,143 @@ class Workspace:
         box_xyxy: np.ndarray | None = None,
         source: str = "human",
         author: str = "",
+        unverified: tuple[int, ...] = (),
+        expected_version: int | None = None,
     ) -> int:
         """Insert or update one gauge instance; ``keypoints`` (5, 3) x, y, visibility.
-        Without ``box_xyxy`` the box is derived from the labelled points."""
+        Without ``box_xyxy`` the box is derived from the labelled points.  With
+        ``expected_version`` an update happens only if the stored row still has that
+        version (else :class:`StaleWriteError` and nothing is written); every update
+        increments the version (:meth:`instance_version`)."""
         kp = np.asarray(keypoints, dtype=np.float64).reshape(5, 3)
         manual = box_xyxy is not None
         box = np.asarray(box_xyxy, float) if manual else derive_box(kp, self.image(image_id))
         kp_json = json.dumps([[float(x), float(y), int(v)] for x, y, v in kp])
         box_json = json.dumps([float(v) for v in box])
+        unv_json = json.dumps(sorted({int(k) for k in unverified}))
         with self.transaction() as c:
             if instance_id is None:
                 cur = c.execute(
                     "INSERT INTO gauge_instances (image_id, gauge_type_id, keypoints_json, box_json, "
-                    "box_manual, source, author, created_at, updated_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    (image_id, gauge_type_id, kp_json, box_json, int(manual), source, author, _now(), _now()),
+                    "box_manual, source, author, created_at, updated_at, unverified_json) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (
+                        image_id,
+                        gauge_type_id,
+                        kp_json,
+                        box_json,
+                        int(manual),
+                        source,
+                        author,
+                        _now(),
+                        _now(),
+                        unv_json,
+                    ),
                 )
                 return int(cur.lastrowid)
-            cur = c.execute(
+            sql = (
                 "UPDATE gauge_instances SET gauge_type_id = ?, keypoints_json = ?, box_json = ?, "
-                "box_manual = ?, source = ?, author = ?, updated_at = ? WHERE id = ?",
-                (gauge_type_id, kp_json, box_json, int(manual), source, author, _now(), instance_id),
+                "box_manual = ?, source = ?, author = ?, updated_at = ?, unverified_json = ?, "
+                "version = version + 1 WHERE id = ?"
             )
+            args = [
+                gauge_type_id,
+                kp_json,
+                box_json,
+                int(manual),
+                source,
+                author,
+                _now(),
+                unv_json,
+                instance_id,
+            ]
+            if expected_version is not None:
+                sql += " AND version = ?"
+                args.append(expected_version)
+            cur = c.execute(sql, args)
             if cur.rowcount == 0:
+                if expected_version is not None:
+                    raise StaleWriteError(
+                        f"gauge instance {instance_id} changed or was deleted since version "
+                        f"{expected_version} was read"
+                    )
                 raise WorkspaceError(f"no gauge instance with id {instance_id}")
             return instance_id
 
-    def delete_instance(self, instance_id: int) -> None:
+    def write_instances(
+        self, image_id: int, writes: list[InstanceWrite], deletes: list[tuple[int, int]]
+    ) -> list[tuple[int, int]]:
+        """Apply one edit of an image's gauges in one transaction: ``writes`` insert
+        (``instance_id`` None) or update a named version of an instance, ``deletes``
+        are (instance id, version read).  If any row changed or vanished meanwhile,
+        :class:`StaleWriteError` and nothing is written.  Returns (id, new version)
+        per write, in order.  Instances not named are never touched."""
+        image = self.image(image_id)
+        out = []
         with self.transaction() as c:
-            c.execute("DELETE FROM gauge_instances WHERE id = ?", (instance_id,))
+            for iid, version in deletes:
+                cur = c.execute(
+                    "DELETE FROM gauge_instances WHERE id = ? AND version = ? AND image_id = ?",
+                    (iid, version, image_id),
+                )
+                if cur.rowcount == 0:
+                    raise StaleWriteError(
+                        f"gauge instance {iid} changed or was deleted since version {version}"
+                    )
+            for w in writes:
+                kp = np.asarray(w.keypoints, dtype=np.float64).reshape(5, 3)
+                values = (
+                    w.gauge_type_id,
+                    json.dumps([[float(x), float(y), int(v)] for x, y, v in kp]),
+                    json.dumps([float(v) for v in derive_box(kp, image)]),
+                    w.source,
+                    w.author,
+                    _now(),
+                    json.dumps(sorted({int(k) for k in w.unverified})),
+                )
+                if w.instance_id is None:
+                    cur = c.execute(
+                        "INSERT INTO gauge_instances (gauge_type_id, keypoints_json, box_json, source, "
+                        "author, updated_at, unverified_json, image_id, created_at) "
+                        "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                        (*values, image_id, _now()),
+                    )
+                    out.append((int(cur.lastrowid), 1))
+                    continue
+                cur = c.execute(
+                    "UPDATE gauge_instances SET gauge_type_id = ?, keypoints_json = ?, box_json = ?, "
+                    "box_manual = 0, source = ?, author = ?, updated_at = ?, unverified_json = ?, "
+                    "version = version + 1 WHERE id = ? AND version = ? AND image_id = ?",
+                    (*values, w.instance_id, w.expected_version, image_id),
+                )
+                if cur.rowcount == 0:
+                    raise StaleWriteError(
+                        f"gauge instance {w.instance_id} changed or was deleted since version "
+                        f"{w.expected_version}"
+                    )
+                out.append((w.instance_id, int(w.expected_version) + 1))
+        return out
+
+    def instance_version(self, instance_id: int) -> int | None:
+        """The stored version of an instance, or None if there is no such instance."""
+        r = self.conn.execute("SELECT version FROM gauge_instances WHERE id = ?", (instance_id,)).fetchone()
+        return None if r is None else int(r["version"])
+
+    def delete_instance(self, instance_id: int, *, expected_version: int | None = None) -> None:
+        """Delete an instance; with ``expected_version`` only that version of it
+        (else :class:`StaleWriteError` and nothing is deleted)."""
+        with self.transaction() as c:
+            if expected_version is None:
+                c.execute("DELETE FROM gauge_instances WHERE id = ?", (instance_id,))
+                return
+            cur = c.execute(
+                "DELETE FROM gauge_instances WHERE id = ? AND version = ?", (instance_id, expected_version)
+            )
+            if cur.rowcount == 0:
+                raise StaleWriteError(
+                    f"gauge instance {instance_id} changed or was deleted since version "
+                    f"{expected_version} was read"
+                )
 
     def instances(self, image_id: int | None = None) -> list[InstanceRow]:
         q = (
@@ -374,6 +519,8 @@ class Workspace:
                 r["source"],
                 r["author"],
                 r["updated_at"],
+                int(r["version"]),
+                tuple(json.loads(r["unverified_json"])),
             )
             for r in rows
         ]

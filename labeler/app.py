@@ -18,12 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from datasets.review import spec_for_type
-from datasets.store import Workspace, WorkspaceError
+from datasets.store import InstanceWrite, StaleWriteError, Workspace
 from pipeline.reader import read_skeleton
 from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Skeleton
 
 from . import state as st
+from .markup import md_text
 
 RENDER_WIDTH = 2.0
 FOV_DEG = 20.0
@@ -73,53 +73,102 @@ def export_folder(workspace_root: Path, name: str) -> Path:
     return out
 
 
-def drafts_from_db(ws: Workspace, image_id: int) -> tuple[st.GaugeDraft, ...]:
-    return tuple(
-        st.GaugeDraft(keypoints=row.keypoints.copy(), instance_id=row.id, gauge_type_id=row.gauge_type_id)
-        for row in ws.instances(image_id)
+def drafts_from_db(ws: Workspace, image_id: int) -> tuple[tuple[st.GaugeDraft, ...], dict[int, int]]:
+    """The image's stored gauges, and the version of each one read (instance id → version)."""
+    rows = ws.instances(image_id)
+    drafts = tuple(
+        st.GaugeDraft(
+            keypoints=row.keypoints.copy(),
+            instance_id=row.id,
+            gauge_type_id=row.gauge_type_id,
+            source=row.source,
+            author=row.author,
+            unverified=frozenset(row.unverified),
+        )
+        for row in rows
     )
+    return drafts, {row.id: row.version for row in rows}
 
 
-def save_state(ws: Workspace, state: st.ImageState, *, author: str = "") -> st.ImageState:
-    """Write the image's gauges to the database: insert new ones, update the others,
-    delete those no longer in the state.  Returns the state with instance ids."""
-    ids: list[int | None] = []
-    for g in state.gauges:
-        try:
-            ids.append(
-                ws.save_instance(
-                    state.image_id,
-                    g.keypoints,
-                    instance_id=g.instance_id,
-                    gauge_type_id=g.gauge_type_id,
-                    author=author,
-                )
+def save_state(
+    ws: Workspace, before: st.ImageState, after: st.ImageState, versions: dict[int, int]
+) -> tuple[st.ImageState, dict[int, int]]:
+    """Write one edit of a tab: the gauges that ``after`` changed, added or removed
+    relative to ``before``, in one transaction, each update and delete naming the
+    version this tab read (``versions``, instance id → version).  Gauges the tab
+    does not hold are never touched: another tab's new gauge survives.  If a gauge
+    changed or vanished meanwhile, :class:`~datasets.store.StaleWriteError` and
+    nothing is written.  Returns ``after`` with the instance ids and the new versions.
+
+    A gauge whose row this tab deleted and an undo brought back is stored as a new
+    row, and its id is renumbered in the state (undo stacks included)."""
+    kept = {g.instance_id for g in after.gauges if g.instance_id in versions}
+    deletes = [
+        (g.instance_id, versions[g.instance_id])
+        for g in before.gauges
+        if g.instance_id in versions and g.instance_id not in kept
+    ]
+    old = {g.instance_id: g for g in before.gauges if g.instance_id is not None}
+    writes, slots = [], []
+    for i, g in enumerate(after.gauges):
+        held = g.instance_id in versions
+        if held and old.get(g.instance_id) == g:
+            continue
+        writes.append(
+            InstanceWrite(
+                keypoints=g.keypoints,
+                gauge_type_id=g.gauge_type_id,
+                source=g.source,
+                author=g.author,
+                unverified=tuple(sorted(g.unverified)),
+                instance_id=g.instance_id if held else None,
+                expected_version=versions[g.instance_id] if held else None,
             )
-        except WorkspaceError:  # deleted meanwhile in another tab: keep this one as new
-            ids.append(
-                ws.save_instance(state.image_id, g.keypoints, gauge_type_id=g.gauge_type_id, author=author)
-            )
-    keep = set(ids)
-    for row in ws.instances(state.image_id):
-        if row.id not in keep:
-            ws.delete_instance(row.id)
-    return st.with_instance_ids(state, ids)
+        )
+        slots.append(i)
+    results = ws.write_instances(after.image_id, writes, deletes)
+    gone = {iid for iid, _ in deletes}
+    versions = {iid: v for iid, v in versions.items() if iid not in gone}
+    state = after
+    for i, (iid, version) in zip(slots, results, strict=True):
+        old_id = state.gauges[i].instance_id
+        if old_id is None:
+            gauges = list(state.gauges)
+            gauges[i] = replace(gauges[i], instance_id=iid)
+            state = replace(state, gauges=tuple(gauges))
+        elif old_id != iid:
+            state = st.renumber_instance(state, old_id, iid)
+        versions[iid] = version
+    return state, versions
 
 
 def live_reading_text(state: st.ImageState, specs: dict[int, GaugeSpec], image: np.ndarray | None) -> str:
+    """The active gauge's reading with its own gauge type (none: no value), in markdown."""
     g = state.active_gauge
     if g is None:
-        return "No gauge selected: click to place **start**."
+        return f"No gauge selected: a click starts one with **{KEYPOINT_NAMES[state.cursor]}**."
+    unconfirmed = (
+        f"\n\n**Model proposal**: {', '.join(KEYPOINT_NAMES[k] for k in sorted(g.unverified))} not "
+        "confirmed (press C or *Confirm proposal*; moving a point confirms it). Unconfirmed "
+        "proposals are left out of exports."
+        if g.unverified
+        else ""
+    )
     missing = [n for n, lab in zip(KEYPOINT_NAMES, g.labelled(), strict=True) if not lab]
     if missing:
-        return f"Place: **{', '.join(missing)}**"
-    spec = spec_for_type(specs, g.gauge_type_id)
+        return f"Place: **{', '.join(missing)}**" + unconfirmed
+    spec = specs.get(g.gauge_type_id) if g.gauge_type_id is not None else None
+    if spec is None:
+        return "No gauge type: pick one under *Gauge type* to read a value." + unconfirmed
     sk = Skeleton.from_xy(g.keypoints[:, :2], visibility=g.keypoints[:, 2])
     h, w = image.shape[:2] if image is not None else (None, None)
     r = read_skeleton(sk, spec, image=image, image_wh=None if w is None else (w, h))
     if r.ok:
-        return f"**{r.value:.4g} {spec.unit}** ({r.method.value}, needle {r.needle_source}) — {spec.name}"
-    return f"Reading unavailable: `{r.reason.value}` — {r.message}"
+        return (
+            f"**{r.value:.4g} {md_text(spec.unit)}** ({r.method.value}, needle {r.needle_source}) — "
+            f"{md_text(spec.name)}" + unconfirmed
+        )
+    return f"Reading unavailable: `{r.reason.value}` — {md_text(r.message)}" + unconfirmed
 
 
 def prelabel_drafts(
@@ -128,7 +177,8 @@ def prelabel_drafts(
     """Proposed gauges for an image: the model's skeletons, or, for a gauge type with
     a registered layout, the skeleton the dial refinement finds from the model's box
     and centre (its marks are usually far better placed; pipeline/refine.py).  The
-    type is ``type_id`` when given, else the only registered type with a layout."""
+    type is ``type_id`` when given, else the only registered type with a layout.
+    Each is a model proposal (source ``model``, every keypoint unconfirmed)."""
     from pipeline.refine import refine_skeleton
 
     if type_id is None:
@@ -142,7 +192,14 @@ def prelabel_drafts(
             ref = refine_skeleton(image, d.box_xyxy, d.keypoints_xy[3], spec)
             if ref.skeleton_xy is not None:
                 xy = ref.skeleton_xy
-        drafts.append(st.GaugeDraft(keypoints=np.column_stack([xy, np.full(5, 2.0)]), gauge_type_id=type_id))
+        drafts.append(
+            st.GaugeDraft(
+                keypoints=np.column_stack([xy, np.full(5, 2.0)]),
+                gauge_type_id=type_id,
+                source="model",
+                unverified=frozenset(range(st.N_KPT)),
+            )
+        )
     return drafts
 
 
@@ -159,6 +216,10 @@ class ClientSession:
         self.image_ids = [im.id for im in app.ws.images()]
         self.index = 0
         self.state = st.ImageState(image_id=self.image_ids[0]) if self.image_ids else None
+        self.versions: dict[int, int] = {}
+        """Instance id → the version of it this tab read or wrote (see :func:`save_state`)."""
+        self.type_default: int | None = None
+        """The gauge type new gauges get: the one last picked (shown while no gauge is active)."""
         self.image: np.ndarray | None = None
         self.image_wh = (1, 1)
         self.image_handle = None
@@ -182,6 +243,8 @@ class ClientSession:
                 "Visibility of it", options=("visible", "occluded", "not labelled")
             )
             self.vis.on_click(lambda e: self._set_vis(e.target.value))
+            confirm = gui.add_button("Confirm proposal (C)")
+            confirm.on_click(lambda _: self._do(st.confirm))
         with self._fold("Gauges"):
             self.gauge_pick = gui.add_dropdown("Active gauge", options=("none",), initial_value="none")
             self.gauge_pick.on_update(lambda _: self._pick_gauge())
@@ -248,25 +311,37 @@ class ClientSession:
         from .review_view import ReviewView
 
         self.review = ReviewView(self)
+        # Hotkeys act in their own mode only.  A, W, S, D, Q, E and the arrows move
+        # viser's camera, so review accepts with C (as Label mode confirms).
         for label, key, fn in (
             ("Undo", "Z", st.undo),
             ("Redo", "Y", st.redo),
         ):
             cmd = gui.add_command(label, hotkey=key, modifier="cmd/ctrl")
-            cmd.on_trigger(lambda _e, fn=fn: self._do(fn))
-        for k, name in enumerate(KEYPOINT_NAMES):
-            cmd = gui.add_command(f"Place {name} next", hotkey=str(k + 1))
-            cmd.on_trigger(lambda _e, k=k: self._do(lambda s: st.set_cursor(s, k)))
-        for label, key in (("Next image", "N"), ("Previous image", "P"), ("Next unlabelled image", "U")):
-            cmd = gui.add_command(label, hotkey=key)
-            target = {"N": "Next", "P": "Previous", "U": "Next unlabelled"}[key]
-            cmd.on_trigger(lambda _e, t=target: self.go(t))
-        cmd = gui.add_command("New gauge", hotkey="G")
-        cmd.on_trigger(lambda _e: self._gauge_op("New gauge"))
-        cmd = gui.add_command("Mark next point occluded", hotkey="O")
-        cmd.on_trigger(lambda _e: self._set_vis("occluded"))
-        cmd = gui.add_command("Delete selected point", hotkey="X")
-        cmd.on_trigger(lambda _e: self._set_vis("not labelled"))
+            cmd.on_trigger(lambda _e, fn=fn: self._in_mode("Label", lambda: self._do(fn, stamp=False)))
+        label_keys = [
+            *(
+                (f"Place {name} next", str(k + 1), lambda k=k: self._do(lambda s: st.set_cursor(s, k)))
+                for k, name in enumerate(KEYPOINT_NAMES)
+            ),
+            ("Next image", "N", lambda: self.go("Next")),
+            ("Previous image", "P", lambda: self.go("Previous")),
+            ("Next unlabelled image", "U", lambda: self.go("Next unlabelled")),
+            ("New gauge", "G", lambda: self._gauge_op("New gauge")),
+            ("Mark next point occluded", "O", lambda: self._set_vis("occluded")),
+            ("Delete selected point", "X", lambda: self._set_vis("not labelled")),
+            ("Confirm model proposal", "C", lambda: self._do(st.confirm)),
+        ]
+        review_keys = [
+            ("Review: accept", "C", lambda: self.review.act("Accept")),
+            ("Review: reject", "R", lambda: self.review.act("Reject")),
+            ("Review: next reading", "J", lambda: self.review.step(1)),
+            ("Review: previous reading", "K", lambda: self.review.step(-1)),
+        ]
+        for mode, keys in (("Label", label_keys), ("Review", review_keys)):
+            for label, key, fn in keys:
+                cmd = gui.add_command(label, hotkey=key)
+                cmd.on_trigger(lambda _e, mode=mode, fn=fn: self._in_mode(mode, fn))
         self.skeleton_handle = None
         self._camera_fixed = False
         client.camera.on_update(self._first_camera_report)
@@ -307,16 +382,55 @@ class ClientSession:
     def _type_options(self) -> tuple[str, ...]:
         return ("(none)", *[f"{i}: {s.name}" for i, s in self.app.ws.gauge_types().items()])
 
-    def _do(self, fn) -> None:
+    def _in_mode(self, mode: str, fn) -> None:
+        """Run a hotkey's action only in its own mode."""
+        if self.mode == mode:
+            fn()
+
+    def _do(self, fn, *, stamp: bool = True) -> bool:
+        """Apply a state function, save what it changed and redraw; True if anything
+        changed.  ``stamp``: the changed gauges are the current author's (not for
+        undo and redo, which restore records as they were).  A write that another
+        tab made stale is refused: the image is reloaded with a notice."""
         with self.lock:
             if self.state is None or self._redrawing:
-                return
+                return False
             new = fn(self.state)
             if new is self.state:
-                return
-            changed = new.gauges != self.state.gauges
-            self.state = save_state(self.app.ws, new, author=self.app.author) if changed else new
+                return False
+            if new.gauges != self.state.gauges:
+                if stamp:
+                    new = st.stamp_author(new, self.state, self.app.author)
+                try:
+                    new, self.versions = save_state(self.app.ws, self.state, new, self.versions)
+                except StaleWriteError:
+                    self.reload_gauges(
+                        "Not saved: another tab changed this image meanwhile. Its gauges are shown now."
+                    )
+                    return False
+                self.app.gauges_changed(self, new.image_id)
+            self.state = new
             self._redraw()
+            return True
+
+    def reload_gauges(self, notice: str | None = None) -> None:
+        """Show the image's gauges as stored (after another tab's edit, or a refused
+        write), keeping the active gauge and cursor where they still exist; the undo
+        history is dropped (it was made against the old gauges)."""
+        with self.lock:
+            if self.state is None or self.mode != "Label":
+                return
+            gauges, self.versions = drafts_from_db(self.app.ws, self.state.image_id)
+            active = self.state.active if self.state.active < len(gauges) else len(gauges) - 1
+            cursor = self.state.cursor
+            if active >= 0 and gauges[active].labelled()[cursor]:
+                cursor = st.next_cursor(gauges[active], cursor)
+            self.state = st.ImageState(
+                image_id=self.state.image_id, gauges=gauges, active=active, cursor=cursor
+            )
+            self._redraw()
+        if notice:
+            self.client.add_notification("Image reloaded", notice, auto_close_seconds=6.0)
 
     def open_image(self, index: int) -> None:
         if not self.image_ids:
@@ -327,7 +441,7 @@ class ClientSession:
         self.image = self.app.ws.load(image_id)
         h, w = self.image.shape[:2]
         self.image_wh = (w, h)
-        gauges = drafts_from_db(self.app.ws, image_id)
+        gauges, self.versions = drafts_from_db(self.app.ws, image_id)
         self.state = st.ImageState(
             image_id=image_id,
             gauges=gauges,
@@ -349,7 +463,10 @@ class ClientSession:
         )
         self.image_handle.on_click(self._on_click)
         self._face_on_camera()
-        self.title.content = f"**Image {self.index + 1} / {len(self.image_ids)}** — id {image_id}, {w} × {h}"
+        name = Path(self.app.ws.image(image_id).original_path).name
+        self.title.content = (
+            f"**Image {self.index + 1} / {len(self.image_ids)}** — {md_text(name)} (id {image_id}), {w} × {h}"
+        )
         self._redraw()
 
     def _face_on_camera(self, box_xyxy: np.ndarray | None = None) -> None:
@@ -437,7 +554,7 @@ class ClientSession:
             pos = tick_position(g.keypoints, spec, px, self.image)
             current = list(parse_ticks(self.reg_ticks.value) or ())
         except RegistryError as e:
-            self.reg_info.content = f"**{e}**"
+            self.reg_info.content = f"**{md_text(e)}**"
             return
         from pipeline.schema import Tick
 
@@ -460,7 +577,13 @@ class ClientSession:
         if self._tick_armed:
             self._place_tick(px)
             return
-        self._do(lambda s: st.place(s, px[0], px[1]))
+        if not self._do(lambda s: st.place(s, px[0], px[1], gauge_type_id=self.type_default)):
+            self.client.add_notification(
+                "Nothing placed",
+                "All five points of this gauge are placed. Drag a point to move it, or select it "
+                "(click it, or press its number 1-5) and click its new place; G starts a new gauge.",
+                auto_close_seconds=5.0,
+            )
 
     def _on_drag(self, gauge: int, k: int, event) -> None:
         if event.phase != "end" and event.phase != "update":
@@ -490,8 +613,13 @@ class ClientSession:
             self._do(lambda s: st.select(s, i))
 
     def _set_type(self) -> None:
+        """The picked type becomes the active gauge's (saved at once) and the one new
+        gauges get; the dropdown always shows what is stored."""
+        if self._redrawing:
+            return
         value = self.type_pick.value
         tid = None if value == "(none)" else int(value.split(":")[0])
+        self.type_default = tid
 
         def apply(s: st.ImageState) -> st.ImageState:
             g = s.active_gauge
@@ -502,7 +630,9 @@ class ClientSession:
             )
             return st.edit(s, gauges, active=s.active, cursor=s.cursor)
 
-        self._do(apply)
+        if not self._do(apply):
+            with self.lock:
+                self._redraw()
 
     # -- registry -------------------------------------------------------------------------------
     def _reg_type_id(self) -> int | None:
@@ -523,7 +653,7 @@ class ClientSession:
         from .registry import format_ticks
 
         self.reg_ticks.value = format_ticks(spec.ticks)
-        self.reg_info.content = f"layout: {spec.layout}" if spec.layout else "no layout registered"
+        self.reg_info.content = f"layout: {md_text(spec.layout)}" if spec.layout else "no layout registered"
 
     def _estimate_layout(self) -> None:
         from .registry import RegistryError, estimate_type_layout, layout_text
@@ -535,7 +665,7 @@ class ClientSession:
         try:
             self._estimate = estimate_type_layout(self.app.ws, tid)
         except RegistryError as e:
-            self.reg_info.content = f"**{e}**"
+            self.reg_info.content = f"**{md_text(e)}**"
             return
         self.reg_info.content = layout_text(self._estimate)
 
@@ -558,22 +688,22 @@ class ClientSession:
             tid = save_type(self.app.ws, spec, self._reg_type_id())
         except RegistryError as e:
             self.client.add_notification("Not saved", str(e), auto_close_seconds=6.0)
-            self.reg_info.content = f"**{e}**"
+            self.reg_info.content = f"**{md_text(e)}**"
             return
         options = ("(new)", *self._type_options()[1:])
         self.reg_pick.options = options
         self.reg_pick.value = next(o for o in options if o.startswith(f"{tid}:"))
-        self.reg_info.content = f"saved: {spec.name}"
+        self.reg_info.content = f"saved: {md_text(spec.name)}"
         with self.lock:
             self._redraw()
 
     def _gauge_op(self, op: str) -> None:
         if op == "New gauge":
-            self._do(st.new_gauge)
+            self._do(lambda s: st.new_gauge(s, gauge_type_id=self.type_default))
         elif op == "Delete gauge":
             self._do(lambda s: st.delete_gauge(s, s.active) if s.active >= 0 else s)
         elif op == "Copy previous image" and self.index > 0:
-            prev = drafts_from_db(self.app.ws, self.image_ids[self.index - 1])
+            prev, _ = drafts_from_db(self.app.ws, self.image_ids[self.index - 1])
             self._do(lambda s: st.copy_previous(s, prev))
 
     def _export(self) -> None:
@@ -590,20 +720,20 @@ class ClientSession:
                 raise ValueError
         except ValueError as e:
             msg = str(e) or f"split must be three fractions like 0.7,0.15,0.15, got {self.ex_split.value!r}"
-            self.ex_info.content = f"**Not exported:** {msg}"
+            self.ex_info.content = f"**Not exported:** {md_text(msg)}"
             return
         self._exporting = True
         self.ex_bar.value, self.ex_bar.visible = 0.0, True
-        self.ex_info.content = f"exporting to `{out}` …"
+        self.ex_info.content = f"exporting to {md_text(out)} …"
         fmt, n_aug = self.ex_format.value, int(self.ex_augment.value)
 
         def progress(done: int, total: int, elapsed: str) -> None:
             self.ex_bar.value = 100.0 * done / max(total, 1)
-            self.ex_info.content = f"exporting to `{out}`: {done} / {total} images ({elapsed})"
+            self.ex_info.content = f"exporting to {md_text(out)}: {done} / {total} images ({elapsed})"
 
         def work(ws: Workspace) -> str:
             counts = export_workspace(ws, out, fmt=fmt, augment_n=n_aug, split=fractions, progress=progress)
-            return f"exported to `{out}`: " + ", ".join(f"{k} {v}" for k, v in counts.items())
+            return f"exported to {md_text(out)}: " + ", ".join(f"{k} {v}" for k, v in counts.items())
 
         self._background(work, self.ex_bar, self.ex_info, "_exporting", failed="Export failed")
 
@@ -624,27 +754,28 @@ class ClientSession:
         n = int(self.clone_n.value)
         self._cloning = True
         self.clone_bar.value, self.clone_bar.visible = 0.0, True
-        self.clone_info.content = f"rendering {n} clones of **{name}** …"
+        self.clone_info.content = f"rendering {n} clones of **{md_text(name)}** …"
 
         def progress(done: int, total: int, _t0: float, what: str) -> None:
             self.clone_bar.value = 100.0 * done / max(total, 1)
-            self.clone_info.content = f"{what}: {done} / {total}"
+            self.clone_info.content = f"{md_text(what)}: {done} / {total}"
 
         def work(ws: Workspace) -> str:
             try:
                 rep = make_clone_set(ws, out, type_ids=[tid], n=n, progress=progress)
             except FaceError as e:
-                return f"**No training data:** {e}"
+                return f"**No training data:** {md_text(e)}"
             import cv2
 
             grid = cv2.imread(str(out / "preview.jpg"))
             if grid is not None:
                 self.clone_preview.image = grid[:, :, ::-1]
                 self.clone_preview.visible = True
-            failed = "".join(f"\n\nno face from image {i}: {why}" for i, _, why in rep.failed)
+            failed = "".join(f"\n\nno face from image {i}: {md_text(why)}" for i, _, why in rep.failed)
             return (
-                f"wrote `{out}` ({', '.join(f'{k} {v}' for k, v in rep.counts.items())}); fine-tune with "
-                f"`gauge train {out / 'data.yaml'} --weights static/models/gauge-pose.pt`" + failed
+                f"wrote {md_text(out)} ({', '.join(f'{k} {v}' for k, v in rep.counts.items())}); fine-tune "
+                f"with gauge train {md_text(out / 'data.yaml')} \\-\\-weights "
+                "static/models/gauge\\-pose.pt" + failed
             )
 
         self._background(work, self.clone_bar, self.clone_info, "_cloning", failed="Failed")
@@ -660,7 +791,7 @@ class ClientSession:
                     info.content = work(ws)
                 bar.value = 100.0
             except Exception as e:  # shown to the person; the app keeps running
-                info.content = f"**{failed}:** {e}"
+                info.content = f"**{failed}:** {md_text(e)}"
             finally:
                 setattr(self, busy_attr, False)
 
@@ -715,18 +846,24 @@ class ClientSession:
                     self.point_handles.append(None)
                     continue
                 colour = KP_COLOURS[k] if active else (160, 160, 160)
+                unconfirmed = k in g.unverified
+                if unconfirmed:  # a model proposal: paler, and marked "?"
+                    colour = tuple(int(c + (255 - c) * 0.55) for c in colour)
+                armed = active and s.armed and k == s.cursor
+                size = (1.0 if v == 2 else 0.7) * (1.8 if armed else 1.0)
                 hnd = scene.add_icosphere(
                     f"/gauges/{gi}/kp{k}",
-                    radius=radius * (1.0 if v == 2 else 0.7),
+                    radius=radius * size,
                     color=colour,
                     position=world_from_pixel(x, y, self.image_wh, z=-0.002),
                 )
                 hnd.on_drag("left")(lambda e, gi=gi, k=k: self._on_drag(gi, k, e))
                 hnd.on_click(lambda e, gi=gi, k=k: self._do(lambda s2: st.select(s2, gi, k)))
                 if active:
-                    scene.add_label(
-                        f"/gauges/{gi}/kp{k}/label", KEYPOINT_NAMES[k] + ("" if v == 2 else " (occl.)")
-                    )
+                    text = KEYPOINT_NAMES[k] + ("" if v == 2 else " (occl.)") + (" ?" if unconfirmed else "")
+                    if armed:
+                        text += " → click its new place"
+                    scene.add_label(f"/gauges/{gi}/kp{k}/label", text)
                 self.point_handles.append(hnd)
             c = g.keypoints[3]
             for k in (0, 1, 2, 4):
@@ -747,17 +884,66 @@ class ClientSession:
         self.gauge_pick.value = options[s.active + 1] if s.active >= 0 else "none"
         self.cursor.value = KEYPOINT_NAMES[s.cursor]
         g = s.active_gauge
+        # The dropdown shows the active gauge's stored type, or (no active gauge) the
+        # type a new gauge gets: never a leftover of another image.
         self.type_pick.options = self._type_options()
-        if g is not None and g.gauge_type_id is not None:
-            match = [o for o in self.type_pick.options if o.startswith(f"{g.gauge_type_id}:")]
-            self.type_pick.value = match[0] if match else "(none)"
-        vis = "–" if g is None else VIS_NAMES[int(g.keypoints[s.cursor, 2])]
-        self.reading.content = f"Next click: **{KEYPOINT_NAMES[s.cursor]}** ({vis})\n\n" + live_reading_text(
-            s, self.app.ws.gauge_types(), self.image
-        )
+        shown = g.gauge_type_id if g is not None else self.type_default
+        match = [o for o in self.type_pick.options if shown is not None and o.startswith(f"{shown}:")]
+        self.type_pick.value = match[0] if match else "(none)"
+        if g is None:
+            nxt = f"Next click starts a gauge with **{KEYPOINT_NAMES[s.cursor]}**"
+        elif s.armed:
+            nxt = f"Next click moves **{KEYPOINT_NAMES[s.cursor]}**"
+        elif g.complete:
+            nxt = "All five points placed (drag one, or select it, to move it)"
+        else:
+            k = s.cursor if not g.labelled()[s.cursor] else st.next_cursor(g, s.cursor)
+            nxt = f"Next click places **{KEYPOINT_NAMES[k]}** ({VIS_NAMES[int(g.keypoints[k, 2])]})"
+        self.reading.content = nxt + "\n\n" + live_reading_text(s, self.app.ws.gauge_types(), self.image)
+
+
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+
+def connection_refusal(
+    headers, *, host: str, port: int, token: str | None = None, path: str = "/"
+) -> str | None:
+    """Why a WebSocket handshake must be refused, or None to accept it.
+
+    A browser always sends the ``Origin`` of the page that opens a socket, and a page
+    cannot forge it: a foreign page (``http://evil.example``, another local port)
+    that tries to drive the app is refused, as is a page reached under another host
+    name (DNS rebinding: the ``Host`` header names the attacker's domain).  On a
+    loopback bind the app's own origins are ``http://127.0.0.1:PORT``,
+    ``http://localhost:PORT`` and ``http://[::1]:PORT``; a client that sends no
+    Origin is a local program, not a web page, and is let in.  On any other bind
+    the Origin must match the Host the browser asked for; the per-launch token is
+    then asked for in the page (:class:`LabelerApp`)."""
+    origin = headers.get("Origin")
+    req_host = headers.get("Host") or ""
+    if host in LOOPBACK_HOSTS:
+        own = {f"{h}:{port}" for h in ("127.0.0.1", "localhost", "[::1]")}
+        if req_host not in own:
+            return f"Host {req_host!r} is not this app's ({sorted(own)})"
+        if origin is not None and origin not in {f"http://{h}" for h in own}:
+            return f"Origin {origin!r} is a foreign page"
+        return None
+    if origin is None:
+        return "no Origin: on a non-loopback bind only the app's own page may connect"
+    if origin != f"http://{req_host}":
+        return f"Origin {origin!r} is a foreign page (Host {req_host!r})"
+    return None
 
 
 class LabelerApp:
+    """The app's server: one :class:`ClientSession` per accepted browser tab.
+
+    Security: the server binds 127.0.0.1 unless told otherwise, and refuses every
+    WebSocket whose Origin is not the app's own page (:func:`connection_refusal`),
+    so a web page elsewhere cannot drive it.  On another address (``--host
+    0.0.0.0``) the app has no login: each launch makes a secret ``token``, printed by
+    ``gauge app``, that a tab must enter before it sees anything."""
+
     def __init__(
         self,
         workspace: Path,
@@ -766,21 +952,106 @@ class LabelerApp:
         port: int = 8080,
         model_path: Path | None = None,
         author: str = "",
+        create: bool = True,
     ) -> None:
+        import secrets
+
         import viser
 
-        self.ws = Workspace(workspace)
+        self.ws = Workspace(workspace, create=create)
         self.author = author
+        self.host = host
+        self.token = None if host in LOOPBACK_HOSTS else secrets.token_urlsafe(16)
         self._model_path = model_path
         self._model = None
+        self.refused: list[str] = []
+        """Why each refused connection was refused (also printed)."""
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.server.gui.configure_theme(control_width="large")
         self.sessions: dict[int, ClientSession] = {}
+        self._sessions_lock = threading.Lock()
         self.server.on_client_connect(self._connect)
-        self.server.on_client_disconnect(lambda c: self.sessions.pop(c.client_id, None))
+        self.server.on_client_disconnect(self._disconnect)
+
+    def _handshake_headers(self, client):
+        """The HTTP headers of a client's WebSocket handshake (viser keeps the
+        connection object; it has no public accessor for them)."""
+        conns = getattr(self.server._websock_server, "_live_connections", None)
+        conn = None if conns is None else conns.get(client.client_id)
+        request = getattr(conn, "request", None)
+        return None if request is None else request.headers
+
+    def _close(self, client, why: str) -> None:
+        import asyncio
+        import sys
+
+        self.refused.append(why)
+        print(f"gauge app: refused a connection: {why}", file=sys.stderr, flush=True)
+        ws_server = self.server._websock_server
+        conn = getattr(ws_server, "_live_connections", {}).get(client.client_id)
+        loop = getattr(ws_server, "_background_event_loop", None)
+        if conn is not None and loop is not None:
+            asyncio.run_coroutine_threadsafe(conn.close(1008, "refused"), loop)
 
     def _connect(self, client) -> None:
-        self.sessions[client.client_id] = ClientSession(self, client)
+        headers = self._handshake_headers(client)
+        if headers is None:  # fail closed if viser stops keeping the handshake
+            self._close(client, "the handshake's headers are not available: cannot check the Origin")
+            return
+        why = connection_refusal(headers, host=self.host, port=self.port)
+        if why is not None:
+            self._close(client, why)
+            return
+        if self.token is None:
+            self._start_session(client)
+        else:
+            self._ask_token(client)
+
+    def _ask_token(self, client) -> None:
+        """A modal asking for the launch's token; nothing else is shown until it is right."""
+        import secrets
+
+        tries = [0]
+        with client.gui.add_modal("Access token") as modal:
+            client.gui.add_markdown(
+                "This app has **no login**. Enter the access token that `gauge app` printed."
+            )
+            field = client.gui.add_text("Token", initial_value="")
+            go = client.gui.add_button("Open")
+
+        def check(_event) -> None:
+            if secrets.compare_digest(str(field.value).strip(), self.token or ""):
+                modal.close()
+                self._start_session(client)
+                return
+            tries[0] += 1
+            if tries[0] >= 5:
+                self._close(client, "wrong access token five times")
+            else:
+                client.add_notification("Wrong token", "Try again.", auto_close_seconds=3.0)
+
+        go.on_click(check)
+
+    def _start_session(self, client) -> None:
+        sess = ClientSession(self, client)
+        with self._sessions_lock:
+            self.sessions[client.client_id] = sess
+
+    def _disconnect(self, client) -> None:
+        with self._sessions_lock:
+            self.sessions.pop(client.client_id, None)
+
+    def gauges_changed(self, source: ClientSession, image_id: int) -> None:
+        """After a tab saved an edit: every other tab on that image shows the stored
+        gauges again (in its own thread: no tab's lock is held while another's is taken)."""
+        with self._sessions_lock:
+            others = [
+                s
+                for s in self.sessions.values()
+                if s is not source and s.state is not None and s.state.image_id == image_id
+            ]
+        for other in others:
+            threading.Thread(target=other.reload_gauges, daemon=True).start()
 
     def model(self):
         if self._model is None:

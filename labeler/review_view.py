@@ -22,6 +22,8 @@ from pipeline.aruco import read_with_marker
 from pipeline.rectify import FRAME_CENTER_PX, FRAME_RADIUS_PX, FRAME_SIZE_PX, warp_to_frame
 from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Reading, Skeleton
 
+from .markup import md_text
+
 if TYPE_CHECKING:
     from .app import ClientSession
 
@@ -31,6 +33,7 @@ PANEL_GAP = 0.05
 
 
 def reading_line(r: Reading, unit: str) -> str:
+    """A reading in words (plain text: escape it for markdown)."""
     if r.ok:
         return f"{r.value:.4g} {unit} ({r.method.value})"
     return f"unavailable: {r.reason.value}"
@@ -397,27 +400,27 @@ class ReviewView:
             if segs
             else None,
         )
-        kp_line = "place all five points" if r_kp is None else reading_line(r_kp, spec.unit)
+        kp_line = "place all five points" if r_kp is None else md_text(reading_line(r_kp, spec.unit))
         if r_ar is None:
             ar_line = "—"
         elif r_ar.marker is None:
             ar_line = "no marker"
         else:
-            ar_line = reading_line(r_ar.reading, spec.unit)
+            ar_line = md_text(reading_line(r_ar.reading, spec.unit))
             if r_ar.normalized_difference is not None:
                 ar_line += f", differs by {r_ar.normalized_difference:.3f} normalized"
         edited = " (corrected, not saved yet)" if self._corrected() else ""
         decision = (
             ""
             if it.decision is None
-            else f"\n\nDecided: **{it.decision.action}** by {it.decision.author or '?'} "
+            else f"\n\nDecided: **{it.decision.action}** by {md_text(it.decision.author or '?')} "
             f"at {it.decision.created_at}"
         )
         self.panels_md.content = (
-            f"**Reading #{it.reading_id}** — {it.image_file}, {spec.name}; "
+            f"**Reading #{it.reading_id}** — {md_text(it.image_file)}, {md_text(spec.name)}; "
             f"flags: {', '.join(it.flags) or 'none'}\n\n"
             f"| panel | reading |\n|---|---|\n"
-            f"| raw (model) | {self._stored(it)} |\n"
+            f"| raw (model) | {md_text(self._stored(it))} |\n"
             f"| keypoint-rectified{edited} | {kp_line} |\n"
             f"| ArUco-rectified | {ar_line} |" + decision
         )

@@ -379,6 +379,8 @@ def _cmd_app(args: argparse.Namespace) -> int:
         if args.workspace
         else open_demo_workspace(model=Path(args.model) if args.model else DEFAULT_MODEL)
     )
+    if args.workspace and not workspace.exists() and not args.create:
+        raise UsageError(f"no workspace at {workspace} (to start a new one there, add --create)")
     app = LabelerApp(
         workspace,
         host=args.host,
@@ -386,6 +388,14 @@ def _cmd_app(args: argparse.Namespace) -> int:
         model_path=Path(args.model) if args.model else None,
         author=args.author,
     )
+    if app.token is not None:
+        print(
+            f"WARNING: gauge app is listening on {args.host}:{app.port}, beyond this machine, and has "
+            "NO LOGIN. Anyone who can reach this port and has the access token can read and change the "
+            f"workspace. Access token (asked for in the page): {app.token}",
+            file=sys.stderr,
+            flush=True,
+        )
     print(f"gauge app: workspace {workspace}, open http://{args.host}:{app.port}", flush=True)
     try:
         while True:
@@ -420,6 +430,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
                 split=fractions,
                 seed=args.seed,
                 progress=progress,
+                include_unverified=args.include_unverified,
             )
         except ValueError as e:
             raise UsageError(str(e)) from e
@@ -679,6 +690,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--port", type=int, default=8080)
     ap.add_argument("--model", help="ONNX model for pre-labelling (default: the bundled one)")
     ap.add_argument("--author", default="", help="name stored with every label")
+    ap.add_argument("--create", action="store_true", help="create WORKSPACE if it does not exist")
     ap.set_defaults(func=_cmd_app)
 
     im = sub.add_parser("import", help="add images or folders to a workspace")
@@ -693,6 +705,11 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--augment", type=int, default=0, help="augmented copies per training image")
     ex.add_argument("--split", default="0.7,0.15,0.15", help="train,val,test fractions (by source image)")
     ex.add_argument("--seed", type=int, default=0)
+    ex.add_argument(
+        "--include-unverified",
+        action="store_true",
+        help="also export model pre-labels nobody has confirmed (left out by default)",
+    )
     ex.set_defaults(func=_cmd_export)
 
     il = sub.add_parser("import-labels", help="read a YOLO-pose or COCO keypoint set into a workspace")

@@ -24,15 +24,71 @@ def test_save_state_inserts_updates_and_deletes(tmp_path):
     root = open_demo_workspace(tmp_path)
     with Workspace(root) as ws:
         image_id = ws.images()[-1].id  # unlabelled in the demo
-        s = st.ImageState(image_id=image_id)
+        s, versions = st.ImageState(image_id=image_id), {}
         for x, y in [(10, 10), (20, 5), (30, 10), (20, 20), (25, 8)]:
-            s = st.place(s, x, y)
-        s = save_state(ws, s, author="t")
+            s2 = st.place(s, x, y)
+            s, versions = save_state(ws, s, s2, versions)
         assert len(ws.instances(image_id)) == 1 and s.gauges[0].instance_id is not None
-        s = save_state(ws, st.move(s, 0, 4, 26, 9))
+        s2 = st.move(s, 0, 4, 26, 9)
+        s, versions = save_state(ws, s, s2, versions)
         assert ws.instances(image_id)[0].keypoints[4].tolist() == [26, 9, 2]
-        s = save_state(ws, st.delete_gauge(s, 0))
+        s2 = st.delete_gauge(s, 0)
+        s, versions = save_state(ws, s, s2, versions)
+        assert ws.instances(image_id) == [] and versions == {}
+
+
+def test_a_stale_tab_never_deletes_or_overwrites_another_tabs_gauges(tmp_path):
+    """Issue 21.1 without a browser: tab B, opened before tab A labelled a gauge,
+    adds its own; A's gauge stays.  B's write to a gauge that A changed meanwhile
+    is refused and writes nothing."""
+    from datasets.store import StaleWriteError
+
+    root = open_demo_workspace(tmp_path)
+    with Workspace(root) as ws:
+        image_id = ws.images()[-1].id
+        a, va = st.ImageState(image_id=image_id), {}
+        b, vb = st.ImageState(image_id=image_id), {}
+        for x, y in [(10, 10), (20, 5), (30, 10), (20, 20), (25, 8)]:
+            a, va = save_state(ws, a, st.place(a, x, y), va)
+        b, vb = save_state(ws, b, st.place(b, 100, 100), vb)
+        assert len(ws.instances(image_id)) == 2
+        a, va = save_state(ws, a, st.move(a, 0, 4, 27, 9), va)
+        assert len(ws.instances(image_id)) == 2
+        # B learns of A's gauge at an old version (as a tab does on reload), then A moves it again.
+        (row_a,) = [r for r in ws.instances(image_id) if r.id == a.gauges[0].instance_id]
+        b2 = st.ImageState(image_id=image_id, gauges=(*b.gauges, st.GaugeDraft(keypoints=row_a.keypoints)))
+        b2 = st.with_instance_ids(b2, [b.gauges[0].instance_id, row_a.id])
+        vb = {**vb, row_a.id: row_a.version}
+        a, va = save_state(ws, a, st.move(a, 0, 4, 28, 9), va)
+        with pytest.raises(StaleWriteError):
+            save_state(ws, b2, st.delete_gauge(b2, 1), vb)
+        with pytest.raises(StaleWriteError):
+            save_state(ws, b2, st.move(b2, 1, 0, 1, 1), vb)
+        stored = {r.id: r for r in ws.instances(image_id)}
+        assert stored[row_a.id].keypoints[4, :2].tolist() == [28, 9]
+        assert stored[row_a.id].keypoints[0, :2].tolist() == [10, 10]
+
+
+def test_undo_restores_the_record_as_it_was(tmp_path):
+    """Undo of another author's edit re-saves the earlier record with its author and
+    source, not under the person pressing undo (issue 18)."""
+    root = open_demo_workspace(tmp_path)
+    with Workspace(root) as ws:
+        image_id = ws.images()[-1].id
+        s, v = st.ImageState(image_id=image_id), {}
+        for x, y in [(10, 10), (20, 5), (30, 10), (20, 20), (25, 8)]:
+            s, v = save_state(ws, s, st.stamp_author(st.place(s, x, y), s, "ana"), v)
+        s, v = save_state(ws, s, st.stamp_author(st.move(s, 0, 4, 26, 9), s, "ben"), v)
+        assert ws.instances(image_id)[0].author == "ben"
+        s, v = save_state(ws, s, st.undo(s), v)
+        (row,) = ws.instances(image_id)
+        assert row.author == "ana" and row.source == "human" and row.keypoints[4, :2].tolist() == [25, 8]
+        # Undo of a delete brings the gauge back (under a new id) with its author.
+        s, v = save_state(ws, s, st.delete_gauge(s, 0), v)
         assert ws.instances(image_id) == []
+        s, v = save_state(ws, s, st.undo(s), v)
+        (row,) = ws.instances(image_id)
+        assert row.author == "ana" and s.gauges[0].instance_id == row.id and v == {row.id: 1}
 
 
 def test_app_binds_localhost_on_a_free_port(tmp_path):

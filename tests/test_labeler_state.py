@@ -103,3 +103,53 @@ def test_nearest_point_for_dragging():
     s = five_clicks(ImageState(image_id=1))
     assert nearest_point(s, 31, 29, radius=5) == (0, 3)
     assert nearest_point(s, 200, 200, radius=5) is None
+
+
+def test_first_click_places_the_chosen_slot():
+    """Pressing 4 (center) on an image with no gauge, then clicking, places center."""
+    s = set_cursor(ImageState(image_id=1), 3)
+    s = place(s, 7.0, 8.0, gauge_type_id=5)
+    (g,) = s.gauges
+    assert g.labelled().tolist() == [False, False, False, True, False]
+    assert g.keypoints[3].tolist() == [7.0, 8.0, 2] and g.gauge_type_id == 5
+    assert s.cursor == 4
+
+
+def test_a_click_never_moves_a_placed_point_unless_it_was_selected():
+    s = five_clicks(ImageState(image_id=1))
+    assert place(s, 99.0, 99.0) is s  # all five placed, nothing selected: no change
+    s2 = set_cursor(s, 0)  # explicit selection of a placed point arms it
+    assert s2.armed
+    s2 = place(s2, 11.0, 51.0)
+    assert s2.gauges[0].keypoints[0].tolist() == [11.0, 51.0, 2] and not s2.armed
+    assert place(s2, 99.0, 99.0) is s2  # the selection was for one click
+    s3 = select(s, 0, 4)  # a click on the tip's marker selects it
+    s3 = place(s3, 41.0, 21.0)
+    assert s3.gauges[0].keypoints[4, :2].tolist() == [41.0, 21.0]
+    assert np.array_equal(s3.gauges[0].keypoints[:4], s.gauges[0].keypoints[:4])
+
+
+def test_a_click_on_a_placed_unselected_slot_fills_the_next_empty_one():
+    g = GaugeDraft().with_point(0, 1, 1, 2).with_point(1, 2, 2, 2)
+    s = ImageState(image_id=1, gauges=(g,), active=0, cursor=1)  # e.g. after an undo
+    s = place(s, 3, 3)
+    assert s.gauges[0].keypoints[:3].tolist() == [[1, 1, 2], [2, 2, 2], [3, 3, 2]]
+    assert s.cursor == 3
+
+
+def test_model_proposals_are_confirmed_point_by_point_or_at_once():
+    from labeler.state import confirm
+
+    prop = GaugeDraft(
+        keypoints=np.column_stack([np.array(CLICKS), np.full(5, 2.0)]),
+        source="model",
+        unverified=frozenset(range(5)),
+    )
+    s = ImageState(image_id=1, gauges=(prop,), active=0)
+    s = move(s, 0, 4, 41.0, 21.0)  # a moved point is confirmed
+    assert s.gauges[0].unverified == frozenset({0, 1, 2, 3})
+    s = confirm(s)
+    assert s.gauges[0].unverified == frozenset() and s.gauges[0].source == "model"
+    assert confirm(s) is s
+    s = undo(s)
+    assert s.gauges[0].unverified == frozenset({0, 1, 2, 3})
