@@ -670,10 +670,16 @@ class ClientSession:
         self.reg_info.content = layout_text(self._estimate)
 
     def _save_type(self) -> None:
-        from .registry import RegistryError, parse_ticks, save_type, spec_from_form
+        from .registry import (
+            RegistryError,
+            estimated_layout_to_register,
+            parse_ticks,
+            save_type,
+            spec_from_form,
+        )
 
-        layout = self._estimate.layout if (self.reg_use_est.value and self._estimate is not None) else None
         try:
+            layout = estimated_layout_to_register(self._estimate) if self.reg_use_est.value else None
             ticks = parse_ticks(self.reg_ticks.value)
             spec = spec_from_form(
                 ticks=ticks,

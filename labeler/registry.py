@@ -122,11 +122,32 @@ def estimate_type_layout(ws: Workspace, type_id: int) -> LayoutEstimate:
 
 
 def layout_text(est: LayoutEstimate) -> str:
+    """The estimate in words, with how far to trust it (markdown)."""
     lay = est.layout
-    s, m, e = est.spread_deg
-    return (
-        f"start **{lay.start_deg:.1f}°** (± {s:.1f}), mid **{lay.mid_deg:.1f}°** (± {m:.1f}), "
-        f"end **{lay.end_deg:.1f}°** (± {e:.1f}); sweep {lay.sweep_deg:.1f}°, {lay.direction.value}; "
-        f"from {est.n_used} skeleton(s), {est.n_rejected} rejected. Spread is the median absolute "
-        "deviation; the estimate assumes an affine view, so frontal or telephoto photos are best."
+    u = est.uncertainty_deg
+    text = (
+        f"start **{lay.start_deg:.1f}°**, mid **{lay.mid_deg:.1f}°**, end **{lay.end_deg:.1f}°** "
+        f"(each ± {u:.1f}°); sweep {lay.sweep_deg:.1f}°, {lay.direction.value}; from {est.n_used} "
+        f"skeleton(s), {est.n_rejected} rejected. The ± combines click noise with the perspective "
+        "error that an oblique view can leave (camera as close as three dial radii) and the spread "
+        "between photos."
     )
+    if est.needs_another_view:
+        text += (
+            f"\n\n**Needs another photo**: ± {u:.1f}° is too loose to register (a view "
+            f"{max(est.tilt_deg or (0.0,)):.0f}° from face-on cannot fix the layout). Label a photo taken "
+            "nearer face-on, or type the sweep."
+        )
+    return text
+
+
+def estimated_layout_to_register(est: LayoutEstimate | None) -> DialLayout | None:
+    """The layout to save from an estimate, refusing one that needs another photo."""
+    if est is None:
+        return None
+    if est.needs_another_view:
+        raise RegistryError(
+            f"layout: the estimate is ± {est.uncertainty_deg:.1f}°, too loose to register; label a photo "
+            "nearer face-on, or untick 'Use the estimated layout' and type the sweep"
+        )
+    return est.layout

@@ -16,8 +16,17 @@ Each skeleton is first brought to a frontal view of the dial plane by one of:
 The in-plane rotation of the face is unknown from points alone, so every
 estimate is turned to put the scale symmetric about twelve o'clock (start and
 end mirror images, as on nearly every printed dial); ``mid`` keeps its measured
-angle.  Several skeletons are combined by the median of each angle; the spread
-(median absolute deviation, degrees) says how far to trust the result.
+angle.  Several skeletons are combined by the median of each angle.
+
+How far to trust it (``LayoutEstimate.uncertainty_deg``) is not the spread alone:
+one photo has no spread, yet one oblique photo under real perspective can be
+20–40° off (a 270° dial 30° from face-on, camera 3–7 dial radii away: 17–41° of
+sweep error in the affine estimate).  Each skeleton's uncertainty combines the
+labeller's click noise, propagated through the estimate, with the bias the
+point-symmetry assumption has at that view's tilt (read off the fitted ellipse)
+for a camera :data:`NEAR_CAMERA_RADII` dial radii away; the estimate's is the
+larger of the median of those and the spread between skeletons.  Above
+:data:`MAX_TRUSTED_UNCERTAINTY_DEG` the estimate asks for another photo.
 """
 
 from __future__ import annotations
@@ -27,9 +36,19 @@ from typing import Literal
 
 import numpy as np
 
+from .camera import look_at_homography
 from .errors import GeometryError
-from .geometry import as_points, cw_delta_deg, dial_angle_deg, warp_points
+from .geometry import as_points, cw_delta_deg, dial_angle_deg, dial_point, warp_points
 from .schema import DialLayout, Direction
+
+CLICK_NOISE_PX = 1.5
+"""Standard deviation of a person's click on a mark (pixels; at least 1 % of the radius)."""
+NEAR_CAMERA_RADII = 3.0
+"""The closest camera the perspective bias is bounded for, in dial radii (a wide lens close up)."""
+MAX_TRUSTED_UNCERTAINTY_DEG = 2.0
+"""Above this a layout estimate asks for another photo instead of offering itself
+(2° is about 0.7 % FS on a 270° dial)."""
+_NOISE_DRAWS = 48
 
 
 @dataclass(frozen=True)
@@ -38,8 +57,19 @@ class LayoutEstimate:
     spread_deg: tuple[float, float, float]
     """Median absolute deviation of start, mid and end angles over the skeletons."""
     n_used: int
+    """Skeletons used; the estimate is the median over the best-conditioned of them."""
     n_rejected: int
     per_skeleton_deg: tuple[tuple[float, float, float], ...]
+    uncertainty_deg: float = 0.0
+    """How far the start, mid and end angles may be off (degrees, one standard
+    deviation; see the module docstring).  Never 0 for labelled photos."""
+    per_skeleton_uncertainty_deg: tuple[float, ...] = ()
+    tilt_deg: tuple[float, ...] = ()
+    """Each used skeleton's view tilt as the fitted ellipse gives it (0: face-on)."""
+
+    @property
+    def needs_another_view(self) -> bool:
+        return self.uncertainty_deg > MAX_TRUSTED_UNCERTAINTY_DEG
 
 
 def _affine_rectify(xy: np.ndarray) -> np.ndarray:
@@ -58,6 +88,64 @@ def _affine_rectify(xy: np.ndarray) -> np.ndarray:
     # Symmetric square root: Q = M^T M with M = V sqrt(L) V^T, no reflection.
     M = evecs @ np.diag(np.sqrt(evals)) @ evecs.T
     return np.vstack([(M @ d.T).T, np.zeros((1, 2))])
+
+
+def _view_tilt_deg(xy: np.ndarray) -> float:
+    """Tilt of the dial plane from the axis ratio of the ellipse through S, M, E and their
+    point reflections about C (0 for a circle); affine reading of a (4, 2) skeleton."""
+    d = xy[:3] - xy[3]
+    A = np.column_stack([d[:, 0] ** 2, d[:, 0] * d[:, 1], d[:, 1] ** 2])
+    a, b, c = np.linalg.solve(A, np.ones(3))
+    evals = np.linalg.eigvalsh(np.array([[a, b / 2], [b / 2, c]]))
+    return float(np.degrees(np.arccos(np.clip(np.sqrt(evals[0] / evals[1]), 0.0, 1.0))))
+
+
+def _angle_error_deg(a: tuple[float, float, float], b: tuple[float, float, float]) -> float:
+    d = (np.asarray(a) - np.asarray(b) + 180.0) % 360.0 - 180.0
+    return float(np.abs(d).max())
+
+
+def perspective_bias_deg(angles: tuple[float, float, float], tilt_deg: float) -> float:
+    """Largest start / mid / end error of the affine estimate of a dial with these face
+    angles seen ``tilt_deg`` from face-on by a camera :data:`NEAR_CAMERA_RADII` radii
+    away, over twelve directions of the tilt (degrees)."""
+    if tilt_deg < 0.5:
+        return 0.0
+    face = np.vstack([dial_point(list(angles), 1.0, np.zeros(2)), np.zeros((1, 2))])
+    worst = 0.0
+    for az in np.radians(np.arange(0.0, 360.0, 30.0)):
+        H = look_at_homography(
+            image_wh=(2000, 2000),
+            focal_px=1000.0,
+            distance=NEAR_CAMERA_RADII,
+            pitch_deg=tilt_deg * float(np.cos(az)),
+            yaw_deg=tilt_deg * float(np.sin(az)),
+        )
+        try:
+            worst = max(
+                worst, _angle_error_deg(frontal_angles(warp_points(H, face), assume="affine"), angles)
+            )
+        except GeometryError:
+            return 180.0
+    return worst
+
+
+def _click_noise_deg(xy: np.ndarray, assume: str, homography: np.ndarray | None) -> float:
+    """Standard deviation of the angles under the labeller's click noise (degrees)."""
+    radius = float(np.linalg.norm(xy[:3] - xy[3], axis=1).mean())
+    sigma = max(CLICK_NOISE_PX, 0.01 * radius)
+    rng = np.random.default_rng(0)  # the same figure for the same clicks
+    base = frontal_angles(xy, assume=assume, homography=homography)
+    errs = []
+    for _ in range(_NOISE_DRAWS):
+        try:
+            a = frontal_angles(xy + rng.normal(0.0, sigma, xy.shape), assume=assume, homography=homography)
+        except GeometryError:
+            continue
+        errs.append((np.asarray(a) - np.asarray(base) + 180.0) % 360.0 - 180.0)
+    if len(errs) < _NOISE_DRAWS // 2:
+        return 180.0  # the estimate falls apart under click noise: no trust at all
+    return float(np.sqrt(np.mean(np.square(errs), axis=0)).max())
 
 
 def frontal_angles(
@@ -109,22 +197,45 @@ def estimate_layout(
     135.0
     """
     per: list[tuple[float, float, float]] = []
+    unc: list[float] = []
+    tilts: list[float] = []
     rejected = 0
     for i, xy in enumerate(skeletons):
         H = homographies[i] if homographies is not None else None
         try:
-            per.append(frontal_angles(xy, assume=assume, homography=H))
-        except (GeometryError, ValueError):
+            angles = frontal_angles(xy, assume=assume, homography=H)
+            pts = as_points(xy)[:4]
+            tilt = _view_tilt_deg(pts) if assume == "affine" else 0.0
+            bias = perspective_bias_deg(angles, tilt) if assume == "affine" else 0.0
+            noise = _click_noise_deg(pts, assume, H)
+        except (GeometryError, ValueError, np.linalg.LinAlgError):
             rejected += 1
+            continue
+        per.append(angles)
+        unc.append((noise, bias))
+        tilts.append(tilt)
     if not per:
         raise GeometryError(f"no usable skeleton among {len(skeletons)}")
     dirs = [_direction(a) for a in per]
     majority = max(set(dirs), key=dirs.count)
-    kept = [a for a, d in zip(per, dirs, strict=True) if d == majority]
+    keep = [d == majority for d in dirs]
+    kept = [a for a, k in zip(per, keep, strict=True) if k]
+    unc = [u for u, k in zip(unc, keep, strict=True) if k]
+    tilts = [t for t, k in zip(tilts, keep, strict=True) if k]
     rejected += len(per) - len(kept)
-    arr = np.array(kept)
+    # The best-conditioned views decide (an oblique view's bias is not averaged in
+    # with a face-on one's); click noise shrinks with the number of views, the
+    # perspective bias (a fixed camera repeats it) does not.
+    total = [float(np.hypot(n, b)) for n, b in unc]
+    best = [i for i, u in enumerate(total) if u <= 2.0 * min(total) + 0.5]
+    arr = np.array([kept[i] for i in best])
     med = np.median(arr, axis=0)
     mad = np.median(np.abs(arr - med), axis=0)
+    # 1.4826 MAD estimates a standard deviation; from fewer than three views it
+    # says nothing, and the views' own uncertainty stands alone.
+    spread = 1.4826 * float(mad.max()) if len(best) >= 3 else 0.0
+    noise = float(np.median([unc[i][0] for i in best])) / np.sqrt(len(best))
+    bias = float(np.median([unc[i][1] for i in best]))
     layout = DialLayout(
         start_deg=round(float(med[0]), 4), mid_deg=round(float(med[1]), 4), end_deg=round(float(med[2]), 4)
     )
@@ -134,4 +245,7 @@ def estimate_layout(
         n_used=len(kept),
         n_rejected=rejected,
         per_skeleton_deg=tuple(kept),
+        uncertainty_deg=max(spread, float(np.hypot(noise, bias))),
+        per_skeleton_uncertainty_deg=tuple(total),
+        tilt_deg=tuple(tilts),
     )

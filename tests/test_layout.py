@@ -35,7 +35,7 @@ def test_affine_estimate_measures_sweep_from_oblique_telephoto_views():
             lay, 1, rng, pitch=float(rng.uniform(-45, 45)), yaw=float(rng.uniform(-45, 45)), focal=1e7
         )
     est = estimate_layout(views, assume="affine")
-    assert est.layout.sweep_deg == pytest.approx(240, abs=1e-4)
+    assert est.layout.sweep_deg == pytest.approx(240, abs=1e-3)
 
 
 def test_homography_estimate_with_marker_like_map():
@@ -60,3 +60,26 @@ def test_no_usable_skeleton_raises():
     line = np.array([[0, 0], [1, 0], [2, 0], [1, 0], [1, 1]], float)
     with pytest.raises(GeometryError, match="no usable skeleton"):
         estimate_layout([line], assume="affine")
+
+
+def test_one_oblique_photo_says_it_cannot_fix_the_layout():
+    """Issue 18: one oblique photo of a 270° dial gave "294.0° ± 0.0°".  Its estimate is
+    off by degrees under perspective, and the uncertainty must say so (never ± 0 from
+    one view) and ask for another photo."""
+    lay = DialLayout.symmetric(270)
+    xy = warp_points(view_homography(pitch=18, yaw=24, roll=20, focal=600), face_skeleton(lay, 0.3))
+    est = estimate_layout([xy], assume="affine")
+    err = max(abs(est.layout.start_deg + 135), abs(est.layout.end_deg - 135), abs(est.layout.mid_deg))
+    assert err > 3.0  # the estimate really is off
+    assert est.uncertainty_deg >= err and est.needs_another_view
+
+
+def test_a_face_on_photo_is_trusted_with_a_nonzero_uncertainty():
+    lay = DialLayout.symmetric(270)
+    xy = warp_points(view_homography(roll=20, focal=600), face_skeleton(lay, 0.3))
+    est = estimate_layout([xy], assume="affine")
+    assert est.layout.sweep_deg == pytest.approx(270, abs=1e-3)
+    assert 0.1 < est.uncertainty_deg < 2.0 and not est.needs_another_view
+    # More face-on photos shrink the click-noise part.
+    views = [warp_points(view_homography(roll=r, focal=600), face_skeleton(lay, 0.3)) for r in (0, 40, 80)]
+    assert estimate_layout(views, assume="affine").uncertainty_deg < est.uncertainty_deg

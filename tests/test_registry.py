@@ -120,3 +120,21 @@ def test_a_tick_on_a_180_degree_type_is_placed_with_the_photo():
     with pytest.raises(RegistryError, match="degenerate_layout"):
         tick_position(kp3, spec, tuple(click))
     assert tick_position(kp3, spec, tuple(click), img) == pytest.approx(0.6, abs=0.005)
+
+
+def test_an_estimate_that_needs_another_photo_is_not_registered():
+    from conftest import face_skeleton, view_homography
+
+    from labeler.registry import estimated_layout_to_register
+    from pipeline.geometry import warp_points
+    from pipeline.layout import estimate_layout
+    from pipeline.schema import DialLayout
+
+    xy = warp_points(
+        view_homography(pitch=18, yaw=24, focal=600), face_skeleton(DialLayout.symmetric(270), 0.3)
+    )
+    est = estimate_layout([xy], assume="affine")
+    assert "Needs another photo" in layout_text(est) and "± 0.0" not in layout_text(est)
+    with pytest.raises(RegistryError, match="too loose"):
+        estimated_layout_to_register(est)
+    assert estimated_layout_to_register(None) is None
