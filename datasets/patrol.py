@@ -10,7 +10,8 @@ or not at all.  One bad image never stops the run.
 Each gauge is also read through the ArUco marker nearest it when there is one (the
 review's third panel and the ``aruco_disagrees`` flag); a marker registered to an
 inspection point ties the reading to that point.  The ``jump`` flag compares with
-the previous ok reading of the same inspection point, else of the same gauge type.
+the previous ok reading of the same inspection point only (readings with no point
+are not compared: they may be different gauges).
 """
 
 from __future__ import annotations
@@ -119,19 +120,21 @@ def read_workspace(
     todo = [im for im in ws.images() if im.id not in done]
     counts = {"images": 0, "readings": 0, "ok": 0, "unavailable": 0, "flagged": 0, "skipped": len(done)}
     settings = FlagSettings.from_workspace(ws)
-    last: dict[tuple[str, int | None], float] = {}  # previous ok normalized reading per point / type
-    for key, norm in ws.conn.execute(
-        "SELECT COALESCE('p' || inspection_point_id, 't' || gauge_type_id), normalized FROM readings "
-        "WHERE status = 'ok' ORDER BY id"
+    # The previous ok reading of each inspection point: a jump is a change of one
+    # physical gauge, so readings with no point (no marker) are not compared at all
+    # (two gauges of one type on a site differ by design).
+    last: dict[int, float] = {}
+    for point_id, norm in ws.conn.execute(
+        "SELECT inspection_point_id, normalized FROM readings "
+        "WHERE status = 'ok' AND inspection_point_id IS NOT NULL ORDER BY id"
     ):
-        if key is not None:
-            last[(key[0], int(key[1:]))] = norm
+        last[point_id] = norm
 
     def flags_for(reading: Reading, js: dict, type_id: int | None, point_id: int | None) -> list[str]:
-        key = ("p", point_id) if point_id is not None else ("t", type_id)
-        out = flag_reading(js, previous_normalized=last.get(key), settings=settings)
-        if reading.ok and reading.normalized is not None:
-            last[key] = reading.normalized
+        previous = last.get(point_id) if point_id is not None else None
+        out = flag_reading(js, previous_normalized=previous, settings=settings)
+        if point_id is not None and reading.ok and reading.normalized is not None:
+            last[point_id] = reading.normalized
         return out
 
     def row(im, reading, extra, time_ms, *, type_id=None, point_id=None):

@@ -10,7 +10,12 @@ A reading is flagged, with every reason that applies, when:
 - ``aruco_disagrees``: keypoint and ArUco rectification differ by more than
   ``max_aruco_difference`` normalized (the seed paper's 0.02);
 - ``jump``: it differs from the previous ok reading of the same inspection point
-  (or gauge type) by more than ``max_jump`` normalized.
+  by more than ``max_jump`` normalized (no point: no comparison).
+
+The queue's default order, ``priority``, puts first what needs a person most
+(:data:`FLAG_PRIORITY`): unavailable, then ArUco disagreement, low confidence,
+jump, low quality; a reading flagged only because its model is a preview comes
+last.
 
 The review queue is the flagged readings nobody has decided on; a decision
 (accept, correct, manual value, reject) is stored with who and when, and the
@@ -78,7 +83,15 @@ ACTIONS = ("accept", "correct", "manual", "reject")
 """accept: the model's reading stands; correct: keypoints were corrected and the engine
 read them again (the corrected skeleton becomes a training label); manual: a person
 typed the value; reject: no value (e.g. not a gauge, unreadable)."""
-SORTS = ("newest", "oldest", "confidence", "flags")
+SORTS = ("priority", "newest", "oldest", "confidence", "flags")
+FLAG_PRIORITY = ("unavailable", "aruco_disagrees", "low_confidence", "jump", "low_quality", "preview_model")
+"""Flags by how much a reading carrying them needs a person, most first."""
+
+
+def priority(flags: tuple[str, ...] | list[str]) -> int:
+    """Rank of a reading's most urgent flag in :data:`FLAG_PRIORITY` (lower first)."""
+    ranks = [FLAG_PRIORITY.index(f) for f in flags if f in FLAG_PRIORITY]
+    return min(ranks, default=len(FLAG_PRIORITY))
 
 
 class ReviewError(ValueError):
@@ -247,6 +260,14 @@ def reading_items(
         items.sort(key=lambda it: (it.confidence if it.confidence is not None else -1.0, it.reading_id))
     elif sort == "flags":
         items.sort(key=lambda it: (-len(it.flags), it.reading_id))
+    elif sort == "priority":
+        items.sort(
+            key=lambda it: (
+                priority(it.flags),
+                it.confidence if it.confidence is not None else -1.0,
+                it.reading_id,
+            )
+        )
     return items
 
 

@@ -97,7 +97,7 @@ class ReviewView:
             self.summary = gui.add_markdown("")
             self.flag = gui.add_dropdown("Flag", options=("all", *FLAG_NAMES), initial_value="all")
             self.type = gui.add_dropdown("Gauge type", options=self._type_options(), initial_value="all")
-            self.sort = gui.add_dropdown("Sort", options=SORTS, initial_value="oldest")
+            self.sort = gui.add_dropdown("Sort", options=SORTS, initial_value="priority")
             self.show_done = gui.add_checkbox("Include reviewed", initial_value=False)
             for h in (self.flag, self.type, self.sort, self.show_done):
                 h.on_update(lambda _: self.refresh())

@@ -121,3 +121,20 @@ def test_export_and_import_commands(demo, tmp_path):
     proc = run_gauge("import-labels", tmp_path / "ws2", out)
     assert proc.returncode == 0, proc.stderr
     assert "imported" in proc.stdout
+
+
+def test_unconfirmed_model_proposals_are_left_out_unless_asked(tmp_path):
+    root = open_demo_workspace(tmp_path / "home")
+    with Workspace(root) as ws:
+        bare = next(img for img in ws.images() if not ws.instances(img.id))
+        kp = np.array([[100, 500, 2], [480, 120, 2], [860, 500, 2], [480, 360, 2], [600, 300, 2]], float)
+        ws.save_instance(bare.id, kp, source="model", unverified=(0, 1, 2, 3, 4))
+        n_verified = len({i.image_id for i in ws.instances() if i.verified})
+        counts = export_workspace(ws, tmp_path / "a", split=(1.0, 0.0, 0.0))
+        assert counts["train"] == n_verified
+        assert not (tmp_path / "a" / "labels" / "train" / f"{bare.sha256[:16]}.txt").exists()
+        counts = export_workspace(ws, tmp_path / "b", split=(1.0, 0.0, 0.0), include_unverified=True)
+        assert counts["train"] == n_verified + 1
+    proc = run_gauge("export", root, tmp_path / "c", "--split", "1,0,0", "--include-unverified")
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "c" / "labels" / "train" / f"{bare.sha256[:16]}.txt").exists()

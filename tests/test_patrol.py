@@ -73,3 +73,18 @@ def test_gauge_read_store_command(tmp_path):
     proc = run_gauge("read", root, "--store", "--model", TINY)
     assert proc.returncode == 0, proc.stderr
     assert "images 6" in proc.stdout and "reading: 6/6" in proc.stderr
+
+
+def test_readings_without_an_inspection_point_are_not_compared_for_jumps(tmp_path):
+    """Issue 18: the demo's six photos of one gauge type read 0.5-14 bar; with no
+    inspection point (no marker) they may be six different gauges, so none is a jump."""
+    from pipeline.cli import DEFAULT_MODEL
+
+    root = open_demo_workspace(tmp_path)
+    with Workspace(root) as ws:
+        assert not ws.inspection_points()
+        read_workspace(ws, PoseModel(DEFAULT_MODEL, threads=1), model_path=DEFAULT_MODEL)
+        rows = ws.conn.execute("SELECT status, normalized, flags_json FROM readings").fetchall()
+        values = [r["normalized"] for r in rows if r["status"] == "ok"]
+        assert len(values) >= 2 and max(values) - min(values) > 0.2  # they would have been jumps
+        assert not any("jump" in r["flags_json"] for r in rows)

@@ -155,7 +155,7 @@ def test_a_correction_is_read_again_and_becomes_a_training_label(tmp_path):
 
 def test_history_rows_csv_json_and_plot(tmp_path):
     with _patrolled(tmp_path) as ws:
-        queue = review_queue(ws)
+        queue = [it for it in reading_items(ws) if it.gauge_type == "Boiler pressure"]
         decide(ws, queue[0].reading_id, "manual", value=3.0, author="ana")
         decide(ws, queue[1].reading_id, "reject", author="ana")
         type_id = next(iter(ws.gauge_types()))
@@ -220,3 +220,11 @@ def test_readings_and_point_commands(tmp_path):
 def test_preview_model_readings_are_flagged_even_when_ok():
     r = {**OK, "flags": ["preview_model"]}
     assert flag_reading(r, previous_normalized=None, settings=FlagSettings()) == ["preview_model"]
+
+
+def test_the_queue_ranks_what_needs_a_person_first():
+    from datasets.review import FLAG_PRIORITY, priority
+
+    assert priority(["preview_model"]) > priority(["jump", "preview_model"]) > priority(["low_confidence"])
+    assert priority(["low_confidence"]) > priority(["aruco_disagrees"]) > priority(["unavailable"])
+    assert priority([]) == len(FLAG_PRIORITY)
