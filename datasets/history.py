@@ -73,12 +73,25 @@ def history(ws, *, gauge_type_id: int | None = None, point_id: int | None = None
     return [history_row(it) for it in items]
 
 
+FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+"""A spreadsheet runs a cell that starts with one of these as a formula (OWASP)."""
+
+
+def csv_cell(value: object) -> object:
+    """A text cell made inert for spreadsheets: prefixed with ``'`` where it would
+    start a formula (OWASP's rule); numbers and None pass unchanged."""
+    if isinstance(value, str) and value.startswith(FORMULA_START):
+        return "'" + value
+    return value
+
+
 def to_csv(rows: list[dict]) -> str:
+    """The rows as CSV, every text cell made inert (:func:`csv_cell`); numbers stay numbers."""
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=FIELDS, lineterminator="\n")
     w.writeheader()
     for r in rows:
-        w.writerow({**r, "flags": ";".join(r["flags"])})
+        w.writerow({k: csv_cell(v) for k, v in {**r, "flags": ";".join(r["flags"])}.items()})
     return buf.getvalue()
 
 

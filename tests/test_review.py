@@ -228,3 +228,34 @@ def test_the_queue_ranks_what_needs_a_person_first():
     assert priority(["preview_model"]) > priority(["jump", "preview_model"]) > priority(["low_confidence"])
     assert priority(["low_confidence"]) > priority(["aruco_disagrees"]) > priority(["unavailable"])
     assert priority([]) == len(FLAG_PRIORITY)
+
+
+def test_csv_cells_that_would_run_as_formulas_are_made_inert():
+    """Issue 21.8: a gauge type or point named "=HYPERLINK(...)" is written as text."""
+    import csv
+    import io
+
+    from datasets.history import FIELDS, csv_cell, to_csv
+
+    row = dict.fromkeys(FIELDS, "")
+    row.update(
+        reading_id=1,
+        value=-2.5,
+        flags=["jump"],
+        gauge_type='=HYPERLINK("http://e","x")',
+        inspection_point="+1",
+    )
+    row["image"] = "@SUM(A1)"
+    (out,) = list(csv.DictReader(io.StringIO(to_csv([row]))))
+    assert (
+        out["gauge_type"].startswith("'=")
+        and out["inspection_point"] == "'+1"
+        and out["image"] == "'@SUM(A1)"
+    )
+    assert out["value"] == "-2.5" and out["reading_id"] == "1"  # numbers stay numbers
+    assert (
+        csv_cell("-x") == "'-x"
+        and csv_cell("\tx") == "'\tx"
+        and csv_cell("ok") == "ok"
+        and csv_cell(None) is None
+    )

@@ -1,0 +1,470 @@
+"""The second-stage crop keypoint model: its training data, network, training loop
+and ONNX export.  Needs the ``train`` extra (torch); the reader runs the export
+with onnxruntime only (:class:`pipeline.detector.CropKeypointModel`).
+
+- **Input**: a square crop of one detection (:func:`pipeline.crop.crop_affine`,
+  the box's longer side times ``1 + 2 * CROP_MARGIN``) at ``CROP_SIZE`` px, RGB,
+  /255, NCHW float32.
+- **Network** (:class:`CropNet`): plain 3 × 3 convolutions down to stride 32 and
+  an FPN-style decoder back to stride 4, one heatmap per keypoint; a soft-argmax
+  (integral regression) gives sub-pixel coordinates, the heatmap's spread (its
+  standard deviation in crop pixels) a measured sharpness, and a small head on the
+  pooled features a visibility logit per keypoint.  Plain convolutions, because
+  depthwise ones measured 4 × slower per sample on these CPUs
+  (``../shared/notes/crop-model.md``).
+- **Loss**: L1 on the coordinates of labelled keypoints (fractions of the crop),
+  plus a cross-entropy between each heatmap and a small Gaussian at the target
+  (keeps the heatmaps unimodal, so the spread means something), plus the
+  visibility's binary cross-entropy where it is known.
+- **Data**: pools of *context* crops (wider than the model's, ``CONTEXT_MARGIN``)
+  rendered once, from which every step cuts a freshly jittered crop (scale,
+  shift, rotation: stage-1 boxes as they really are) — rendering does not compete
+  with training for the two cores.  Synthetic scenes (:mod:`datasets.scene`) give
+  all five points; real photos (``../shared/data/real-needles``, train split only)
+  give the centre and tip, the marks masked (not labelled).
+- **Resumable**: a checkpoint (weights, optimiser, step, pools' names) after every
+  ``checkpoint_every`` steps; :func:`train` continues from ``last.pt``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline.crop import crop_affine, crop_pixels, image_to_crop_xy
+from pipeline.errors import GeometryError
+from pipeline.schema import KEYPOINT_NAMES
+
+CROP_SIZE = 192
+CROP_MARGIN = 0.25
+STRIDE = 4
+CONTEXT_SIZE = 256
+CONTEXT_MARGIN = 0.6
+"""Pool crops keep this much context so that the jittered crops stay inside them."""
+HEATMAP_SIGMA = 1.0
+"""Target Gaussian of the heatmap term, in heatmap cells."""
+
+
+@dataclass(frozen=True)
+class Jitter:
+    """How far a training crop strays from the box (the stage-1 boxes' error)."""
+
+    scale: tuple[float, float] = (0.8, 1.25)
+    shift: float = 0.06
+    """Standard deviation of the centre's shift, as a fraction of the crop side."""
+    rotation_deg: float = 15.0
+
+
+SYNTHETIC_JITTER = Jitter()
+REAL_JITTER = Jitter(scale=(0.7, 1.4), shift=0.1, rotation_deg=15.0)
+"""Real photos' boxes are squares about the labelled centre (the sources have no
+gauge boxes): jittered more, so the centre is not handed to the model."""
+
+
+@dataclass
+class Pool:
+    """Context crops with keypoints: ``images`` (N, S, S, 3) uint8 BGR, ``keypoints``
+    (N, 5, 2) context pixels, ``labelled`` (N, 5) 1 where a keypoint is labelled,
+    ``visible`` (N, 5) 1 visible / 0 outside, ``boxes`` (N, 4) the box in context
+    pixels, ``real`` (N,) 1 for real photos."""
+
+    images: np.ndarray
+    keypoints: np.ndarray
+    labelled: np.ndarray
+    visible: np.ndarray
+    boxes: np.ndarray
+    real: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, **self.__dict__)
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> Pool:
+        with np.load(path) as z:
+            return cls(**{k: z[k] for k in ("images", "keypoints", "labelled", "visible", "boxes", "real")})
+
+    @classmethod
+    def concat(cls, pools: list[Pool]) -> Pool:
+        return cls(**{k: np.concatenate([getattr(p, k) for p in pools]) for k in cls.__dataclass_fields__})
+
+
+def _context(image: np.ndarray, box: np.ndarray, kp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    A = crop_affine(box, size_px=CONTEXT_SIZE, margin=CONTEXT_MARGIN)
+    corners = image_to_crop_xy(A, box.reshape(2, 2))
+    return crop_pixels(image, A, CONTEXT_SIZE), image_to_crop_xy(A, kp), corners.reshape(4)
+
+
+def synthetic_pool(seeds: range, *, params=None, progress=None) -> Pool:
+    """Context crops of every gauge in the scenes of ``seeds`` (one scene a seed)."""
+    from .scene import SceneParams, render_scene
+
+    p = params or SceneParams()
+    out: dict[str, list] = {k: [] for k in Pool.__dataclass_fields__}
+    for n, seed in enumerate(seeds, 1):
+        scene = render_scene(np.random.default_rng(seed), p)
+        for g in scene.gauges:
+            try:
+                img, kp, box = _context(scene.image, g.box_xyxy, g.keypoints)
+            except GeometryError:
+                continue
+            out["images"].append(img)
+            out["keypoints"].append(kp)
+            out["labelled"].append(np.ones(5))
+            out["visible"].append((g.visibility > 0).astype(float))
+            out["boxes"].append(box)
+            out["real"].append(0.0)
+        if progress is not None:
+            progress(n, len(seeds))
+    return Pool(**{k: np.asarray(v) for k, v in out.items()})
+
+
+def real_pool(root: Path, split: str = "train") -> Pool:
+    """Context crops of the real needle photos of ``root/*/split`` (centre and tip)."""
+    from .real_needles import load_split
+
+    out: dict[str, list] = {k: [] for k in Pool.__dataclass_fields__}
+    for source in sorted(p for p in Path(root).iterdir() if (p / split).is_dir()):
+        for sample in load_split(source, split):
+            image = cv2.imread(str(sample.image_path), cv2.IMREAD_COLOR)
+            for lb in sample.labels:
+                try:
+                    img, kp, box = _context(image, lb.box_xyxy, lb.keypoints)
+                except GeometryError:
+                    continue
+                out["images"].append(img)
+                out["keypoints"].append(kp)
+                out["labelled"].append((lb.visibility > 0).astype(float))
+                out["visible"].append((lb.visibility > 0).astype(float))
+                out["boxes"].append(box)
+                out["real"].append(1.0)
+    return Pool(**{k: np.asarray(v) for k, v in out.items()})
+
+
+def jittered_crop(
+    pool: Pool, i: int, rng: np.random.Generator, jitter: Jitter | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One training crop of pool item ``i``: (CROP_SIZE², 3) uint8, keypoints (5, 2)
+    crop pixels, and the loss mask (5,) of keypoints labelled inside the crop."""
+    if jitter is None:
+        A = crop_affine(pool.boxes[i], size_px=CROP_SIZE, margin=CROP_MARGIN)
+    else:
+        A = crop_affine(
+            pool.boxes[i],
+            size_px=CROP_SIZE,
+            margin=CROP_MARGIN,
+            rotation_deg=float(rng.uniform(-jitter.rotation_deg, jitter.rotation_deg)),
+            scale=float(np.exp(rng.uniform(*np.log(jitter.scale)))),
+            shift_xy=tuple(np.clip(rng.normal(0, jitter.shift, 2), -0.25, 0.25)),
+        )
+    img = cv2.warpAffine(
+        pool.images[i], A, (CROP_SIZE, CROP_SIZE), flags=cv2.INTER_LINEAR, borderValue=(114, 114, 114)
+    )
+    kp = image_to_crop_xy(A, pool.keypoints[i])
+    inside = np.all((kp >= 0) & (kp <= CROP_SIZE - 1), axis=1)
+    return img, kp, pool.labelled[i] * inside
+
+
+def photometric(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Colour, contrast, blur, noise and JPEG of one crop (the real photos' range)."""
+    out = img.astype(np.float32)
+    if rng.random() < 0.2:
+        out = out.mean(axis=2, keepdims=True).repeat(3, axis=2)
+    out = (out - 128) * rng.uniform(0.6, 1.4) + 128 + rng.uniform(-40, 40)
+    out *= rng.uniform(0.85, 1.15, 3)
+    if rng.random() < 0.3:
+        out = cv2.GaussianBlur(out, (0, 0), rng.uniform(0.4, 1.5))
+    out += rng.normal(0, rng.uniform(0, 6), out.shape)
+    out = np.clip(out, 0, 255).astype(np.uint8)
+    if rng.random() < 0.4:
+        q = int(rng.integers(30, 90))
+        out = cv2.imdecode(cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, q])[1], cv2.IMREAD_COLOR)
+    return out
+
+
+def to_input(crops_bgr: np.ndarray) -> np.ndarray:
+    """(N, S, S, 3) uint8 BGR -> (N, 3, S, S) float32 RGB in [0, 1] (the model's input)."""
+    return np.ascontiguousarray(crops_bgr[..., ::-1].transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
+
+
+# -- the network (torch) ------------------------------------------------------------------------
+
+
+def build_net(width: tuple[int, ...] = (24, 48, 96, 160, 224), fpn: int = 64):
+    import torch
+    from torch import nn
+
+    def block(cin, cout, stride):
+        return nn.Sequential(
+            nn.Conv2d(cin, cout, 3, stride, 1, bias=False),
+            nn.BatchNorm2d(cout),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(cout, cout, 3, 1, 1, bias=False),
+            nn.BatchNorm2d(cout),
+            nn.ReLU(inplace=True),
+        )
+
+    class CropNet(nn.Module):
+        """Stride-32 encoder, FPN decoder to stride 4, soft-argmax heatmaps."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.stages = nn.ModuleList()
+            cin = 3
+            for i, c in enumerate(width):  # strides 2, 4, 8, 16, 32
+                if i == 0:  # one convolution at stride 2: the costliest resolution
+                    self.stages.append(
+                        nn.Sequential(
+                            nn.Conv2d(cin, c, 3, 2, 1, bias=False), nn.BatchNorm2d(c), nn.ReLU(inplace=True)
+                        )
+                    )
+                else:
+                    self.stages.append(block(cin, c, 2))
+                cin = c
+            self.lateral = nn.ModuleList([nn.Conv2d(c, fpn, 1) for c in width[1:]])
+            self.head = nn.Sequential(
+                nn.Conv2d(fpn, fpn, 3, 1, 1, bias=False),
+                nn.BatchNorm2d(fpn),
+                nn.ReLU(inplace=True),
+                nn.Conv2d(fpn, len(KEYPOINT_NAMES), 1),
+            )
+            self.vis = nn.Linear(width[-1], len(KEYPOINT_NAMES))
+
+        def forward(self, x):
+            feats = []
+            for s in self.stages:
+                x = s(x)
+                feats.append(x)
+            # feats[1] is stride 4 ... feats[4] stride 32
+            y = self.lateral[-1](feats[-1])
+            for lat, f in zip(reversed(self.lateral[:-1]), reversed(feats[1:-1]), strict=True):
+                y = nn.functional.interpolate(y, size=f.shape[-2:], mode="nearest") + lat(f)
+            logits = self.head(y)
+            vis = self.vis(feats[-1].mean(dim=(2, 3)))
+            return logits, vis
+
+    class Decoded(nn.Module):
+        """The exported graph: crop pixels (N, 5, 2), spread (N, 5) crop px, visibility (N, 5)."""
+
+        def __init__(self, net) -> None:
+            super().__init__()
+            self.net = net
+
+        def forward(self, x):
+            logits, vis = self.net(x)
+            xy, spread = soft_argmax(logits)
+            return xy, spread, torch.sigmoid(vis)
+
+    return CropNet(), Decoded
+
+
+def soft_argmax(logits):
+    """Expected (x, y) crop pixels (N, K, 2) and spread (N, K) of the softmax over each
+    heatmap (N, K, h, w): cell (i, j) is crop pixel ``STRIDE * j + (STRIDE - 1) / 2``."""
+    import torch
+
+    n, k, h, w = logits.shape
+    p = torch.softmax(logits.reshape(n, k, h * w), dim=-1).reshape(n, k, h, w)
+    xs = torch.arange(w, dtype=logits.dtype, device=logits.device) * STRIDE + (STRIDE - 1) / 2
+    ys = torch.arange(h, dtype=logits.dtype, device=logits.device) * STRIDE + (STRIDE - 1) / 2
+    px, py = p.sum(dim=2), p.sum(dim=3)  # (n, k, w), (n, k, h)
+    ex, ey = (px * xs).sum(-1), (py * ys).sum(-1)
+    vx = (px * xs * xs).sum(-1) - ex * ex
+    vy = (py * ys * ys).sum(-1) - ey * ey
+    spread = torch.sqrt(torch.clamp(vx + vy, min=1e-6))
+    return torch.stack([ex, ey], dim=-1), spread
+
+
+def _gaussian_targets(kp_px, h: int, w: int):
+    import torch
+
+    xs = torch.arange(w, dtype=torch.float32) * STRIDE + (STRIDE - 1) / 2
+    ys = torch.arange(h, dtype=torch.float32) * STRIDE + (STRIDE - 1) / 2
+    s = HEATMAP_SIGMA * STRIDE
+    gx = torch.exp(-((xs[None, None, :] - kp_px[..., 0:1]) ** 2) / (2 * s * s))
+    gy = torch.exp(-((ys[None, None, :] - kp_px[..., 1:2]) ** 2) / (2 * s * s))
+    g = gy[..., :, None] * gx[..., None, :]
+    return g / g.sum(dim=(-1, -2), keepdim=True).clamp(min=1e-12)
+
+
+def loss_terms(logits, vis_logits, kp_px, mask, visible):
+    """(coordinate L1, heatmap cross-entropy, visibility BCE) for a batch."""
+    import torch
+
+    xy, _ = soft_argmax(logits)
+    m = mask[..., None]
+    denom = mask.sum().clamp(min=1.0)
+    l1 = (torch.abs(xy - kp_px) * m).sum() / denom / CROP_SIZE
+    n, k, h, w = logits.shape
+    logp = torch.log_softmax(logits.reshape(n, k, -1), dim=-1)
+    tgt = _gaussian_targets(kp_px, h, w).reshape(n, k, -1)
+    ce = (-(tgt * logp).sum(-1) * mask).sum() / denom
+    known = visible >= 0
+    bce = torch.nn.functional.binary_cross_entropy_with_logits(
+        vis_logits[known], visible[known].clamp(min=0), reduction="mean"
+    )
+    return l1, ce, bce
+
+
+# -- training -----------------------------------------------------------------------------------
+
+
+def _batch(pools, rng, batch: int, real_fraction: float):
+    syn, real = pools
+    imgs, kps, masks, vis = [], [], [], []
+    for _ in range(batch):
+        use_real = real is not None and len(real) and rng.random() < real_fraction
+        pool = real if use_real else syn
+        jitter = REAL_JITTER if use_real else SYNTHETIC_JITTER
+        i = int(rng.integers(0, len(pool)))
+        img, kp, mask = jittered_crop(pool, i, rng, jitter)
+        imgs.append(photometric(img, rng))
+        kps.append(kp)
+        masks.append(mask)
+        # Visibility is known for synthetic points (inside the image or not); for
+        # real ones only where labelled.
+        v = np.where(pool.labelled[i] > 0, pool.visible[i] * (mask > 0), -1.0)
+        vis.append(v)
+    return to_input(np.stack(imgs)), np.stack(kps), np.stack(masks), np.stack(vis)
+
+
+def train(
+    out: Path,
+    *,
+    synthetic: Path,
+    real: Path | None,
+    minutes: float,
+    batch: int = 32,
+    lr: float = 2e-3,
+    real_fraction: float = 0.25,
+    checkpoint_every: int = 200,
+    threads: int = 2,
+    seed: int = 0,
+    log=print,
+) -> Path:
+    """Train (or resume from ``out/last.pt``) for ``minutes`` of wall time on the pools
+    ``synthetic`` and ``real`` (.npz, :class:`Pool`); returns the checkpoint path.
+    AdamW with a cosine schedule over the run's planned steps (``plan.json``)."""
+    import torch
+
+    torch.set_num_threads(threads)
+    out.mkdir(parents=True, exist_ok=True)
+    syn = Pool.load(synthetic)
+    rp = Pool.load(real) if real is not None else None
+    net, _ = build_net()
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
+    ckpt = out / "last.pt"
+    step, history = 0, []
+    plan_path = out / "plan.json"
+    if ckpt.is_file():
+        state = torch.load(ckpt, weights_only=False)
+        net.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        step, history = state["step"], state["history"]
+        log(f"resumed at step {step}")
+    plan = json.loads(plan_path.read_text()) if plan_path.is_file() else None
+    rng = np.random.default_rng(seed + step)
+    t0 = time.perf_counter()
+    seen0 = step
+    net.train()
+    while time.perf_counter() - t0 < minutes * 60:
+        x, kp, mask, vis = _batch((syn, rp), rng, batch, real_fraction)
+        x, kp, mask, vis = (torch.from_numpy(a).float() for a in (x, kp, mask, vis))
+        if plan is None and step - seen0 == 20:  # measure the pace, then plan the schedule
+            per_step = (time.perf_counter() - t0) / 20
+            plan = {"total_steps": int(step + minutes * 60 / per_step)}
+            plan_path.write_text(json.dumps(plan))
+        total = plan["total_steps"] if plan else 10**9
+        for g in opt.param_groups:
+            warm = min(1.0, (step + 1) / 200)
+            g["lr"] = lr * warm * 0.5 * (1 + np.cos(np.pi * min(step / max(total, 1), 1.0)))
+        logits, vis_logits = net(x)
+        l1, ce, bce = loss_terms(logits, vis_logits, kp, mask, vis)
+        loss = l1 * 10 + ce * 0.1 + bce * 0.1
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        step += 1
+        history.append([step, float(l1) * CROP_SIZE, float(ce), float(bce)])
+        if step % checkpoint_every == 0:
+            _save(ckpt, net, opt, step, history)
+            rate = (step - seen0) * batch / (time.perf_counter() - t0)
+            recent = np.array(history[-checkpoint_every:])
+            log(
+                f"step {step}/{total}: coordinate error {recent[:, 1].mean():.2f} crop px, "
+                f"heatmap CE {recent[:, 2].mean():.3f}, {rate:.1f} crops/s"
+            )
+    _save(ckpt, net, opt, step, history)
+    return ckpt
+
+
+def _save(path: Path, net, opt, step: int, history: list) -> None:
+    import torch
+
+    tmp = path.with_suffix(".tmp")
+    torch.save(
+        {"model": net.state_dict(), "optimizer": opt.state_dict(), "step": step, "history": history}, tmp
+    )
+    tmp.replace(path)
+
+
+def load_net(checkpoint: Path):
+    """The trained network of a checkpoint (eval mode)."""
+    import torch
+
+    net, _ = build_net()
+    net.load_state_dict(torch.load(checkpoint, weights_only=False)["model"])
+    return net.eval()
+
+
+def export_onnx(checkpoint: Path, dest: Path, *, status: str = "preview") -> Path:
+    """The decoded network (crop pixels, spread, visibility) as ONNX opset 17 at ``dest``,
+    with the metadata the reader checks (:class:`pipeline.detector.CropKeypointModel`)."""
+    import onnx
+    import torch
+
+    net = load_net(checkpoint)
+    _, Decoded = build_net()
+    model = Decoded(net).eval()
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    x = torch.zeros(1, 3, CROP_SIZE, CROP_SIZE)
+    torch.onnx.export(
+        model,
+        (x,),
+        str(dest),
+        input_names=["crops"],
+        output_names=["keypoints_xy", "spread_px", "visibility"],
+        dynamic_axes={
+            "crops": {0: "n"},
+            "keypoints_xy": {0: "n"},
+            "spread_px": {0: "n"},
+            "visibility": {0: "n"},
+        },
+        opset_version=17,
+        dynamo=False,
+    )
+    m = onnx.load(str(dest))
+    meta = {
+        "gauge_reader_kind": "crop_keypoints",
+        "input_size": str(CROP_SIZE),
+        "crop_margin": str(CROP_MARGIN),
+        "normalisation": "RGB, /255",
+        "keypoint_names": json.dumps(list(KEYPOINT_NAMES)),
+        "gauge_reader_status": status,
+        "step": str(torch.load(checkpoint, weights_only=False)["step"]),
+    }
+    del m.metadata_props[:]
+    for k, v in meta.items():
+        m.metadata_props.add(key=k, value=v)
+    onnx.save(m, str(dest))
+    return dest

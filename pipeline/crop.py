@@ -1,0 +1,103 @@
+"""Crop geometry for the second-stage keypoint model (pure: numpy and OpenCV).
+
+A crop is a square view of one detection: the box's centre, a side of the box's
+longer side times ``1 + 2 * margin``, optionally turned by ``rotation_deg`` and
+scaled or shifted (training jitter, and the perturbations of the reliability
+gate), resampled to ``size_px`` × ``size_px``.  It is one affine map
+``A`` (2, 3), image pixels → crop pixels, so crop ↔ image coordinates are exact
+(:func:`crop_to_image_xy` inverts :func:`image_to_crop_xy` to rounding error).
+
+Conventions: pixel centres at integer coordinates, as ``cv2.warpAffine`` samples
+(so the map of a pixel grid is the grid); points are (N, 2) float64, x right,
+y down.  Parts of a crop beyond the image are filled with :data:`CROP_FILL`; a
+box of zero or negative size, or with a non-finite coordinate, raises
+:class:`~pipeline.errors.GeometryError`.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .errors import GeometryError
+
+CROP_FILL = (114, 114, 114)
+"""Grey outside the image (the detector's letterbox fill)."""
+MIN_BOX_PX = 4.0
+"""A box whose longer side is shorter than this holds no dial to crop."""
+
+
+def crop_affine(
+    box_xyxy: np.ndarray,
+    *,
+    size_px: int,
+    margin: float,
+    rotation_deg: float = 0.0,
+    scale: float = 1.0,
+    shift_xy: tuple[float, float] = (0.0, 0.0),
+) -> np.ndarray:
+    """The (2, 3) affine map image pixels → crop pixels for a square crop of
+    ``box_xyxy`` (4,): centre the box's centre plus ``shift_xy`` (fractions of the
+    crop side), side ``max(w, h) * (1 + 2 margin) / scale``, turned by
+    ``rotation_deg`` (counter-clockwise in the image, as ``cv2.getRotationMatrix2D``).
+
+    >>> A = crop_affine(np.array([10.0, 10.0, 30.0, 30.0]), size_px=40, margin=0.0)
+    >>> image_to_crop_xy(A, np.array([[20.0, 20.0]])).round(6).tolist()
+    [[19.5, 19.5]]
+    """
+    b = np.asarray(box_xyxy, dtype=np.float64).reshape(4)
+    if not np.all(np.isfinite(b)):
+        raise GeometryError(f"box must be finite, got {b.tolist()}")
+    w, h = b[2] - b[0], b[3] - b[1]
+    if min(w, h) <= 0 or max(w, h) < MIN_BOX_PX:
+        raise GeometryError(f"box {b.tolist()} is empty or smaller than {MIN_BOX_PX} px")
+    if not (size_px >= 8 and margin >= 0 and scale > 0):
+        raise GeometryError(f"size_px >= 8, margin >= 0, scale > 0 needed, got {size_px}, {margin}, {scale}")
+    side = max(w, h) * (1.0 + 2.0 * margin) / scale
+    k = size_px / side
+    cx = (b[0] + b[2]) / 2 + shift_xy[0] * side
+    cy = (b[1] + b[3]) / 2 + shift_xy[1] * side
+    a = np.radians(rotation_deg)
+    c, s = np.cos(a) * k, np.sin(a) * k
+    # Rotate and scale about the crop centre: image (cx, cy) -> crop ((S - 1) / 2, (S - 1) / 2).
+    half = (size_px - 1) / 2.0
+    return np.array([[c, s, half - c * cx - s * cy], [-s, c, half + s * cx - c * cy]], dtype=np.float64)
+
+
+def image_to_crop_xy(A: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(N, 2) image pixels → crop pixels under ``A`` (2, 3)."""
+    p = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    return p @ A[:, :2].T + A[:, 2]
+
+
+def crop_to_image_xy(A: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(N, 2) crop pixels → image pixels (the inverse of :func:`image_to_crop_xy`)."""
+    inv = cv2.invertAffineTransform(np.asarray(A, dtype=np.float64))
+    p = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    return p @ inv[:, :2].T + inv[:, 2]
+
+
+def crop_pixels(image: np.ndarray, A: np.ndarray, size_px: int) -> np.ndarray:
+    """The crop (size_px, size_px, 3) of a BGR ``image`` under ``A``; area-averaged
+    when the crop shrinks the image by more than two (no aliasing of fine marks)."""
+    A = np.asarray(A, dtype=np.float64)
+    k = float(np.sqrt(abs(np.linalg.det(A[:, :2]))))
+    if k < 0.5:
+        # Shrink first with INTER_AREA to about twice the crop's scale, then warp.
+        h, w = image.shape[:2]
+        small = cv2.resize(
+            image, (max(1, round(w * 2 * k)), max(1, round(h * 2 * k))), interpolation=cv2.INTER_AREA
+        )
+        fx, fy = small.shape[1] / w, small.shape[0] / h
+        # Pixel centres: small u = fx (x + 0.5) - 0.5, so x = (u + 0.5) / fx - 0.5.
+        to_image = np.array([[1 / fx, 0, 0.5 / fx - 0.5], [0, 1 / fy, 0.5 / fy - 0.5], [0, 0, 1.0]])
+        A = A @ to_image
+        image = small
+    return cv2.warpAffine(
+        image,
+        A,
+        (size_px, size_px),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=CROP_FILL,
+    )
