@@ -338,10 +338,14 @@ def _batch(pools, rng, batch: int, real_fraction: float):
     return to_input(np.stack(imgs)), np.stack(kps), np.stack(masks), np.stack(vis)
 
 
+def _load_shards(paths: list[Path]) -> Pool:
+    return Pool.concat([Pool.load(p) for p in paths])
+
+
 def train(
     out: Path,
     *,
-    synthetic: Path,
+    synthetic: list[Path] | str,
     real: Path | None,
     minutes: float,
     batch: int = 32,
@@ -354,12 +358,27 @@ def train(
 ) -> Path:
     """Train (or resume from ``out/last.pt``) for ``minutes`` of wall time on the pools
     ``synthetic`` and ``real`` (.npz, :class:`Pool`); returns the checkpoint path.
-    AdamW with a cosine schedule over the run's planned steps (``plan.json``)."""
+    ``synthetic`` may be a glob pattern: shards that appear while training (rendered
+    by another process) join the pool every ``checkpoint_every`` steps.  AdamW with a
+    cosine schedule over the run's planned steps (``plan.json``)."""
+    import glob
+
     import torch
 
     torch.set_num_threads(threads)
     out.mkdir(parents=True, exist_ok=True)
-    syn = Pool.load(synthetic)
+
+    def shard_paths() -> list[Path]:
+        if isinstance(synthetic, str):
+            return sorted(Path(p) for p in glob.glob(synthetic))
+        return list(synthetic)
+
+    while not shard_paths():
+        log(f"waiting for a synthetic pool shard ({synthetic})")
+        time.sleep(30)
+    shards = shard_paths()
+    syn = _load_shards(shards)
+    log(f"synthetic pool: {len(syn)} crops from {len(shards)} shard(s)")
     rp = Pool.load(real) if real is not None else None
     net, _ = build_net()
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
@@ -395,9 +414,13 @@ def train(
         loss.backward()
         opt.step()
         step += 1
-        history.append([step, float(l1) * CROP_SIZE, float(ce), float(bce)])
+        history.append([step, l1.item() * CROP_SIZE, ce.item(), bce.item()])
         if step % checkpoint_every == 0:
             _save(ckpt, net, opt, step, history)
+            if shard_paths() != shards:
+                shards = shard_paths()
+                syn = _load_shards(shards)
+                log(f"synthetic pool: {len(syn)} crops from {len(shards)} shard(s)")
             rate = (step - seen0) * batch / (time.perf_counter() - t0)
             recent = np.array(history[-checkpoint_every:])
             log(

@@ -30,6 +30,8 @@ from .schema import KEYPOINT_NAMES, DialLayout, Direction, GaugeSpec, Method, Re
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 DEFAULT_MODEL = STATIC_DIR / "models" / "gauge-pose.onnx"
+DEFAULT_CROP_MODEL = STATIC_DIR / "models" / "gauge-crop.onnx"
+"""The second-stage crop keypoint model (datasets/crop_model.py)."""
 
 
 class UsageError(GaugeError):
@@ -278,6 +280,21 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             real_root=real,
             modes=modes,
             at_rest=args.at_rest,
+        )
+    if args.what == "crop":
+        from benchmarks.crop import main as bench_crop
+
+        detector = Path(args.model[0]) if args.model else DEFAULT_MODEL
+        crop = Path(args.crop_model) if args.crop_model else DEFAULT_CROP_MODEL
+        for f in (detector, crop):
+            if not f.is_file():
+                raise UsageError(f"model file not found: {f}")
+        return bench_crop(
+            detector_path=detector,
+            crop_path=crop,
+            real=Path(args.real) if args.real else None,
+            n=args.n if args.n != 200 else 60,
+            seed=args.seed + 20_000,
         )
     if args.what == "arch":
         from benchmarks.arch import main as bench_arch
@@ -774,7 +791,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.set_defaults(func=_cmd_train)
 
     bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")
-    bn.add_argument("what", choices=["geometry", "model", "augment", "clone", "arch"])
+    bn.add_argument("what", choices=["geometry", "model", "augment", "clone", "arch", "crop"])
+    bn.add_argument("--crop-model", help="'crop': the crop keypoint ONNX model (default: the bundled one)")
     bn.add_argument(
         "--modes",
         default="one,refine,two",

@@ -148,6 +148,24 @@ def _literal(meta: dict[str, str], key: str, path: Path):
         raise ModelFileError(f"{path}: metadata {key!r} is not a Python literal: {meta[key]!r}") from e
 
 
+def _session(path: Path, threads: int | None):
+    """An onnxruntime CPU session of ``path``; ModelFileError for a missing or bad file."""
+    if not path.is_file():
+        raise ModelFileError(f"model file not found: {path}")
+    try:
+        import onnxruntime as ort
+    except ImportError as e:  # pragma: no cover - a runtime dependency
+        raise ModelFileError("onnxruntime is not installed") from e
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads if threads is not None else min(4, os.cpu_count() or 1)
+    opts.inter_op_num_threads = 1
+    opts.log_severity_level = 3
+    try:
+        return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    except Exception as e:  # onnxruntime raises its own untyped errors for a bad file
+        raise ModelFileError(f"{path}: not a loadable ONNX model: {e}") from e
+
+
 STATUS_KEY = "gauge_reader_status"
 """ONNX metadata key: ``preview`` marks a model measured too weak to trust unreviewed."""
 
@@ -161,20 +179,7 @@ class PoseModel:
 
     def __init__(self, path: str | os.PathLike, *, threads: int | None = None) -> None:
         self.path = Path(path)
-        if not self.path.is_file():
-            raise ModelFileError(f"model file not found: {self.path}")
-        try:
-            import onnxruntime as ort
-        except ImportError as e:  # pragma: no cover - a runtime dependency
-            raise ModelFileError("onnxruntime is not installed") from e
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = threads if threads is not None else min(4, os.cpu_count() or 1)
-        opts.inter_op_num_threads = 1
-        opts.log_severity_level = 3
-        try:
-            self.session = ort.InferenceSession(str(self.path), opts, providers=["CPUExecutionProvider"])
-        except Exception as e:  # onnxruntime raises its own untyped errors for a bad file
-            raise ModelFileError(f"{self.path}: not a loadable ONNX model: {e}") from e
+        self.session = _session(self.path, threads)
         meta = dict(self.session.get_modelmeta().custom_metadata_map)
         self.metadata = meta
         kpt_shape = _literal(meta, "kpt_shape", self.path)
@@ -326,3 +331,110 @@ class PoseModel:
                 )
             )
         return detections
+
+
+CROP_KIND = "crop_keypoints"
+"""ONNX metadata ``gauge_reader_kind`` of a second-stage crop keypoint model."""
+
+
+@dataclass(frozen=True)
+class CropKeypoints:
+    """The crop model's five keypoints for one detection, in source-image pixels."""
+
+    keypoints_xy: np.ndarray
+    """(5, 2) in :data:`~pipeline.schema.KEYPOINT_NAMES` order."""
+    spread_px: np.ndarray
+    """(5,) the heatmap's standard deviation about each point, in image pixels."""
+    visibility: np.ndarray
+    """(5,) probability that each point is visible in the crop."""
+    affine: np.ndarray
+    """(2, 3) image → crop pixels of the crop read."""
+
+
+class CropKeypointModel:
+    """The second-stage crop keypoint model (ONNX, metadata ``gauge_reader_kind:
+    crop_keypoints``): a square crop of each detection in, five keypoints out, each
+    with its heatmap spread and a visibility (``datasets/crop_model.py`` trains and
+    exports it).
+
+    >>> crop = CropKeypointModel("static/models/gauge-crop.onnx")   # doctest: +SKIP
+    >>> crop.predict(image_bgr, detection.box_xyxy)                  # doctest: +SKIP
+    """
+
+    def __init__(self, path: str | os.PathLike, *, threads: int | None = None) -> None:
+        self.path = Path(path)
+        self.session = _session(self.path, threads)
+        meta = dict(self.session.get_modelmeta().custom_metadata_map)
+        if meta.get("gauge_reader_kind") != CROP_KIND:
+            raise ModelFileError(
+                f"{self.path}: not a crop keypoint model (metadata gauge_reader_kind "
+                f"{meta.get('gauge_reader_kind')!r}, expected {CROP_KIND!r})"
+            )
+        try:
+            self.input_size = int(meta["input_size"])
+            self.margin = float(meta["crop_margin"])
+            names = tuple(ast.literal_eval(meta["keypoint_names"]))
+        except (KeyError, ValueError, SyntaxError) as e:
+            raise ModelFileError(f"{self.path}: bad crop model metadata {meta}: {e}") from e
+        if names != KEYPOINT_NAMES:
+            raise ModelFileError(
+                f"{self.path}: keypoint_names must be {list(KEYPOINT_NAMES)}, got {list(names)}"
+            )
+        self.metadata = meta
+        self.status = meta.get(STATUS_KEY, "")
+        outputs = [o.name for o in self.session.get_outputs()]
+        if outputs != ["keypoints_xy", "spread_px", "visibility"]:
+            raise ModelFileError(
+                f"{self.path}: outputs must be keypoints_xy, spread_px, visibility; got {outputs}"
+            )
+        self.input_name = self.session.get_inputs()[0].name
+
+    def __repr__(self) -> str:
+        return f"CropKeypointModel({str(self.path)!r}, input={self.input_size}, margin={self.margin})"
+
+    def infer(self, crops_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Bare inference on (N, S, S, 3) uint8 BGR crops: keypoints (N, 5, 2) and spread
+        (N, 5) in crop pixels, visibility (N, 5)."""
+        x = np.ascontiguousarray(crops_bgr[..., ::-1].transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
+        xy, spread, vis = self.session.run(None, {self.input_name: x})
+        return xy.astype(np.float64), spread.astype(np.float64), vis.astype(np.float64)
+
+    def predict(
+        self,
+        image_bgr: np.ndarray,
+        boxes_xyxy: np.ndarray,
+        *,
+        rotation_deg: float = 0.0,
+        scale: float = 1.0,
+        shift_xy: tuple[float, float] = (0.0, 0.0),
+    ) -> list[CropKeypoints]:
+        """Keypoints of each box (N, 4) in ``image_bgr``, from one batch of crops; the crop
+        may be turned, scaled and shifted (the reliability gate's perturbations).
+        Raises GeometryError for an empty box."""
+        from .crop import crop_affine, crop_pixels, crop_to_image_xy
+
+        boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
+        if not len(boxes):
+            return []
+        affines = [
+            crop_affine(
+                b,
+                size_px=self.input_size,
+                margin=self.margin,
+                rotation_deg=rotation_deg,
+                scale=scale,
+                shift_xy=shift_xy,
+            )
+            for b in boxes
+        ]
+        crops = np.stack([crop_pixels(image_bgr, A, self.input_size) for A in affines])
+        xy, spread, vis = self.infer(crops)
+        out = []
+        for A, k, s, v in zip(affines, xy, spread, vis, strict=True):
+            px_per_crop = 1.0 / float(np.sqrt(abs(np.linalg.det(A[:, :2]))))
+            out.append(
+                CropKeypoints(
+                    keypoints_xy=crop_to_image_xy(A, k), spread_px=s * px_per_crop, visibility=v, affine=A
+                )
+            )
+        return out

@@ -1,0 +1,188 @@
+"""``gauge bench crop``: the second-stage crop keypoint model against the detector's
+own keypoints, on the real development set and on fresh synthetic scenes.
+
+Real development set: ``../shared/data/real-needles/*/valid`` (never trained on).
+Each labelled needle is matched to the stage-1 detection whose box holds its
+centre (the detector run with a low threshold, ``--conf``: on real photos its
+scores are low, see its model card); the crop model reads that box.  Errors are
+in % of the labelled needle length, the needle direction in degrees.  A row with
+the label's own box (a square about the labelled centre) is shown for reference
+only: it hands the model the centre.
+
+Synthetic: fresh scenes (seeds not trained on), the training style and the
+held-out style; keypoint errors in % of the tick-arc radius, with the true boxes
+and with the detector's.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.detector import CropKeypointModel, PoseModel
+from pipeline.errors import GeometryError
+from pipeline.schema import KEYPOINT_NAMES
+
+
+def _direction_err_deg(pc, pt, c, t) -> float:
+    u, v = pt - pc, t - c
+    cos = float(u @ v / max(np.linalg.norm(u) * np.linalg.norm(v), 1e-9))
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def _box_holding(dets, xy):
+    inside = [
+        d for d in dets if d.box_xyxy[0] <= xy[0] <= d.box_xyxy[2] and d.box_xyxy[1] <= xy[1] <= d.box_xyxy[3]
+    ]
+    if not inside:
+        return None
+    return min(inside, key=lambda d: float(np.linalg.norm((d.box_xyxy[:2] + d.box_xyxy[2:]) / 2 - xy)))
+
+
+def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *, conf: float) -> dict:
+    """Rows ``detector`` (its own keypoints), ``crop`` (crop model on the stage-1 box)
+    and ``crop_label_box`` (on the label's box, reference): centre / tip errors in % of
+    the needle length and direction errors, over every labelled needle."""
+    from pipeline.images import load_image
+
+    rows: dict[str, dict[str, list]] = {
+        k: {"c": [], "t": [], "d": []} for k in ("detector", "crop", "crop_label_box")
+    }
+    n = 0
+    for smp in samples:
+        img = load_image(smp.image_path)
+        dets = detector.predict(img, conf=conf)
+        for lbl in smp.labels:
+            n += 1
+            c, t = lbl.keypoints[3], lbl.keypoints[4]
+            length = float(np.linalg.norm(t - c))
+            ref = crop.predict(img, lbl.box_xyxy[None])[0].keypoints_xy
+            for name, pc, pt in [("crop_label_box", ref[3], ref[4])]:
+                rows[name]["c"].append(np.linalg.norm(pc - c) / length * 100)
+                rows[name]["t"].append(np.linalg.norm(pt - t) / length * 100)
+                rows[name]["d"].append(_direction_err_deg(pc, pt, c, t))
+            d = _box_holding(dets, c)
+            if d is None:
+                continue
+            k = crop.predict(img, d.box_xyxy[None])[0].keypoints_xy
+            for name, pc, pt in (("detector", d.keypoints_xy[3], d.keypoints_xy[4]), ("crop", k[3], k[4])):
+                rows[name]["c"].append(np.linalg.norm(pc - c) / length * 100)
+                rows[name]["t"].append(np.linalg.norm(pt - t) / length * 100)
+                rows[name]["d"].append(_direction_err_deg(pc, pt, c, t))
+    out = {}
+    for name, r in rows.items():
+        ce, te, de = (np.array(r[k]) for k in "ctd")
+        both = (ce <= 10) & (te <= 10)
+        out[name] = {
+            "n": n,
+            "found": int(ce.size),
+            "centre_within_10": float(np.sum(ce <= 10) / max(n, 1) * 100),
+            "tip_within_10": float(np.sum(te <= 10) / max(n, 1) * 100),
+            "both_within_10": float(np.sum(both) / max(n, 1) * 100),
+            "direction_within_3": float(np.sum(de <= 3) / max(n, 1) * 100),
+            "direction_within_10": float(np.sum(de <= 10) / max(n, 1) * 100),
+            "centre_median": float(np.median(ce)) if ce.size else float("nan"),
+            "tip_median": float(np.median(te)) if te.size else float("nan"),
+            "direction_median": float(np.median(de)) if de.size else float("nan"),
+        }
+    return out
+
+
+def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: list, *, conf: float) -> dict:
+    """Median and 90th-percentile keypoint errors (% of the tick-arc radius) per
+    keypoint: the detector's own, the crop model on the true box and on the detector's box."""
+    errs: dict[str, list] = {"detector": [], "crop_true_box": [], "crop": []}
+    n, found = 0, 0
+    for sc in scenes:
+        dets = detector.predict(sc.image, conf=conf)
+        for g in sc.gauges:
+            if not np.all(g.visibility > 0):
+                continue
+            n += 1
+            kp = g.keypoints
+            radius = float(np.mean(np.linalg.norm(kp[:3] - kp[3], axis=1)))
+            try:
+                k = crop.predict(sc.image, g.box_xyxy[None])[0].keypoints_xy
+            except GeometryError:
+                continue
+            errs["crop_true_box"].append(np.linalg.norm(k - kp, axis=1) / radius * 100)
+            d = _box_holding(dets, kp[3])
+            if d is None:
+                continue
+            found += 1
+            errs["detector"].append(np.linalg.norm(d.keypoints_xy - kp, axis=1) / radius * 100)
+            k = crop.predict(sc.image, d.box_xyxy[None])[0].keypoints_xy
+            errs["crop"].append(np.linalg.norm(k - kp, axis=1) / radius * 100)
+    out = {"n": n, "found": found}
+    for name, e in errs.items():
+        a = np.array(e).reshape(-1, 5)
+        out[name] = {
+            "median": np.median(a, axis=0).tolist() if len(a) else [float("nan")] * 5,
+            "p90": np.percentile(a, 90, axis=0).tolist() if len(a) else [float("nan")] * 5,
+            "within_10": (np.mean(a <= 10, axis=0) * 100).tolist() if len(a) else [float("nan")] * 5,
+        }
+    return out
+
+
+def main(
+    *,
+    detector_path: Path,
+    crop_path: Path,
+    real: Path | None,
+    n: int,
+    seed: int,
+    conf: float = 0.05,
+) -> int:
+    from datasets.real_needles import load_split
+    from datasets.scene import SceneParams, render_scene
+
+    detector, crop = PoseModel(detector_path), CropKeypointModel(crop_path)
+    print(f"stage 1: {detector_path} (conf >= {conf}); stage 2: {crop_path}")
+    if real is not None:
+        samples = [
+            s
+            for src in sorted(Path(real).iterdir())
+            if (src / "valid").is_dir()
+            for s in load_split(src, "valid")
+        ]
+        t0 = time.perf_counter()
+        res = evaluate_real(detector, crop, samples, conf=conf)
+        n_real, took = res["crop"]["n"], time.perf_counter() - t0
+        print(f"\nReal development set ({real}/*/valid, {n_real} needles, {took:.0f} s)")
+        print(
+            "| keypoints from | found | centre ≤10 % | tip ≤10 % | both ≤10 % | dir ≤3° | dir ≤10° "
+            "| centre / tip median % | dir median ° |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|")
+        for name, label in (
+            ("detector", "detector (its own keypoints)"),
+            ("crop", "crop model on the detector's box"),
+            ("crop_label_box", "crop model on the label's box (reference)"),
+        ):
+            r = res[name]
+            print(
+                f"| {label} | {r['found']} / {r['n']} | {r['centre_within_10']:.1f} % "
+                f"| {r['tip_within_10']:.1f} % | {r['both_within_10']:.1f} % "
+                f"| {r['direction_within_3']:.1f} % | {r['direction_within_10']:.1f} % "
+                f"| {r['centre_median']:.1f} / {r['tip_median']:.1f} | {r['direction_median']:.1f} |"
+            )
+    for family in ("train", "heldout"):
+        scenes = [render_scene(np.random.default_rng(seed + i), SceneParams(family=family)) for i in range(n)]
+        res = evaluate_synthetic(detector, crop, scenes, conf=conf)
+        print(
+            f"\nSynthetic, {family} style (seeds {seed}-{seed + n - 1}; {res['n']} fully visible gauges, "
+            f"{res['found']} found by stage 1): error in % of the tick-arc radius, median / p90"
+        )
+        print("| keypoints from | " + " | ".join(KEYPOINT_NAMES) + " |")
+        print("|---|" + "---|" * 5)
+        for name, label in (
+            ("detector", "detector"),
+            ("crop", "crop model, detector's box"),
+            ("crop_true_box", "crop model, true box"),
+        ):
+            r = res[name]
+            cells = [f"{m:.1f} / {p:.1f}" for m, p in zip(r["median"], r["p90"], strict=True)]
+            print(f"| {label} | " + " | ".join(cells) + " |")
+    return 0
