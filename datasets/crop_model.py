@@ -360,7 +360,8 @@ def train(
     ``synthetic`` and ``real`` (.npz, :class:`Pool`); returns the checkpoint path.
     ``synthetic`` may be a glob pattern: shards that appear while training (rendered
     by another process) join the pool every ``checkpoint_every`` steps.  AdamW with a
-    cosine schedule over the run's planned steps (``plan.json``)."""
+    cosine schedule over wall time (the pace changes while shards are rendered
+    beside the training): over this call's minutes plus the time already trained."""
     import glob
 
     import torch
@@ -383,15 +384,14 @@ def train(
     net, _ = build_net()
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     ckpt = out / "last.pt"
-    step, history = 0, []
-    plan_path = out / "plan.json"
+    step, history, trained_s = 0, [], 0.0
     if ckpt.is_file():
         state = torch.load(ckpt, weights_only=False)
         net.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
-        step, history = state["step"], state["history"]
-        log(f"resumed at step {step}")
-    plan = json.loads(plan_path.read_text()) if plan_path.is_file() else None
+        step, history, trained_s = state["step"], state["history"], state.get("seconds", 0.0)
+        log(f"resumed at step {step} ({trained_s / 60:.0f} min trained)")
+    budget_s = trained_s + minutes * 60
     rng = np.random.default_rng(seed + step)
     t0 = time.perf_counter()
     seen0 = step
@@ -399,14 +399,10 @@ def train(
     while time.perf_counter() - t0 < minutes * 60:
         x, kp, mask, vis = _batch((syn, rp), rng, batch, real_fraction)
         x, kp, mask, vis = (torch.from_numpy(a).float() for a in (x, kp, mask, vis))
-        if plan is None and step - seen0 == 20:  # measure the pace, then plan the schedule
-            per_step = (time.perf_counter() - t0) / 20
-            plan = {"total_steps": int(step + minutes * 60 / per_step)}
-            plan_path.write_text(json.dumps(plan))
-        total = plan["total_steps"] if plan else 10**9
+        done = (trained_s + time.perf_counter() - t0) / budget_s
         for g in opt.param_groups:
             warm = min(1.0, (step + 1) / 200)
-            g["lr"] = lr * warm * 0.5 * (1 + np.cos(np.pi * min(step / max(total, 1), 1.0)))
+            g["lr"] = lr * warm * 0.5 * (1 + np.cos(np.pi * min(done, 1.0)))
         logits, vis_logits = net(x)
         l1, ce, bce = loss_terms(logits, vis_logits, kp, mask, vis)
         loss = l1 * 10 + ce * 0.1 + bce * 0.1
@@ -416,7 +412,7 @@ def train(
         step += 1
         history.append([step, l1.item() * CROP_SIZE, ce.item(), bce.item()])
         if step % checkpoint_every == 0:
-            _save(ckpt, net, opt, step, history)
+            _save(ckpt, net, opt, step, history, trained_s + time.perf_counter() - t0)
             if shard_paths() != shards:
                 shards = shard_paths()
                 syn = _load_shards(shards)
@@ -424,20 +420,25 @@ def train(
             rate = (step - seen0) * batch / (time.perf_counter() - t0)
             recent = np.array(history[-checkpoint_every:])
             log(
-                f"step {step}/{total}: coordinate error {recent[:, 1].mean():.2f} crop px, "
-                f"heatmap CE {recent[:, 2].mean():.3f}, {rate:.1f} crops/s"
+                f"step {step} ({done * 100:.0f} % of the schedule): coordinate error "
+                f"{recent[:, 1].mean():.2f} crop px, heatmap CE {recent[:, 2].mean():.3f}, {rate:.1f} crops/s"
             )
-    _save(ckpt, net, opt, step, history)
+    _save(ckpt, net, opt, step, history, trained_s + time.perf_counter() - t0)
     return ckpt
 
 
-def _save(path: Path, net, opt, step: int, history: list) -> None:
+def _save(path: Path, net, opt, step: int, history: list, seconds: float) -> None:
     import torch
 
     tmp = path.with_suffix(".tmp")
-    torch.save(
-        {"model": net.state_dict(), "optimizer": opt.state_dict(), "step": step, "history": history}, tmp
-    )
+    state = {
+        "model": net.state_dict(),
+        "optimizer": opt.state_dict(),
+        "step": step,
+        "history": history,
+        "seconds": seconds,
+    }
+    torch.save(state, tmp)
     tmp.replace(path)
 
 

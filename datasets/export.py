@@ -1,9 +1,16 @@
 """Export a workspace's labels as a training set (YOLO-pose or COCO keypoints), and
 read such a set back (``gauge import-labels``).
 
-- The split is by source image (seeded): an image and all its augmented copies
-  land in one split.  Augmented copies (the shared recipe, :mod:`datasets.augment`)
-  are made for the training split only, so validation and test stay real.
+- The split is by source image and stable: an image's split is decided by a hash
+  of its content (and the seed), so adding labels never moves an image from test
+  to train; an image and all its augmented copies land in one split.
+- An export owns its folder: it writes a fresh one, or empties one that an
+  earlier export wrote (marked by its manifest, ``gauge-export.json``), so no file
+  of an old export lingers in a split.  It refuses ``/``, the workspace or a folder
+  inside it (but its ``exports/``), and a non-empty folder that is no export.
+  ``file_names.csv`` maps each exported image to its original file name.
+- Augmented copies (the shared recipe, :mod:`datasets.augment`) are made for the
+  training split only, so validation and test stay real.
 - Images are written upright (EXIF orientation applied, as the keypoints are).
 - YOLO-pose layout: ``images/{train,val,test}``, ``labels/{train,val,test}``,
   ``data.yaml`` (kpt_shape [5, 3], kpt_names, flip_idx, names, kpt_oks_sigmas).
@@ -15,6 +22,7 @@ read such a set back (``gauge import-labels``).
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
 import time
@@ -29,12 +37,58 @@ from pipeline.images import IMAGE_SUFFIXES, load_image
 from pipeline.schema import KEYPOINT_NAMES
 
 from .augment import augment
+from .history import csv_cell
 from .store import Workspace
 from .training import data_yaml_text
 from .yolo_pose import PoseLabel, format_pose_line, read_label_file
 
 SPLITS = ("train", "val", "test")
 Progress = Callable[[int, int, str], None]
+MANIFEST = "gauge-export.json"
+OWNED = ("images", "labels", "annotations", "data.yaml", "file_names.csv", MANIFEST)
+"""What an export writes in its folder (and removes before writing again)."""
+
+
+class ExportFolderError(ValueError):
+    """An output folder an export must not write into (the message says why)."""
+
+
+def prepare_export_folder(ws: Workspace, out: Path) -> Path:
+    """``out`` resolved and ready for a fresh export: created, or emptied of an
+    earlier export's files.  Raises ExportFolderError for ``/``, the workspace or a
+    folder inside it other than under its ``exports/``, a file, or a non-empty
+    folder that holds anything an export did not write."""
+    import shutil
+
+    out = Path(out).resolve()
+    root = ws.root.resolve()
+    exports = root / "exports"
+    if out == Path(out.anchor):
+        raise ExportFolderError(f"{out}: will not export into the file system's root")
+    if root.is_relative_to(out):
+        raise ExportFolderError(f"{out}: holds the workspace itself; export into {exports}/NAME or elsewhere")
+    if out.is_relative_to(root) and (out == exports or not out.is_relative_to(exports)):
+        raise ExportFolderError(
+            f"{out}: inside the workspace, where import and batch reading would find the copies; "
+            f"use {exports}/NAME"
+        )
+    if out.exists() and not out.is_dir():
+        raise ExportFolderError(f"{out}: is a file")
+    if out.is_dir():
+        entries = list(out.iterdir())
+        if entries and not (out / MANIFEST).is_file():
+            raise ExportFolderError(
+                f"{out}: not empty and not an earlier export (no {MANIFEST}); pick a new folder"
+            )
+        foreign = sorted(e.name for e in entries if e.name not in OWNED)
+        if foreign:
+            raise ExportFolderError(
+                f"{out}: holds files no export wrote ({', '.join(foreign[:5])}); pick a new folder"
+            )
+        for e in entries:
+            shutil.rmtree(e) if e.is_dir() and not e.is_symlink() else e.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    return out
 
 
 def _classes(ws: Workspace) -> tuple[dict[int | None, int], dict[int, str]]:
@@ -47,17 +101,20 @@ def _classes(ws: Workspace) -> tuple[dict[int | None, int], dict[int, str]]:
     return class_of, names
 
 
-def assign_splits(image_ids: list[int], fractions: tuple[float, float, float], seed: int) -> dict[int, str]:
-    """Split source images (seeded shuffle) by ``fractions`` of train, val, test."""
+def assign_splits(
+    image_sha256: dict[int, str], fractions: tuple[float, float, float], seed: int
+) -> dict[int, str]:
+    """Split source images (image id → content hash) by ``fractions`` of train, val,
+    test: each image by a hash of its content and ``seed`` alone, so an image keeps
+    its split however many others are added (the fractions hold on average)."""
     if len(fractions) != 3 or any(f < 0 for f in fractions) or abs(sum(fractions) - 1.0) > 1e-6:
         raise ValueError(f"split must be three non-negative fractions summing to 1, got {fractions}")
-    ids = sorted(image_ids)
-    order = np.random.default_rng(seed).permutation(len(ids))
-    n_train = int(round(fractions[0] * len(ids)))
-    n_val = int(round(fractions[1] * len(ids)))
     out = {}
-    for rank, k in enumerate(order):
-        out[ids[k]] = "train" if rank < n_train else ("val" if rank < n_train + n_val else "test")
+    for image_id, sha in image_sha256.items():
+        u = int(hashlib.sha256(f"{seed}:{sha}".encode()).hexdigest()[:15], 16) / 16**15
+        out[image_id] = (
+            "train" if u < fractions[0] else ("val" if u < fractions[0] + fractions[1] else "test")
+        )
     return out
 
 
@@ -72,7 +129,8 @@ def export_workspace(
     progress: Progress | None = None,
     include_unverified: bool = False,
 ) -> dict[str, int]:
-    """Write the labelled images of ``ws`` to ``out``; returns images written per split.
+    """Write the labelled images of ``ws`` to ``out`` (a fresh folder, or an earlier
+    export's: :func:`prepare_export_folder`); returns images written per split.
     Unconfirmed model proposals are left out unless ``include_unverified``."""
     if fmt not in ("yolo-pose", "coco"):
         raise ValueError(f"format must be 'yolo-pose' or 'coco', got {fmt!r}")
@@ -81,14 +139,26 @@ def export_workspace(
     by_image: dict[int, list] = {}
     for inst in instances:
         by_image.setdefault(inst.image_id, []).append(inst)
-    splits = assign_splits(list(by_image), split, seed)
+    rows = {image_id: ws.image(image_id) for image_id in by_image}
+    splits = assign_splits({i: r.sha256 for i, r in rows.items()}, split, seed)
+    out = prepare_export_folder(ws, out)
+    manifest = {
+        "format": fmt,
+        "workspace": str(ws.root),
+        "seed": seed,
+        "split": list(split),
+        "augment_n": augment_n,
+        "complete": False,
+    }
+    (out / MANIFEST).write_text(json.dumps(manifest, indent=1))
+    names_csv = [("file", "split", "original_file", "sha256")]
     rng = np.random.default_rng(seed)
     counts = dict.fromkeys(SPLITS, 0)
     coco = {s: {"images": [], "annotations": [], "categories": _coco_categories(names)} for s in SPLITS}
     total = sum(1 + (augment_n if splits[i] == "train" else 0) for i in by_image)
     done, t0 = 0, time.perf_counter()
     for image_id in sorted(by_image):
-        row = ws.image(image_id)
+        row = rows[image_id]
         img = ws.load(image_id)
         labels = [
             PoseLabel(
@@ -106,6 +176,7 @@ def export_workspace(
             copies.append((f"{row.sha256[:16]}_aug{k:03d}", a_img, a_labels))
         for name, im, lbls in copies:
             _write_copy(out, fmt, sp, name, im, lbls, coco[sp])
+            names_csv.append((f"images/{sp}/{name}.jpg", sp, Path(row.original_path).name, row.sha256))
             counts[sp] += 1
             done += 1
             if progress is not None:
@@ -116,6 +187,9 @@ def export_workspace(
         (out / "annotations").mkdir(parents=True, exist_ok=True)
         for s in SPLITS:
             (out / "annotations" / f"{s}.json").write_text(json.dumps(coco[s]))
+    with (out / "file_names.csv").open("w", newline="") as f:
+        csv.writer(f, lineterminator="\n").writerows((*r[:2], csv_cell(r[2]), r[3]) for r in names_csv)
+    (out / MANIFEST).write_text(json.dumps({**manifest, "complete": True, "counts": counts}, indent=1))
     return counts
 
 

@@ -65,20 +65,74 @@ def test_export_then_import_reproduces_every_keypoint(demo, tmp_path, fmt):
 def test_augmented_copies_stay_in_their_split(demo, tmp_path):
     with Workspace(demo) as ws:
         counts = export_workspace(ws, tmp_path / "out", augment_n=2, split=(0.5, 0.5, 0.0), seed=3)
-    assert counts == {"train": 9, "val": 3, "test": 0}
+    assert counts["test"] == 0 and counts["train"] % 3 == 0 and counts["train"] // 3 + counts["val"] == 6
     stems = {
         s: {p.stem.split("_aug")[0] for p in (tmp_path / "out" / "images" / s).glob("*.jpg")}
         for s in ("train", "val")
     }
     assert not stems["train"] & stems["val"]
     aug = list((tmp_path / "out" / "labels" / "train").glob("*_aug*.txt"))
-    assert len(aug) == 6 and all(len(p.read_text().split()) % 20 == 0 for p in aug)
+    assert len(aug) == 2 * counts["train"] // 3 and all(len(p.read_text().split()) % 20 == 0 for p in aug)
 
 
 def test_split_fractions_are_checked():
-    assert set(assign_splits([1, 2, 3, 4], (1.0, 0.0, 0.0), 0).values()) == {"train"}
+    assert set(assign_splits({1: "a", 2: "b", 3: "c", 4: "d"}, (1.0, 0.0, 0.0), 0).values()) == {"train"}
     with pytest.raises(ValueError, match="sum"):
-        assign_splits([1], (0.5, 0.5, 0.5), 0)
+        assign_splits({1: "a"}, (0.5, 0.5, 0.5), 0)
+
+
+def test_an_images_split_never_moves_when_images_are_added():
+    """Issue 21.5: the split depends on the image's content only."""
+    shas = {i: f"{i:064x}" for i in range(200)}
+    before = assign_splits(shas, (0.7, 0.15, 0.15), 0)
+    after = assign_splits({**shas, **{i: f"{i:064x}" for i in range(200, 400)}}, (0.7, 0.15, 0.15), 0)
+    assert all(after[i] == before[i] for i in shas)
+    share = sum(v == "train" for v in after.values()) / len(after)
+    assert 0.6 < share < 0.8
+
+
+def _split_of_stems(out):
+    return {p.stem.split("_aug")[0]: p.parent.name for p in (out / "images").rglob("*.jpg")}
+
+
+def test_exporting_again_into_the_same_folder_leaves_no_old_files(demo, tmp_path):
+    out = tmp_path / "out"
+    with Workspace(demo) as ws:
+        export_workspace(ws, out, split=(0.5, 0.25, 0.25), seed=1, augment_n=1)
+        first = _split_of_stems(out)
+        export_workspace(ws, out, split=(0.5, 0.25, 0.25), seed=2)
+        second = _split_of_stems(out)
+    assert set(first) == set(second)
+    # Every image in exactly one split, no augmented copy of the first export left.
+    names = [p.name for p in (out / "images").rglob("*.jpg")]
+    assert len(names) == len(set(names)) == 6 and not [n for n in names if "_aug" in n]
+    assert json.loads((out / "gauge-export.json").read_text())["complete"] is True
+    rows = (out / "file_names.csv").read_text().splitlines()
+    assert rows[0] == "file,split,original_file,sha256" and len(rows) == 7 and "boiler-" in rows[1]
+
+
+def test_export_refuses_the_root_the_workspace_and_foreign_folders(demo, tmp_path):
+    from datasets.export import ExportFolderError
+
+    foreign = tmp_path / "photos"
+    foreign.mkdir()
+    (foreign / "holiday.jpg").write_bytes(b"x")
+    with Workspace(demo) as ws:
+        for bad, why in (
+            (Path("/"), "root"),
+            (demo, "holds the workspace"),
+            (demo / "images", "inside the workspace"),
+            (demo / "exports", "inside the workspace"),
+            (demo.parent, "holds the workspace"),
+            (foreign, "not an earlier export"),
+        ):
+            with pytest.raises(ExportFolderError, match=why):
+                export_workspace(ws, bad, split=(1.0, 0.0, 0.0))
+        assert (foreign / "holiday.jpg").read_bytes() == b"x"
+        counts = export_workspace(ws, demo / "exports" / "set-1", split=(1.0, 0.0, 0.0))
+        assert counts["train"] == 6
+    proc = run_gauge("export", demo, "/")
+    assert proc.returncode == 2 and "root" in proc.stderr
 
 
 @pytest.mark.parametrize(
