@@ -25,6 +25,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import math
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -32,7 +33,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.errors import AnnotationFileError
+from pipeline.errors import AnnotationFileError, ImageFileError
 from pipeline.images import IMAGE_SUFFIXES, load_image
 from pipeline.schema import KEYPOINT_NAMES
 
@@ -235,36 +236,100 @@ def _coco_categories(names: dict[int, str]) -> list[dict]:
     ]
 
 
-def import_labels(ws: Workspace, root: Path, *, author: str = "import") -> dict[str, int]:
-    """Read a YOLO-pose folder (``labels/`` beside ``images/``) or a COCO export
-    (``annotations/*.json``) back into ``ws``: images are imported (deduplicated by
-    hash) and their instances added.  Malformed files raise AnnotationFileError
-    naming the file and line; nothing is written for that file."""
-    root = Path(root)
-    added = {"images": 0, "instances": 0}
-    if (root / "annotations").is_dir():
-        for ann in sorted((root / "annotations").glob("*.json")):
-            try:
-                data = json.loads(ann.read_text())
-                images = {im["id"]: im for im in data["images"]}
-                per_image: dict[int, list] = {}
-                for a in data["annotations"]:
-                    per_image.setdefault(a["image_id"], []).append(a)
-            except (OSError, ValueError, KeyError, TypeError) as e:
-                raise AnnotationFileError(f"{ann}: not a COCO keypoints file: {e}") from e
-            for iid, anns in per_image.items():
-                path = _inside(root, images[iid]["file_name"])
-                kps = []
-                for a in anns:
-                    k = np.array(a["keypoints"], float).reshape(-1, 3)
-                    if k.shape != (5, 3) or not np.all(np.isfinite(k)):
-                        raise AnnotationFileError(
-                            f"{ann}: annotation {a.get('id')}: keypoints must be 15 finite numbers"
-                        )
-                    x, y, bw, bh = a["bbox"]
-                    kps.append((k, np.array([x, y, x + bw, y + bh], float)))
-                added["instances"] += _add(ws, path, kps, author, added)
-        return added
+MAX_GAUGES_PER_IMAGE = 100
+"""More gauges than this in one image's labels is a broken file, not a photo."""
+MATCH_TOLERANCE_PX = 0.5
+"""An imported gauge whose labelled points all lie this close to a stored gauge's
+(same visibility) is that gauge: importing a folder twice adds nothing."""
+
+
+def _yolo_class_names(root: Path) -> dict[int, str]:
+    """Class id → name from the set's ``data.yaml`` (empty if it has none)."""
+    import yaml
+
+    f = root / "data.yaml"
+    if not f.is_file():
+        return {}
+    try:
+        names = (yaml.safe_load(f.read_text()) or {}).get("names") or {}
+    except (OSError, yaml.YAMLError, AttributeError) as e:
+        raise AnnotationFileError(f"{f}: not a readable data.yaml: {e}") from e
+    if isinstance(names, list):
+        names = dict(enumerate(names))
+    if not isinstance(names, dict):
+        raise AnnotationFileError(f"{f}: 'names' must be a list or a mapping, got {type(names).__name__}")
+    return {int(k): str(v) for k, v in names.items()}
+
+
+def _coco_gauges(ann: Path, root: Path) -> list[tuple[Path, list[tuple[np.ndarray, np.ndarray, str | None]]]]:
+    """(image path, [(keypoints (5, 3), box xyxy, class name)]) of one COCO file, every
+    value checked: finite, visibility 0 / 1 / 2, labelled points inside the image."""
+
+    def bad(what: str) -> AnnotationFileError:
+        return AnnotationFileError(f"{ann}: {what}")
+
+    try:
+        data = json.loads(ann.read_text())
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as e:
+        raise bad(f"not a COCO keypoints file: {e}") from e
+    if not isinstance(data, dict) or not isinstance(data.get("images"), list):
+        raise bad("not a COCO keypoints file: no 'images' list")
+    if not isinstance(data.get("annotations"), list):
+        raise bad("not a COCO keypoints file: no 'annotations' list")
+    cats = {
+        c.get("id"): str(c.get("name"))
+        for c in data.get("categories") or []
+        if isinstance(c, dict) and c.get("name") is not None
+    }
+    images = {}
+    for im in data["images"]:
+        if not isinstance(im, dict) or not isinstance(im.get("file_name"), str):
+            raise bad(f"image entry {im!r:.80}: needs a string 'file_name'")
+        w, h = im.get("width"), im.get("height")
+        if not all(isinstance(v, int | float) and math.isfinite(v) and v > 0 for v in (w, h)):
+            raise bad(f"image {im.get('id')!r}: width and height must be positive numbers")
+        images[im.get("id")] = im
+    per_image: dict = {}
+    for a in data["annotations"]:
+        if not isinstance(a, dict):
+            raise bad(f"annotation {a!r:.80}: not an object")
+        where = f"annotation {a.get('id')!r}"
+        im = images.get(a.get("image_id"))
+        if im is None:
+            raise bad(f"{where}: image_id {a.get('image_id')!r} is not in 'images'")
+        k, box = a.get("keypoints"), a.get("bbox")
+        if not isinstance(k, list) or len(k) != 15 or not all(isinstance(v, int | float) for v in k):
+            raise bad(f"{where}: keypoints must be 15 numbers (5 x [x, y, v])")
+        if not isinstance(box, list) or len(box) != 4 or not all(isinstance(v, int | float) for v in box):
+            raise bad(f"{where}: bbox must be 4 numbers [x, y, w, h]")
+        kp, b = np.array(k, float).reshape(5, 3), np.array(box, float)
+        if not (np.all(np.isfinite(kp)) and np.all(np.isfinite(b))):
+            raise bad(f"{where}: keypoints and bbox must be finite")
+        if not np.all(np.isin(kp[:, 2], [0, 1, 2])):
+            raise bad(f"{where}: visibility must be 0, 1 or 2, got {kp[:, 2].tolist()}")
+        if b[2] <= 0 or b[3] <= 0:
+            raise bad(f"{where}: bbox width and height must be positive, got {b.tolist()}")
+        lab = kp[:, 2] > 0
+        w, h = im["width"], im["height"]
+        if np.any((kp[lab, 0] < 0) | (kp[lab, 0] > w) | (kp[lab, 1] < 0) | (kp[lab, 1] > h)):
+            raise bad(f"{where}: a labelled keypoint lies outside the {w} x {h} image")
+        kp[~lab, :2] = 0.0
+        gauges = per_image.setdefault(a["image_id"], [])
+        if len(gauges) >= MAX_GAUGES_PER_IMAGE:
+            raise bad(f"image {a['image_id']!r}: more than {MAX_GAUGES_PER_IMAGE} gauges")
+        gauges.append((kp, np.array([b[0], b[1], b[0] + b[2], b[1] + b[3]]), cats.get(a.get("category_id"))))
+    out = []
+    for iid, gauges in per_image.items():
+        path = _inside(root, images[iid]["file_name"])
+        if not path.is_file():
+            raise bad(f"image {iid!r}: file {images[iid]['file_name']!r} not found under {root}")
+        out.append((path, gauges))
+    return out
+
+
+def _yolo_gauges(root: Path) -> list[tuple[Path, list[tuple[np.ndarray, np.ndarray, str | None]]]]:
+    names = _yolo_class_names(root)
+    out = []
     for lbl in sorted((root / "labels").rglob("*.txt")):
         rel = lbl.relative_to(root / "labels")
         img_path = next(
@@ -272,11 +337,77 @@ def import_labels(ws: Workspace, root: Path, *, author: str = "import") -> dict[
         )
         if img_path is None:
             raise AnnotationFileError(f"{lbl}: no image for this label file under {root / 'images'}")
-        img = load_image(img_path)
+        try:
+            img = load_image(img_path)
+        except ImageFileError as e:
+            raise AnnotationFileError(f"{lbl}: its image cannot be read: {e}") from e
         h, w = img.shape[:2]
+        if lbl.stat().st_size > 200 * MAX_GAUGES_PER_IMAGE:
+            raise AnnotationFileError(f"{lbl}: more than {MAX_GAUGES_PER_IMAGE} gauges' worth of lines")
         labels = read_label_file(lbl, (w, h))
-        kps = [(np.column_stack([lb.keypoints, lb.visibility]), lb.box_xyxy) for lb in labels]
-        added["instances"] += _add(ws, img_path, kps, author, added)
+        if len(labels) > MAX_GAUGES_PER_IMAGE:
+            raise AnnotationFileError(f"{lbl}: {len(labels)} gauges, more than {MAX_GAUGES_PER_IMAGE}")
+        out.append(
+            (
+                img_path,
+                [
+                    (np.column_stack([lb.keypoints, lb.visibility]), lb.box_xyxy, names.get(lb.class_id))
+                    for lb in labels
+                ],
+            )
+        )
+    return out
+
+
+def _same_gauge(a: np.ndarray, b: np.ndarray) -> bool:
+    if not np.array_equal(a[:, 2] > 0, b[:, 2] > 0):
+        return False
+    lab = a[:, 2] > 0
+    return bool(np.all(np.abs(a[lab, :2] - b[lab, :2]) <= MATCH_TOLERANCE_PX))
+
+
+def import_labels(ws: Workspace, root: Path, *, author: str = "import") -> dict:
+    """Read a YOLO-pose folder (``labels/`` beside ``images/``, class names from its
+    ``data.yaml``) or a COCO export (``annotations/*.json``) into ``ws``.
+
+    Every file is read and checked before anything is written: a malformed one
+    raises AnnotationFileError naming the file (and line or annotation) and nothing
+    is imported.  Then images are imported (deduplicated by content) and their
+    gauges added in one transaction; a gauge already stored for that image (same
+    points within :data:`MATCH_TOLERANCE_PX`) is matched, not duplicated, so
+    importing twice adds nothing.  Class names become gauge types of that name
+    (``gauge`` and unknown names: no type).  Returns counts: ``images`` (new),
+    ``instances`` (added), ``matched``, and ``unknown_classes``."""
+    root = Path(root)
+    if (root / "annotations").is_dir():
+        found = [g for ann in sorted((root / "annotations").glob("*.json")) for g in _coco_gauges(ann, root)]
+    else:
+        found = _yolo_gauges(root)
+    types = {spec.name: tid for tid, spec in ws.gauge_types().items()}
+    added = {"images": 0, "instances": 0, "matched": 0, "unknown_classes": []}
+    unknown: set[str] = set()
+    writes: list[tuple[int, np.ndarray, np.ndarray, int | None]] = []
+    for path, gauges in found:
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        row = next((r for r in ws.images() if r.sha256 == digest), None)
+        if row is None:
+            report = ws.import_images([path])
+            if report.failed:
+                raise AnnotationFileError(f"{path}: {report.failed[0][1]}")
+            row = next(r for r in ws.images() if r.sha256 == digest)
+            added["images"] += 1
+        stored = [i.keypoints for i in ws.instances(row.id)]
+        for kp, box, name in gauges:
+            if any(_same_gauge(kp, s) for s in stored):
+                added["matched"] += 1
+                continue
+            if name is not None and name not in types and name != "gauge":
+                unknown.add(name)
+            writes.append((row.id, kp, box, types.get(name) if name is not None else None))
+            stored.append(kp)
+    ws.add_instances(writes, source="import", author=author)
+    added["instances"] = len(writes)
+    added["unknown_classes"] = sorted(unknown)
     return added
 
 
@@ -285,15 +416,3 @@ def _inside(root: Path, name: str) -> Path:
     if not p.is_relative_to(root.resolve()):
         raise AnnotationFileError(f"image path {name!r} points outside {root}")
     return p
-
-
-def _add(ws: Workspace, path: Path, kps: list, author: str, added: dict) -> int:
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    row = next((r for r in ws.images() if r.sha256 == digest), None)
-    if row is None:
-        ws.import_images([path])
-        row = next(r for r in ws.images() if r.sha256 == digest)
-        added["images"] += 1
-    for k, box in kps:
-        ws.save_instance(row.id, k, box_xyxy=box, source="import", author=author)
-    return len(kps)

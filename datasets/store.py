@@ -480,6 +480,35 @@ class Workspace:
                 out.append((w.instance_id, int(w.expected_version) + 1))
         return out
 
+    def add_instances(
+        self, rows: list[tuple[int, np.ndarray, np.ndarray | None, int | None]], *, source: str, author: str
+    ) -> list[int]:
+        """Insert gauges (image id, keypoints (5, 3), box xyxy or None, gauge type id)
+        in one transaction: all of them or, on any error, none."""
+        out = []
+        with self.transaction() as c:
+            for image_id, kp, box, type_id in rows:
+                kp = np.asarray(kp, dtype=np.float64).reshape(5, 3)
+                manual = box is not None
+                b = np.asarray(box, float) if manual else derive_box(kp, self.image(image_id))
+                cur = c.execute(
+                    "INSERT INTO gauge_instances (image_id, gauge_type_id, keypoints_json, box_json, "
+                    "box_manual, source, author, created_at, updated_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (
+                        image_id,
+                        type_id,
+                        json.dumps([[float(x), float(y), int(v)] for x, y, v in kp]),
+                        json.dumps([float(v) for v in b]),
+                        int(manual),
+                        source,
+                        author,
+                        _now(),
+                        _now(),
+                    ),
+                )
+                out.append(int(cur.lastrowid))
+        return out
+
     def instance_version(self, instance_id: int) -> int | None:
         """The stored version of an instance, or None if there is no such instance."""
         r = self.conn.execute("SELECT version FROM gauge_instances WHERE id = ?", (instance_id,)).fetchone()

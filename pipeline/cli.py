@@ -469,7 +469,16 @@ def _cmd_import_labels(args: argparse.Namespace) -> int:
         except AnnotationFileError as e:
             print(f"gauge: error: {e}", file=sys.stderr)
             return 1
-    print(f"imported {added['instances']} gauges ({added['images']} new images)")
+    print(
+        f"imported {added['instances']} gauges ({added['images']} new images); "
+        f"{added['matched']} already in the workspace"
+    )
+    if added["unknown_classes"]:
+        print(
+            f"classes with no gauge type of that name (imported without a type): "
+            f"{', '.join(added['unknown_classes'])}",
+            file=sys.stderr,
+        )
     return 0
 
 

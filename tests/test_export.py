@@ -192,3 +192,117 @@ def test_unconfirmed_model_proposals_are_left_out_unless_asked(tmp_path):
     proc = run_gauge("export", root, tmp_path / "c", "--split", "1,0,0", "--include-unverified")
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "c" / "labels" / "train" / f"{bare.sha256[:16]}.txt").exists()
+
+
+def test_importing_a_folder_twice_matches_instead_of_duplicating_and_keeps_types(demo, tmp_path):
+    from pipeline.schema import GaugeSpec
+
+    with Workspace(demo) as ws:
+        export_workspace(ws, tmp_path / "out", split=(1.0, 0.0, 0.0))
+        n = len(ws.instances())
+    with Workspace(tmp_path / "again") as ws2:
+        tid = ws2.add_gauge_type(GaugeSpec(name="Boiler pressure", min_value=0, max_value=16))
+        first = import_labels(ws2, tmp_path / "out")
+        second = import_labels(ws2, tmp_path / "out")
+        assert first["instances"] == n and second["instances"] == 0 and second["matched"] == n
+        assert len(ws2.instances()) == n
+        # The demo's typed gauges come back with their type, by name.
+        assert any(i.gauge_type_id == tid for i in ws2.instances())
+
+
+def test_a_bad_file_midway_imports_nothing(demo, tmp_path):
+    with Workspace(demo) as ws:
+        export_workspace(ws, tmp_path / "out", split=(1.0, 0.0, 0.0))
+    labels = sorted((tmp_path / "out" / "labels" / "train").glob("*.txt"))
+    labels[-1].write_text("0 0.5 0.5\n")
+    with Workspace(tmp_path / "again") as ws2:
+        with pytest.raises(AnnotationFileError, match="expected 20 columns"):
+            import_labels(ws2, tmp_path / "out")
+        assert ws2.instances() == [] and ws2.images() == []
+
+
+def test_a_huge_label_file_is_refused_quickly(demo, tmp_path):
+    with Workspace(demo) as ws:
+        export_workspace(ws, tmp_path / "out", split=(1.0, 0.0, 0.0))
+    label = sorted((tmp_path / "out" / "labels" / "train").glob("*.txt"))[0]
+    line = label.read_text().splitlines()[0] + "\n"
+    label.write_text(line * 400_000)
+    with Workspace(tmp_path / "again") as ws2, pytest.raises(AnnotationFileError, match="more than 100"):
+        import_labels(ws2, tmp_path / "out")
+
+
+def test_a_zero_byte_image_is_a_clear_error(demo, tmp_path):
+    with Workspace(demo) as ws:
+        export_workspace(ws, tmp_path / "out", split=(1.0, 0.0, 0.0))
+    sorted((tmp_path / "out" / "images" / "train").glob("*.jpg"))[0].write_bytes(b"")
+    with Workspace(tmp_path / "again") as ws2, pytest.raises(AnnotationFileError, match="cannot be read"):
+        import_labels(ws2, tmp_path / "out")
+
+
+def _coco(tmp_path, mutate):
+    """A one-gauge COCO set with ``mutate(data)`` applied."""
+    import cv2
+
+    root = tmp_path / "coco"
+    (root / "annotations").mkdir(parents=True)
+    (root / "images").mkdir()
+    cv2.imwrite(str(root / "images" / "a.jpg"), np.full((100, 120, 3), 128, np.uint8))
+    data = {
+        "images": [{"id": 1, "file_name": "images/a.jpg", "width": 120, "height": 100}],
+        "annotations": [
+            {
+                "id": 7,
+                "image_id": 1,
+                "category_id": 0,
+                "bbox": [10, 10, 80, 80],
+                "keypoints": [20, 60, 2, 50, 20, 2, 80, 60, 2, 50, 50, 2, 60, 30, 2],
+            }
+        ],
+        "categories": [{"id": 0, "name": "gauge"}],
+    }
+    mutate(data)
+    (root / "annotations" / "train.json").write_text(json.dumps(data))
+    return root
+
+
+def _ann(**kw):
+    return lambda d: d["annotations"][0].update(kw)
+
+
+@pytest.mark.parametrize(
+    ("mutate", "match"),
+    [
+        (_ann(bbox=[float("nan"), 0, 10, 10]), "finite"),
+        (_ann(keypoints=[20, 60, 7] + [50, 20, 2] * 4), "visibility must be 0, 1 or 2"),
+        (_ann(keypoints=[-5000, 60, 2] + [50, 20, 2] * 4), "outside the 120 x 100 image"),
+        (lambda d: d["annotations"][0].pop("bbox"), "bbox must be 4 numbers"),
+        (_ann(image_id=99), "image_id 99 is not in 'images'"),
+        (_ann(keypoints=[1] * 14), "15 numbers"),
+        (_ann(keypoints=None), "15 numbers"),
+        (_ann(keypoints=["1"] * 15), "15 numbers"),
+        (lambda d: d["images"][0].update(file_name=5), "string 'file_name'"),
+        (lambda d: d["images"][0].update(file_name="images/missing.jpg"), "not found"),
+        (_ann(bbox=[0, 0, 0, 10]), "positive"),
+    ],
+)
+def test_bad_coco_values_are_refused_with_the_annotation_named(tmp_path, mutate, match):
+    root = _coco(tmp_path, mutate)
+    with Workspace(tmp_path / "ws") as ws:
+        with pytest.raises(AnnotationFileError, match=match):
+            import_labels(ws, root)
+        assert ws.instances() == []
+
+
+def test_deeply_nested_coco_json_is_an_error_not_a_crash(tmp_path):
+    root = _coco(tmp_path, lambda d: None)
+    (root / "annotations" / "train.json").write_text("[" * 100_000 + "]" * 100_000)
+    with Workspace(tmp_path / "ws") as ws, pytest.raises(AnnotationFileError, match="not a COCO"):
+        import_labels(ws, root)
+
+
+def test_a_good_coco_set_imports(tmp_path):
+    root = _coco(tmp_path, lambda d: None)
+    with Workspace(tmp_path / "ws") as ws:
+        assert import_labels(ws, root)["instances"] == 1
+        (inst,) = ws.instances()
+        assert inst.keypoints[3].tolist() == [50, 50, 2] and inst.gauge_type_id is None
