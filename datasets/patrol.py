@@ -143,6 +143,12 @@ def read_workspace(
         return _row(im.id, mid, js, time_ms, flags, type_id=type_id, point_id=point_id)
 
     for n, im in enumerate(todo, 1):
+        # Another run on the same workspace may be reading it: claim it first.
+        if not ws.claim_image(im.id, mid):
+            counts["skipped"] += 1
+            if progress is not None:
+                progress(n, len(todo))
+            continue
         t0 = time.perf_counter()
         rows = []
         try:
@@ -175,6 +181,7 @@ def read_workspace(
                     )
                 )
         _insert(ws, rows)
+        ws.release_claim(im.id, mid)
         counts["images"] += 1
         counts["readings"] += len(rows)
         counts["ok"] += sum(1 for r in rows if r[4] == "ok")

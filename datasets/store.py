@@ -124,7 +124,20 @@ MIGRATIONS: tuple[str, ...] = (
     ALTER TABLE gauge_instances ADD COLUMN version INTEGER NOT NULL DEFAULT 1;
     ALTER TABLE gauge_instances ADD COLUMN unverified_json TEXT NOT NULL DEFAULT '[]';
     """,
+    # 6: which batch run is reading an image (two runs at once split the work).
+    """
+    CREATE TABLE reading_claims (
+        image_id INTEGER NOT NULL REFERENCES images(id) ON DELETE CASCADE,
+        model_id TEXT NOT NULL,
+        pid INTEGER NOT NULL,
+        host TEXT NOT NULL,
+        claimed_at TEXT NOT NULL,
+        PRIMARY KEY (image_id, model_id)
+    );
+    """,
 )
+CLAIM_LEASE_S = 900.0
+"""A claim by a process on another machine lapses after this long without a reading."""
 SCHEMA_VERSION = len(MIGRATIONS)
 
 
@@ -323,6 +336,43 @@ class Workspace:
 
     def load(self, image_id: int) -> np.ndarray:
         return load_image(self.image_path(self.image(image_id)))
+
+    # -- batch reading claims -------------------------------------------------------------------
+    def claim_image(self, image_id: int, model_id: str) -> bool:
+        """Claim an image for reading with ``model_id`` (atomically): False if it already
+        has a reading from that model or a live run holds it.  A claim of a process that
+        is gone (this host) or older than :data:`CLAIM_LEASE_S` (another host) is taken over."""
+        import os
+        import socket
+
+        me, host = os.getpid(), socket.gethostname()
+        with self.transaction() as c:
+            if c.execute(
+                "SELECT 1 FROM readings WHERE image_id = ? AND model_id = ? LIMIT 1", (image_id, model_id)
+            ).fetchone():
+                return False
+            r = c.execute(
+                "SELECT pid, host, claimed_at FROM reading_claims WHERE image_id = ? AND model_id = ?",
+                (image_id, model_id),
+            ).fetchone()
+            if r is not None and not (r["pid"] == me and r["host"] == host):
+                if r["host"] == host:
+                    alive = _pid_alive(r["pid"])
+                else:
+                    age = datetime.now(UTC) - datetime.fromisoformat(r["claimed_at"])
+                    alive = age.total_seconds() < CLAIM_LEASE_S
+                if alive:
+                    return False
+            c.execute(
+                "INSERT OR REPLACE INTO reading_claims (image_id, model_id, pid, host, claimed_at) "
+                "VALUES (?, ?, ?, ?, ?)",
+                (image_id, model_id, me, host, _now()),
+            )
+            return True
+
+    def release_claim(self, image_id: int, model_id: str) -> None:
+        with self.transaction() as c:
+            c.execute("DELETE FROM reading_claims WHERE image_id = ? AND model_id = ?", (image_id, model_id))
 
     # -- gauge types ----------------------------------------------------------------------------
     def add_gauge_type(self, spec: GaugeSpec) -> int:
@@ -591,6 +641,18 @@ class Workspace:
     def setting(self, key: str, default: object = None) -> object:
         r = self.conn.execute("SELECT value_json FROM settings WHERE key = ?", (key,)).fetchone()
         return default if r is None else json.loads(r["value_json"])
+
+
+def _pid_alive(pid: int) -> bool:
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
 
 
 def _split_sql(script: str) -> list[str]:

@@ -88,3 +88,43 @@ def test_readings_without_an_inspection_point_are_not_compared_for_jumps(tmp_pat
         values = [r["normalized"] for r in rows if r["status"] == "ok"]
         assert len(values) >= 2 and max(values) - min(values) > 0.2  # they would have been jumps
         assert not any("jump" in r["flags_json"] for r in rows)
+
+
+def test_two_runs_at_once_split_the_work(tmp_path):
+    """Issue 21.4: two `gauge read WS --store` at once read every photo once between them."""
+    import subprocess
+    import sys
+
+    root = open_demo_workspace(tmp_path)
+    cmd = [sys.executable, "-m", "pipeline.cli", "read", str(root), "--store", "--model", str(TINY)]
+    procs = [
+        subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in range(2)
+    ]
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err.decode()
+    with Workspace(root) as ws:
+        per_image = ws.conn.execute(
+            "SELECT image_id, COUNT(DISTINCT created_at) AS runs FROM readings GROUP BY image_id"
+        ).fetchall()
+        assert len(per_image) == 6 and all(r["runs"] == 1 for r in per_image)
+
+
+def test_a_claim_of_a_killed_run_is_taken_over(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    with Workspace(root) as ws:
+        im = ws.images()[0]
+        ws.conn.execute(
+            "INSERT INTO reading_claims (image_id, model_id, pid, host, claimed_at) VALUES (?, ?, ?, ?, ?)",
+            (
+                im.id,
+                model_id(TINY),
+                2**22 + 12345,
+                __import__("socket").gethostname(),
+                "2026-01-01T00:00:00+00:00",
+            ),
+        )
+        assert ws.claim_image(im.id, model_id(TINY))  # that pid is not running
+        counts = read_workspace(ws, PoseModel(TINY, threads=1), model_path=TINY)
+        assert counts["images"] == 6
+        assert not ws.claim_image(im.id, model_id(TINY))  # read now

@@ -41,7 +41,7 @@ def test_thresholds_come_from_the_workspace_and_migrations_upgrade_old_files(tmp
     (tmp_path / "old").mkdir()
     (tmp_path / "old.sqlite").rename(tmp_path / "old" / "workspace.sqlite")
     with Workspace(tmp_path / "old") as ws:
-        assert ws.schema_version() == SCHEMA_VERSION == 5
+        assert ws.schema_version() == SCHEMA_VERSION == 6
         cols = [r[1] for r in ws.conn.execute("PRAGMA table_info(readings)")]
         assert "flags_json" in cols and "gauge_type_id" in cols
 
