@@ -5,8 +5,11 @@ or raises :class:`~pipeline.errors.ImageFileError` naming the file and the probl
 - 16-bit images are scaled to 8 bits (÷ 257), float images clipped from [0, 1];
 - grayscale and palette images become 3-channel, alpha is dropped;
 - a truncated JPEG or PNG is refused rather than read with a grey band;
-- images over ``max_pixels`` are refused before decoding (a 30 000 × 30 000
-  PNG would take gigabytes).
+- images over ``max_pixels`` are refused before decoding, from the size in the
+  header of every accepted format (JPEG, PNG, BMP, TIFF, WebP: a 3.5 MB TIFF of
+  30 000 × 30 000 would take 5 GB); bytes of any other format, or a header whose
+  size cannot be read, are refused without decoding;
+- only regular files up to :data:`MAX_FILE_BYTES` are read (not ``/dev/zero``).
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ from .errors import ImageFileError
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 MAX_IMAGE_PIXELS = 150_000_000
+MAX_FILE_BYTES = 1 << 30
+"""No photo a camera takes is larger than a gigabyte."""
 
 
 def _png_size(data: bytes) -> tuple[int, int] | None:
@@ -51,9 +56,70 @@ def _jpeg_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
+def _bmp_size(data: bytes) -> tuple[int, int] | None:
+    if data[:2] != b"BM" or len(data) < 26:
+        return None
+    w, h = struct.unpack("<ii", data[18:26])
+    return abs(w), abs(h)
+
+
+def _tiff_size(data: bytes) -> tuple[int, int] | None:
+    """Width and height of the first image of a TIFF (tags 256 and 257 of IFD 0)."""
+    order = {b"II*\x00": "<", b"MM\x00*": ">"}.get(data[:4])
+    if order is None or len(data) < 8:
+        return None
+    try:
+        (ifd,) = struct.unpack(order + "I", data[4:8])
+        (n,) = struct.unpack(order + "H", data[ifd : ifd + 2])
+        size = {}
+        for k in range(n):
+            tag, typ, _count = struct.unpack(order + "HHI", data[ifd + 2 + 12 * k : ifd + 10 + 12 * k])
+            raw = data[ifd + 10 + 12 * k : ifd + 14 + 12 * k]
+            if tag in (256, 257):
+                size[tag] = struct.unpack(order + ("H" if typ == 3 else "I"), raw[: 2 if typ == 3 else 4])[0]
+    except struct.error:
+        return None
+    return (size[256], size[257]) if 256 in size and 257 in size else None
+
+
+def _webp_size(data: bytes) -> tuple[int, int] | None:
+    if data[:4] != b"RIFF" or data[8:12] != b"WEBP" or len(data) < 30:
+        return None
+    chunk = data[12:16]
+    if chunk == b"VP8X":  # extended: 24-bit canvas width - 1 and height - 1
+        w = int.from_bytes(data[24:27], "little") + 1
+        h = int.from_bytes(data[27:30], "little") + 1
+        return w, h
+    if chunk == b"VP8L" and data[20] == 0x2F:  # lossless: 14 + 14 bits
+        bits = int.from_bytes(data[21:25], "little")
+        return (bits & 0x3FFF) + 1, ((bits >> 14) & 0x3FFF) + 1
+    if chunk == b"VP8 " and data[23:26] == b"\x9d\x01\x2a":  # lossy key frame
+        w, h = struct.unpack("<HH", data[26:30])
+        return w & 0x3FFF, h & 0x3FFF
+    return None
+
+
+_PROBES = {
+    "JPEG": (b"\xff\xd8", _jpeg_size),
+    "PNG": (b"\x89PNG", _png_size),
+    "BMP": (b"BM", _bmp_size),
+    "TIFF": ((b"II*\x00", b"MM\x00*"), _tiff_size),
+    "WebP": (b"RIFF", _webp_size),
+}
+
+
+def image_format(data: bytes) -> str | None:
+    """The accepted format the bytes start like (JPEG, PNG, BMP, TIFF, WebP), else None."""
+    for name, (magic, _) in _PROBES.items():
+        if data.startswith(magic):
+            return name
+    return None
+
+
 def probe_size(data: bytes) -> tuple[int, int] | None:
-    """(width, height) from a PNG or JPEG header without decoding, else None."""
-    return _png_size(data) or _jpeg_size(data)
+    """(width, height) from the header of an accepted format without decoding, else None."""
+    fmt = image_format(data)
+    return None if fmt is None else _PROBES[fmt][1](data)
 
 
 def _check_complete(data: bytes, path: str) -> None:
@@ -87,8 +153,13 @@ def decode_image(data: bytes, *, name: str = "<bytes>", max_pixels: int = MAX_IM
     """Decode image bytes to (H, W, 3) uint8 BGR with EXIF orientation applied."""
     if not data:
         raise ImageFileError(f"{name}: empty file")
+    fmt = image_format(data)
+    if fmt is None:
+        raise ImageFileError(f"{name}: not a readable image (not a JPEG, PNG, BMP, TIFF or WebP file)")
     size = probe_size(data)
-    if size is not None and size[0] * size[1] > max_pixels:
+    if size is None:
+        raise ImageFileError(f"{name}: a {fmt} file whose header gives no image size")
+    if size[0] * size[1] > max_pixels:
         raise ImageFileError(
             f"{name}: {size[0]}x{size[1]} is {size[0] * size[1] / 1e6:.0f} MP, over the "
             f"{max_pixels / 1e6:.0f} MP limit"
@@ -110,6 +181,12 @@ def load_image(path: str | os.PathLike, *, max_pixels: int = MAX_IMAGE_PIXELS) -
     """Read an image file as (H, W, 3) uint8 BGR (see the module docstring)."""
     p = Path(path)
     try:
+        if not p.exists():
+            raise ImageFileError(f"failed to read {str(p)!r}: no such file")
+        if not p.is_file():
+            raise ImageFileError(f"{str(p)!r}: not a regular file (a device, pipe or folder)")
+        if p.stat().st_size > MAX_FILE_BYTES:
+            raise ImageFileError(f"{str(p)!r}: {p.stat().st_size / 1e9:.1f} GB, over the 1 GB limit")
         data = p.read_bytes()
     except OSError as e:
         raise ImageFileError(f"failed to read {str(p)!r}: {e}") from e

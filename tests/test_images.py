@@ -148,3 +148,41 @@ def test_import_keeps_the_capture_time_and_history_uses_it(tmp_path):
         rows = {r["time_source"]: r for r in history(ws)}
         assert set(rows) == {"exif", "import"}
         assert rows["exif"]["time"] == "2025-12-24T18:30:00"
+
+
+def _tiff_header(w: int, h: int) -> bytes:
+    """A little-endian TIFF whose first IFD says w x h (and nothing else)."""
+    entries = [(256, 4, 1, w), (257, 4, 1, h)]
+    ifd = struct.pack("<H", len(entries)) + b"".join(struct.pack("<HHII", *e) for e in entries) + b"\0" * 4
+    return b"II*\x00" + struct.pack("<I", 8) + ifd
+
+
+def _webp_vp8x_header(w: int, h: int) -> bytes:
+    body = b"WEBP" + b"VP8X" + struct.pack("<I", 10) + b"\0" * 4 + (w - 1).to_bytes(3, "little")
+    body += (h - 1).to_bytes(3, "little")
+    return b"RIFF" + struct.pack("<I", len(body)) + body
+
+
+@pytest.mark.parametrize("header", [_tiff_header(30000, 30000), _webp_vp8x_header(30000, 30000)])
+def test_tiff_and_webp_bombs_are_refused_from_the_header(header):
+    """Issue 21.10: a 3.5 MB TIFF of 30000 x 30000 took 5.4 GB and 17 s before being refused."""
+    assert probe_size(header) == (30000, 30000)
+    with pytest.raises(ImageFileError, match="MP limit"):
+        decode_image(header + b"\0" * 4096)
+
+
+@pytest.mark.parametrize("ext", [".tif", ".webp", ".bmp"])
+def test_every_accepted_format_reads_its_size_from_the_header(ext):
+    ok, buf = cv2.imencode(ext, np.zeros((77, 123, 3), np.uint8))
+    assert ok and probe_size(buf.tobytes()) == (123, 77)
+    assert decode_image(buf.tobytes()).shape == (77, 123, 3)
+
+
+def test_devices_and_unknown_formats_are_refused(tmp_path):
+    with pytest.raises(ImageFileError, match="not a regular file"):
+        load_image("/dev/zero")
+    with pytest.raises(ImageFileError, match="not a regular file"):
+        load_image(tmp_path)
+    _, buf = cv2.imencode(".ppm", np.zeros((8, 8, 3), np.uint8))
+    with pytest.raises(ImageFileError, match="not a readable image"):
+        decode_image(buf.tobytes())
