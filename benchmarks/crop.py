@@ -90,10 +90,27 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     return out
 
 
+def _read_without_layout(kp: np.ndarray, g, image: np.ndarray) -> float | None:
+    """Error (% FS) of reading skeleton ``kp`` (5, 2) with the gauge's scale but no
+    registered layout (virtual points), or None when unavailable."""
+    from pipeline.reader import read_skeleton
+    from pipeline.schema import Skeleton
+
+    spec = g.spec.model_copy(update={"layout": None})
+    h, w = image.shape[:2]
+    r = read_skeleton(Skeleton.from_xy(kp), spec, image=image, image_wh=(w, h))
+    if not r.ok:
+        return None
+    return abs(r.value - g.value) / (spec.max_value - spec.min_value) * 100
+
+
 def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: list, *, conf: float) -> dict:
     """Median and 90th-percentile keypoint errors (% of the tick-arc radius) per
-    keypoint: the detector's own, the crop model on the true box and on the detector's box."""
+    keypoint: the detector's own, the crop model on the true box and on the detector's
+    box; and readings without a layout (virtual points) from the detector's and the
+    crop model's keypoints: unavailable, median error, confidently wrong (> 5 % FS)."""
     errs: dict[str, list] = {"detector": [], "crop_true_box": [], "crop": []}
+    readings: dict[str, list] = {"detector": [], "crop": []}
     n, found = 0, 0
     for sc in scenes:
         dets = detector.predict(sc.image, conf=conf)
@@ -115,7 +132,17 @@ def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: lis
             errs["detector"].append(np.linalg.norm(d.keypoints_xy - kp, axis=1) / radius * 100)
             k = crop.predict(sc.image, d.box_xyxy[None])[0].keypoints_xy
             errs["crop"].append(np.linalg.norm(k - kp, axis=1) / radius * 100)
-    out = {"n": n, "found": found}
+            readings["detector"].append(_read_without_layout(d.keypoints_xy, g, sc.image))
+            readings["crop"].append(_read_without_layout(k, g, sc.image))
+    out = {"n": n, "found": found, "no_layout": {}}
+    for name, rs in readings.items():
+        ok = np.array([e for e in rs if e is not None])
+        out["no_layout"][name] = {
+            "unavailable": (1 - len(ok) / max(len(rs), 1)) * 100,
+            "median": float(np.median(ok)) if len(ok) else float("nan"),
+            "p90": float(np.percentile(ok, 90)) if len(ok) else float("nan"),
+            "wrong": float(np.sum(ok > 5) / max(len(rs), 1) * 100),
+        }
     for name, e in errs.items():
         a = np.array(e).reshape(-1, 5)
         out[name] = {
@@ -185,4 +212,13 @@ def main(
             r = res[name]
             cells = [f"{m:.1f} / {p:.1f}" for m, p in zip(r["median"], r["p90"], strict=True)]
             print(f"| {label} | " + " | ".join(cells) + " |")
+        print("\nRead with the scale but no registered layout (virtual points), the found gauges:")
+        print("| keypoints from | unavailable | median % FS | p90 % FS | confidently wrong (> 5 % FS) |")
+        print("|---|---|---|---|---|")
+        for name, label in (("detector", "detector"), ("crop", "crop model, detector's box")):
+            r = res["no_layout"][name]
+            print(
+                f"| {label} | {r['unavailable']:.1f} % | {r['median']:.2f} | {r['p90']:.2f} "
+                f"| {r['wrong']:.1f} % |"
+            )
     return 0
