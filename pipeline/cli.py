@@ -45,9 +45,13 @@ def _spec_from_args(args: argparse.Namespace) -> list[GaugeSpec]:
         path = Path(args.spec)
         try:
             data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
             raise UsageError(f"cannot read spec file {str(path)!r}: {e}") from e
+        except RecursionError as e:
+            raise UsageError(f"cannot read spec file {str(path)!r}: JSON nested too deeply") from e
         items = data if isinstance(data, list) else [data]
+        if not items:
+            raise UsageError(f"spec file {str(path)!r} holds an empty list: give at least one gauge spec")
         try:
             return [GaugeSpec.model_validate(item) for item in items]
         except ValidationError as e:
@@ -107,16 +111,23 @@ def _read_keypoints_file(args: argparse.Namespace, specs: list[GaugeSpec]) -> in
     params = _params(args)
     bad = 0
     try:
-        fh = path.open()
+        fh = path.open("rb")
     except OSError as e:
         raise UsageError(f"cannot open keypoints file {str(path)!r}: {e}") from e
     with fh:
-        for lineno, line in enumerate(fh, 1):
-            if not line.strip():
+        for lineno, raw in enumerate(fh, 1):
+            if not raw.strip():
                 continue
             ident: Any = None
             try:
-                rec = json.loads(line)
+                try:
+                    line = raw.decode("utf-8")
+                except UnicodeDecodeError as e:
+                    raise ValueError(f"not UTF-8 text ({e.reason} at byte {e.start})") from e
+                try:
+                    rec = json.loads(line)
+                except RecursionError as e:
+                    raise ValueError("JSON nested too deeply") from e
                 if not isinstance(rec, dict):
                     raise ValueError(f"expected a JSON object, got {type(rec).__name__}")
                 ident = rec.get("id")
@@ -835,6 +846,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except UsageError as e:
+        print(f"gauge: error: {e}", file=sys.stderr)
+        return 2
+    except GaugeError as e:  # e.g. a workspace that does not exist: a message, not a traceback
         print(f"gauge: error: {e}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # e.g. piped into head

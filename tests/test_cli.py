@@ -192,3 +192,24 @@ def test_synth_writes_needles_at_rest_when_asked(tmp_path):
     assert rows and {g["position"] for r in rows for g in r["gauges"]} <= {0.0, 1.0}
     rc, _, err = gauge("synth", tmp_path / "bad", "--train", 1, "--rest-prob", 2)
     assert rc != 0 and "--rest-prob" in err
+
+
+def test_odd_spec_and_keypoints_files_are_messages_not_tracebacks(tmp_path):
+    """Issue 21: an empty spec list, 100,000 levels of nested JSON, invalid UTF-8 in a
+    keypoints file (the good lines after it still read), a missing workspace."""
+    (tmp_path / "empty.json").write_text("[]")
+    (tmp_path / "deep.json").write_text("[" * 100_000 + "]" * 100_000)
+    for spec, why in (("empty.json", "empty list"), ("deep.json", "nested too deeply")):
+        rc, _, err = gauge("read", "static/samples/real-0.jpg", "--spec", tmp_path / spec)
+        assert rc == 2 and why in err and "Traceback" not in err
+    good = '{"id": %d, "keypoints": {"start": [1, 2]}}\n'
+    (tmp_path / "kp.jsonl").write_bytes(
+        (good % 1).encode() + b"\xff\xfe not text\n" + ("{" * 100_000 + "\n").encode() + (good % 4).encode()
+    )
+    rc, out, err = gauge("read", "--keypoints", tmp_path / "kp.jsonl", "--min", "0", "--max", "1", "--json")
+    assert rc == 1 and "Traceback" not in err
+    rows = json_lines(out)
+    assert [r["id"] for r in rows] == [1, None, None, 4]
+    assert "not UTF-8" in rows[1]["message"] and rows[2]["reason"] == "bad_input"
+    rc, _, err = gauge("export", tmp_path / "no-such-workspace", tmp_path / "out")
+    assert rc == 2 and "no workspace" in err and "Traceback" not in err
