@@ -29,7 +29,7 @@ from pipeline.report import reading_to_json
 from pipeline.schema import GaugeSpec, Reading, Reason, unavailable
 
 from .review import FlagSettings, flag_reading
-from .store import Workspace, _now
+from .store import Workspace, WorkspaceError, _now
 
 
 def model_id(path: Path) -> str:
@@ -153,7 +153,7 @@ def read_workspace(
         rows = []
         try:
             image = ws.load(im.id)
-        except ImageFileError as e:
+        except (ImageFileError, WorkspaceError) as e:  # unreadable, or a stored path outside images/
             rows.append(row(im, unavailable(Reason.BAD_IMAGE, str(e)), {"image": im.file}, 0.0))
         else:
             results = read_image(image, model, specs, aruco=True)

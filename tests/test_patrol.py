@@ -128,3 +128,14 @@ def test_a_claim_of_a_killed_run_is_taken_over(tmp_path):
         counts = read_workspace(ws, PoseModel(TINY, threads=1), model_path=TINY)
         assert counts["images"] == 6
         assert not ws.claim_image(im.id, model_id(TINY))  # read now
+
+
+def test_a_stored_path_outside_the_workspace_is_a_bad_image_and_the_batch_goes_on(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    with Workspace(root) as ws:
+        victim = ws.images()[0]
+        ws.conn.execute("UPDATE images SET file = '../../etc/passwd' WHERE id = ?", (victim.id,))
+        counts = read_workspace(ws, PoseModel(TINY, threads=1), model_path=TINY)
+        assert counts["images"] == 6
+        (row,) = ws.conn.execute("SELECT reason FROM readings WHERE image_id = ?", (victim.id,)).fetchall()
+        assert row["reason"] == "bad_image"
