@@ -152,10 +152,14 @@ def _session(path: Path, threads: int | None):
     """An onnxruntime CPU session of ``path``; ModelFileError for a missing or bad file."""
     if not path.is_file():
         raise ModelFileError(f"model file not found: {path}")
+    # onnxruntime otherwise writes a device id and queued telemetry events under
+    # ~/.cache/Microsoft at import: the variable must be set before the first import.
+    os.environ.setdefault("ORT_DISABLE_TELEMETRY", "1")
     try:
         import onnxruntime as ort
     except ImportError as e:  # pragma: no cover - a runtime dependency
         raise ModelFileError("onnxruntime is not installed") from e
+    ort.disable_telemetry_events()
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads if threads is not None else min(4, os.cpu_count() or 1)
     opts.inter_op_num_threads = 1

@@ -115,3 +115,24 @@ def test_two_pass_maps_crop_detections_back_into_the_image(models):
         # The gauge is inside the pasted region: so must its refined box centre be.
         cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
         assert 150 <= cx <= 790 and 100 <= cy <= 580
+
+
+def test_running_the_model_writes_no_telemetry(tmp_path):
+    """Issue 21.11: onnxruntime kept a device id and telemetry events under ~/.cache/Microsoft."""
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "HOME": str(tmp_path)}
+    env.pop("ORT_DISABLE_TELEMETRY", None)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline.cli", "read", "static/samples/real-0.jpg"],
+        cwd=root,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert not (tmp_path / ".cache" / "Microsoft").exists()
