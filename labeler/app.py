@@ -959,7 +959,10 @@ class LabelerApp:
         model_path: Path | None = None,
         author: str = "",
         create: bool = True,
+        require_token: bool | None = None,
     ) -> None:
+        """``require_token``: ask each tab for the launch's access token (default: on
+        any bind that is not loopback)."""
         import secrets
 
         import viser
@@ -967,7 +970,9 @@ class LabelerApp:
         self.ws = Workspace(workspace, create=create)
         self.author = author
         self.host = host
-        self.token = None if host in LOOPBACK_HOSTS else secrets.token_urlsafe(16)
+        if require_token is None:
+            require_token = host not in LOOPBACK_HOSTS
+        self.token = secrets.token_urlsafe(16) if require_token else None
         self._model_path = model_path
         self._model = None
         self.refused: list[str] = []
