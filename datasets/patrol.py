@@ -107,9 +107,13 @@ def read_workspace(
     model_path: Path,
     default_spec: GaugeSpec | None = None,
     progress: Callable[[int, int], None] | None = None,
+    crop_model=None,
 ) -> dict[str, int]:
-    """Read every image of ``ws`` that has no reading from this model yet."""
+    """Read every image of ``ws`` that has no reading from this model yet (with the
+    second-stage ``crop_model`` when given: :func:`pipeline.inference.read_image`)."""
     mid = model_id(model_path)
+    if crop_model is not None:  # the pair of models is what read the images
+        mid += "+crop-" + model_id(crop_model.path)[5:]
     types = ws.gauge_types()
     specs = list(types.values()) or [default_spec or GaugeSpec()]
     type_of = {id(spec): tid for tid, spec in types.items()}
@@ -156,7 +160,7 @@ def read_workspace(
         except (ImageFileError, WorkspaceError) as e:  # unreadable, or a stored path outside images/
             rows.append(row(im, unavailable(Reason.BAD_IMAGE, str(e)), {"image": im.file}, 0.0))
         else:
-            results = read_image(image, model, specs, aruco=True)
+            results = read_image(image, model, specs, aruco=True, crop_model=crop_model)
             if not results:
                 r = unavailable(Reason.NO_GAUGE, "no gauge found", unit=specs[0].unit)
                 rows.append(row(im, r, {"image": im.file}, (time.perf_counter() - t0) * 1000))
@@ -166,6 +170,7 @@ def read_workspace(
                     "gauge_index": i,
                     "box_xyxy": [float(v) for v in res.detection.box_xyxy],
                     "model_keypoints": res.detection.to_json()["keypoints"],
+                    **{k: v for k, v in res.detection.to_json().items() if k == "detector_keypoints"},
                     "aruco": None if res.aruco is None else res.aruco.to_json(),
                 }
                 marker = None if res.aruco is None or res.aruco.marker is None else res.aruco.marker.id

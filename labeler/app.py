@@ -172,13 +172,15 @@ def live_reading_text(state: st.ImageState, specs: dict[int, GaugeSpec], image: 
 
 
 def prelabel_drafts(
-    image: np.ndarray, model, specs: dict[int, GaugeSpec], type_id: int | None = None
+    image: np.ndarray, model, specs: dict[int, GaugeSpec], type_id: int | None = None, crop_model=None
 ) -> list[st.GaugeDraft]:
     """Proposed gauges for an image: the model's skeletons, or, for a gauge type with
     a registered layout, the skeleton the dial refinement finds from the model's box
     and centre (its marks are usually far better placed; pipeline/refine.py).  The
     type is ``type_id`` when given, else the only registered type with a layout.
-    Each is a model proposal (source ``model``, every keypoint unconfirmed)."""
+    With ``crop_model`` the keypoints come from the second stage (the refinement is
+    still seeded by the detector's centre).  Each is a model proposal (source
+    ``model``, every keypoint unconfirmed)."""
     from pipeline.refine import refine_skeleton
 
     if type_id is None:
@@ -186,10 +188,14 @@ def prelabel_drafts(
         type_id = with_layout[0] if len(with_layout) == 1 else None
     spec = specs.get(type_id) if type_id is not None else None
     drafts = []
-    for d in model.predict(image):
+    detections = model.predict(image)
+    if crop_model is not None:
+        detections = crop_model.refine_detections(image, detections)
+    for d in detections:
         xy = d.keypoints_xy
         if spec is not None and spec.layout is not None:
-            ref = refine_skeleton(image, d.box_xyxy, d.keypoints_xy[3], spec)
+            seed = d.keypoints_xy if d.detector_keypoints_xy is None else d.detector_keypoints_xy
+            ref = refine_skeleton(image, d.box_xyxy, seed[3], spec)
             if ref.skeleton_xy is not None:
                 xy = ref.skeleton_xy
         drafts.append(
@@ -810,7 +816,7 @@ class ClientSession:
             return
         value = self.type_pick.value
         picked = None if value == "(none)" else int(value.split(":")[0])
-        drafts = prelabel_drafts(self.image, model, self.app.ws.gauge_types(), picked)
+        drafts = prelabel_drafts(self.image, model, self.app.ws.gauge_types(), picked, self.app.crop_model())
 
         def add(s: st.ImageState) -> st.ImageState:
             gauges = (*s.gauges, *drafts)
@@ -975,6 +981,7 @@ class LabelerApp:
         self.token = secrets.token_urlsafe(16) if require_token else None
         self._model_path = model_path
         self._model = None
+        self._crop_model = None
         self.refused: list[str] = []
         """Why each refused connection was refused (also printed)."""
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
@@ -1074,6 +1081,17 @@ class LabelerApp:
                 return None
             self._model = PoseModel(path)
         return self._model
+
+    def crop_model(self):
+        """The bundled second-stage crop keypoint model, or None where none is installed."""
+        if self._crop_model is None:
+            from pipeline.cli import DEFAULT_CROP_MODEL
+            from pipeline.detector import CropKeypointModel
+
+            if not DEFAULT_CROP_MODEL.is_file():
+                return None
+            self._crop_model = CropKeypointModel(DEFAULT_CROP_MODEL)
+        return self._crop_model
 
     @property
     def port(self) -> int:

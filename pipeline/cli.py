@@ -148,6 +148,21 @@ def _read_keypoints_file(args: argparse.Namespace, specs: list[GaugeSpec]) -> in
     return 1 if bad else 0
 
 
+def _crop_model(args: argparse.Namespace):
+    """The second-stage crop model the options ask for (None: the detector's keypoints)."""
+    from .detector import CropKeypointModel
+
+    if args.no_crop_model:
+        return None
+    path = Path(args.crop_model) if args.crop_model else DEFAULT_CROP_MODEL
+    if not args.crop_model and not path.is_file():
+        return None
+    try:
+        return CropKeypointModel(path)
+    except ModelFileError as e:
+        raise UsageError(str(e)) from e
+
+
 def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
     from .detector import PoseModel
     from .images import iter_image_paths, load_image
@@ -163,6 +178,7 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
         model = PoseModel(model_path)
     except ModelFileError as e:
         raise UsageError(str(e)) from e
+    crop_model = _crop_model(args)
     params = _params(args)
     paths = iter_image_paths(args.paths)
     if not paths:
@@ -190,6 +206,7 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
             aruco_dict=args.aruco_dict,
             marker_mm=args.marker_mm,
             refine=not args.no_dial_refine,
+            crop_model=crop_model,
         )
         if not results:
             r = unavailable(
@@ -204,6 +221,11 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
                 "image_size": [w, h],
                 "box_xyxy": [float(v) for v in res.detection.box_xyxy],
                 "model_keypoints": res.detection.to_json()["keypoints"],
+                **(
+                    {}
+                    if res.detection.detector_keypoints_xy is None
+                    else {"detector_keypoints": res.detection.to_json()["detector_keypoints"]}
+                ),
                 "class_name": res.detection.class_name,
                 "time_ms": round(res.time_ms, 2),
             }
@@ -242,13 +264,16 @@ def _read_workspace(args: argparse.Namespace) -> int:
         model = PoseModel(model_path)
     except ModelFileError as e:
         raise UsageError(str(e)) from e
+    crop_model = _crop_model(args)
 
     def progress(n: int, total: int) -> None:
         print(f"\rreading: {n}/{total} images", end="", file=sys.stderr, flush=True)
 
     try:
         with Workspace(args.paths[0], create=False) as ws:
-            counts = read_workspace(ws, model, model_path=model_path, progress=progress)
+            counts = read_workspace(
+                ws, model, model_path=model_path, progress=progress, crop_model=crop_model
+            )
     except WorkspaceError as e:
         raise UsageError(str(e)) from e
     print(file=sys.stderr)
@@ -683,6 +708,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--two-pass",
         action="store_true",
         help="run the detector again on each gauge crop (see the model card)",
+    )
+    rd.add_argument(
+        "--crop-model",
+        metavar="FILE.onnx",
+        help="second-stage crop keypoint model (default: the bundled one, static/models/gauge-crop.onnx)",
+    )
+    rd.add_argument(
+        "--no-crop-model", action="store_true", help="use the detector's own keypoints, no second stage"
     )
     rd.add_argument("--json", action="store_true", help="one JSON object per line per gauge")
     rd.add_argument(

@@ -115,6 +115,10 @@ class Detection:
     """(5, 2) in :data:`~pipeline.schema.KEYPOINT_NAMES` order."""
     keypoints_conf: np.ndarray
     """(5,) keypoint confidences (the model's visibility output)."""
+    detector_keypoints_xy: np.ndarray | None = None
+    """(5, 2) the detector's own keypoints, where a crop model placed ``keypoints_xy``."""
+    keypoints_spread_px: np.ndarray | None = None
+    """(5,) the crop model's heatmap spread about each keypoint (image pixels)."""
 
     def skeleton(self) -> Skeleton:
         return Skeleton.from_xy(
@@ -133,6 +137,17 @@ class Detection:
                 n: [float(x), float(y)] for n, (x, y) in zip(KEYPOINT_NAMES, self.keypoints_xy, strict=True)
             },
             "keypoints_conf": [float(c) for c in self.keypoints_conf],
+            **(
+                {}
+                if self.detector_keypoints_xy is None
+                else {
+                    "detector_keypoints": {
+                        n: [float(x), float(y)]
+                        for n, (x, y) in zip(KEYPOINT_NAMES, self.detector_keypoints_xy, strict=True)
+                    },
+                    "keypoints_spread_px": [float(v) for v in self.keypoints_spread_px],
+                }
+            ),
         }
 
 
@@ -402,6 +417,37 @@ class CropKeypointModel:
         x = np.ascontiguousarray(crops_bgr[..., ::-1].transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
         xy, spread, vis = self.session.run(None, {self.input_name: x})
         return xy.astype(np.float64), spread.astype(np.float64), vis.astype(np.float64)
+
+    def refine_detections(self, image_bgr: np.ndarray, detections: list[Detection]) -> list[Detection]:
+        """The detections with this model's keypoints (one batch of crops); the
+        detector's stay in ``detector_keypoints_xy``.  A box too small to crop keeps
+        the detector's keypoints."""
+        from dataclasses import replace
+
+        from .crop import crop_affine
+        from .errors import GeometryError
+
+        usable = []
+        for i, d in enumerate(detections):
+            try:
+                crop_affine(d.box_xyxy, size_px=self.input_size, margin=self.margin)
+            except GeometryError:
+                continue
+            usable.append(i)
+        out = list(detections)
+        if not usable:
+            return out
+        found = self.predict(image_bgr, np.stack([detections[i].box_xyxy for i in usable]))
+        for i, ck in zip(usable, found, strict=True):
+            d = detections[i]
+            out[i] = replace(
+                d,
+                keypoints_xy=ck.keypoints_xy,
+                keypoints_conf=ck.visibility,
+                detector_keypoints_xy=d.keypoints_xy,
+                keypoints_spread_px=ck.spread_px,
+            )
+        return out
 
     def predict(
         self,

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .aruco import ArucoResult, Marker, detect_markers, nearest_marker, read_with_marker
-from .detector import Detection, PoseModel
+from .detector import CropKeypointModel, Detection, PoseModel
 from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
 from .refine import RefineParams, refine_skeleton
 from .schema import GaugeSpec, Method, Reading, Reason, Skeleton, unavailable
@@ -51,6 +51,7 @@ def read_image(
     marker_mm: float = 30.0,
     refine: bool = True,
     refine_params: RefineParams | None = None,
+    crop_model: CropKeypointModel | None = None,
 ) -> list[GaugeResult]:
     """Every gauge the model finds in ``image`` (BGR), read and validated.
 
@@ -59,9 +60,16 @@ def read_image(
     dial, seeded by the model's box and centre; when the dial is not found the
     reading is unavailable (``dial_not_found``) rather than the model's own
     skeleton's, which measured far less trustworthy (MODEL_CARD.md).  Without a
-    layout, or with ``refine=False``, the model's skeleton is read."""
+    layout, or with ``refine=False``, the model's skeleton is read.
+
+    With ``crop_model`` the five keypoints of each detection come from the
+    second-stage crop keypoint model (:class:`~pipeline.detector.CropKeypointModel`);
+    the dial refinement is still seeded by the detector's own centre, the seed it
+    was measured with."""
     t0 = time.perf_counter()
     detections = model.predict_two_pass(image, conf=conf) if two_pass else model.predict(image, conf=conf)
+    if crop_model is not None:
+        detections = crop_model.refine_detections(image, detections)
     markers: list[Marker] = (
         detect_markers(image, dictionary=aruco_dict) if (aruco or _any_marker(specs)) else []
     )
@@ -71,7 +79,7 @@ def read_image(
         near = nearest_marker(markers, box_center)
         spec = pick_spec(specs, det.class_name, None if near is None else near.id)
         reading = read_detection(image, det, spec, method, params, refine, refine_params)
-        if model.status == "preview":
+        if model.status == "preview" or (crop_model is not None and crop_model.status == "preview"):
             reading = reading.model_copy(update={"flags": (*reading.flags, "preview_model")})
         ref = None
         if aruco:
@@ -105,7 +113,8 @@ def read_detection(
     h, w = image.shape[:2]
     skeleton, flags = det.skeleton(), ()
     if refine and spec.layout is not None and Method(method) in (Method.AUTO, Method.LAYOUT):
-        ref = refine_skeleton(image, det.box_xyxy, det.keypoints_xy[3], spec, refine_params)
+        seed = det.keypoints_xy if det.detector_keypoints_xy is None else det.detector_keypoints_xy
+        ref = refine_skeleton(image, det.box_xyxy, seed[3], spec, refine_params)
         if ref.skeleton_xy is None:
             return unavailable(
                 Reason.DIAL_NOT_FOUND,
