@@ -403,6 +403,68 @@ class Workspace:
         return {r["id"]: GaugeSpec.model_validate_json(r["spec_json"]) for r in rows}
 
     # -- gauge instances ------------------------------------------------------------------------
+    @staticmethod
+    def _insert_instance(
+        c: sqlite3.Connection,
+        image_id: int,
+        kp: np.ndarray,
+        box: np.ndarray,
+        *,
+        manual: bool,
+        gauge_type_id: int | None,
+        source: str,
+        author: str,
+        unverified: tuple[int, ...] = (),
+    ) -> int:
+        cur = c.execute(
+            "INSERT INTO gauge_instances (image_id, gauge_type_id, keypoints_json, box_json, box_manual, "
+            "source, author, created_at, updated_at, unverified_json) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (image_id, gauge_type_id, *_instance_values(kp, box, manual, source, author, unverified)),
+        )
+        return int(cur.lastrowid)
+
+    @staticmethod
+    def _update_instance(
+        c: sqlite3.Connection,
+        instance_id: int,
+        kp: np.ndarray,
+        box: np.ndarray,
+        *,
+        manual: bool,
+        gauge_type_id: int | None,
+        source: str,
+        author: str,
+        unverified: tuple[int, ...],
+        expected_version: int | None,
+        image_id: int | None = None,
+    ) -> bool:
+        """Update one row (and increment its version); False if no row matched."""
+        kp_json, box_json, manual_i, source, author, _created, updated, unv_json = _instance_values(
+            kp, box, manual, source, author, unverified
+        )
+        sql = (
+            "UPDATE gauge_instances SET gauge_type_id = ?, keypoints_json = ?, box_json = ?, box_manual = ?, "
+            "source = ?, author = ?, updated_at = ?, unverified_json = ?, version = version + 1 WHERE id = ?"
+        )
+        args: list = [
+            gauge_type_id,
+            kp_json,
+            box_json,
+            manual_i,
+            source,
+            author,
+            updated,
+            unv_json,
+            instance_id,
+        ]
+        if expected_version is not None:
+            sql += " AND version = ?"
+            args.append(expected_version)
+        if image_id is not None:
+            sql += " AND image_id = ?"
+            args.append(image_id)
+        return c.execute(sql, args).rowcount > 0
+
     def save_instance(
         self,
         image_id: int,
@@ -424,50 +486,13 @@ class Workspace:
         kp = np.asarray(keypoints, dtype=np.float64).reshape(5, 3)
         manual = box_xyxy is not None
         box = np.asarray(box_xyxy, float) if manual else derive_box(kp, self.image(image_id))
-        kp_json = json.dumps([[float(x), float(y), int(v)] for x, y, v in kp])
-        box_json = json.dumps([float(v) for v in box])
-        unv_json = json.dumps(sorted({int(k) for k in unverified}))
+        fields = dict(manual=manual, gauge_type_id=gauge_type_id, source=source, author=author)
         with self.transaction() as c:
             if instance_id is None:
-                cur = c.execute(
-                    "INSERT INTO gauge_instances (image_id, gauge_type_id, keypoints_json, box_json, "
-                    "box_manual, source, author, created_at, updated_at, unverified_json) "
-                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    (
-                        image_id,
-                        gauge_type_id,
-                        kp_json,
-                        box_json,
-                        int(manual),
-                        source,
-                        author,
-                        _now(),
-                        _now(),
-                        unv_json,
-                    ),
-                )
-                return int(cur.lastrowid)
-            sql = (
-                "UPDATE gauge_instances SET gauge_type_id = ?, keypoints_json = ?, box_json = ?, "
-                "box_manual = ?, source = ?, author = ?, updated_at = ?, unverified_json = ?, "
-                "version = version + 1 WHERE id = ?"
-            )
-            args = [
-                gauge_type_id,
-                kp_json,
-                box_json,
-                int(manual),
-                source,
-                author,
-                _now(),
-                unv_json,
-                instance_id,
-            ]
-            if expected_version is not None:
-                sql += " AND version = ?"
-                args.append(expected_version)
-            cur = c.execute(sql, args)
-            if cur.rowcount == 0:
+                return self._insert_instance(c, image_id, kp, box, unverified=unverified, **fields)
+            if not self._update_instance(
+                c, instance_id, kp, box, unverified=unverified, expected_version=expected_version, **fields
+            ):
                 if expected_version is not None:
                     raise StaleWriteError(
                         f"gauge instance {instance_id} changed or was deleted since version "
@@ -498,31 +523,26 @@ class Workspace:
                     )
             for w in writes:
                 kp = np.asarray(w.keypoints, dtype=np.float64).reshape(5, 3)
-                values = (
-                    w.gauge_type_id,
-                    json.dumps([[float(x), float(y), int(v)] for x, y, v in kp]),
-                    json.dumps([float(v) for v in derive_box(kp, image)]),
-                    w.source,
-                    w.author,
-                    _now(),
-                    json.dumps(sorted({int(k) for k in w.unverified})),
+                fields = dict(
+                    manual=False,
+                    gauge_type_id=w.gauge_type_id,
+                    source=w.source,
+                    author=w.author,
+                    unverified=w.unverified,
                 )
+                box = derive_box(kp, image)
                 if w.instance_id is None:
-                    cur = c.execute(
-                        "INSERT INTO gauge_instances (gauge_type_id, keypoints_json, box_json, source, "
-                        "author, updated_at, unverified_json, image_id, created_at) "
-                        "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                        (*values, image_id, _now()),
-                    )
-                    out.append((int(cur.lastrowid), 1))
+                    out.append((self._insert_instance(c, image_id, kp, box, **fields), 1))
                     continue
-                cur = c.execute(
-                    "UPDATE gauge_instances SET gauge_type_id = ?, keypoints_json = ?, box_json = ?, "
-                    "box_manual = 0, source = ?, author = ?, updated_at = ?, unverified_json = ?, "
-                    "version = version + 1 WHERE id = ? AND version = ? AND image_id = ?",
-                    (*values, w.instance_id, w.expected_version, image_id),
-                )
-                if cur.rowcount == 0:
+                if not self._update_instance(
+                    c,
+                    w.instance_id,
+                    kp,
+                    box,
+                    expected_version=w.expected_version,
+                    image_id=image_id,
+                    **fields,
+                ):
                     raise StaleWriteError(
                         f"gauge instance {w.instance_id} changed or was deleted since version "
                         f"{w.expected_version}"
@@ -537,26 +557,15 @@ class Workspace:
         in one transaction: all of them or, on any error, none."""
         out = []
         with self.transaction() as c:
-            for image_id, kp, box, type_id in rows:
-                kp = np.asarray(kp, dtype=np.float64).reshape(5, 3)
+            for image_id, keypoints, box, type_id in rows:
+                kp = np.asarray(keypoints, dtype=np.float64).reshape(5, 3)
                 manual = box is not None
                 b = np.asarray(box, float) if manual else derive_box(kp, self.image(image_id))
-                cur = c.execute(
-                    "INSERT INTO gauge_instances (image_id, gauge_type_id, keypoints_json, box_json, "
-                    "box_manual, source, author, created_at, updated_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    (
-                        image_id,
-                        type_id,
-                        json.dumps([[float(x), float(y), int(v)] for x, y, v in kp]),
-                        json.dumps([float(v) for v in b]),
-                        int(manual),
-                        source,
-                        author,
-                        _now(),
-                        _now(),
-                    ),
+                out.append(
+                    self._insert_instance(
+                        c, image_id, kp, b, manual=manual, gauge_type_id=type_id, source=source, author=author
+                    )
                 )
-                out.append(int(cur.lastrowid))
         return out
 
     def instance_version(self, instance_id: int) -> int | None:
@@ -641,6 +650,21 @@ class Workspace:
     def setting(self, key: str, default: object = None) -> object:
         r = self.conn.execute("SELECT value_json FROM settings WHERE key = ?", (key,)).fetchone()
         return default if r is None else json.loads(r["value_json"])
+
+
+def _instance_values(kp, box, manual: bool, source: str, author: str, unverified) -> tuple:
+    """keypoints, box, box_manual, source, author, created, updated, unverified: as stored."""
+    now = _now()
+    return (
+        json.dumps([[float(x), float(y), int(v)] for x, y, v in kp]),
+        json.dumps([float(v) for v in box]),
+        int(manual),
+        source,
+        author,
+        now,
+        now,
+        json.dumps(sorted({int(k) for k in unverified})),
+    )
 
 
 def _pid_alive(pid: int) -> bool:

@@ -78,9 +78,10 @@ def _session(app, exclude=()):
 
 
 @contextmanager
-def app_in_browser(root, **app_kwargs):
+def app_in_browser(root, *, wait_session: bool = True, **app_kwargs):
     """The app on ``root`` with one headless-chromium tab open on it:
-    yields (app, browser, page, session of that tab)."""
+    yields (app, browser, page, session of that tab); the session is None without
+    ``wait_session`` (a tab the app may refuse)."""
     app = LabelerApp(root, port=0, **app_kwargs)
     try:
         with sync_playwright() as p:
@@ -88,7 +89,7 @@ def app_in_browser(root, **app_kwargs):
             try:
                 page = browser.new_page(viewport={"width": 1400, "height": 900})
                 page.goto(f"http://127.0.0.1:{app.port}")
-                yield app, browser, page, _session(app)
+                yield app, browser, page, (_session(app) if wait_session else None)
             finally:
                 browser.close()
     finally:

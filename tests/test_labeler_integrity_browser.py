@@ -12,7 +12,6 @@ from __future__ import annotations
 import http.server
 import json
 import threading
-from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -27,27 +26,6 @@ from pipeline.reader import read_skeleton
 from pipeline.schema import GaugeSpec, Skeleton
 
 TARGETS = [(330.0, 430.0), (470.0, 250.0), (610.0, 430.0), (470.0, 380.0), (540.0, 300.0)]
-
-
-@contextmanager
-def app_in_browser_no_session(root, **app_kwargs):
-    """The app with one tab open, not waiting for a session (the tab may be refused)."""
-    from playwright.sync_api import sync_playwright
-
-    from labeler.app import LabelerApp
-
-    app = LabelerApp(root, port=0, **app_kwargs)
-    try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=ARGS)
-            try:
-                page = browser.new_page(viewport={"width": 1400, "height": 900})
-                page.goto(f"http://127.0.0.1:{app.port}")
-                yield app, page
-            finally:
-                browser.close()
-    finally:
-        app.stop()
 
 
 def _ready(page, sess):
@@ -374,7 +352,7 @@ def test_connection_refusal_rules(headers, host, ok):
 def test_a_tab_sees_nothing_until_it_gives_the_access_token(tmp_path):
     """What `gauge app --host 0.0.0.0` asks of every tab (here on loopback, as tests bind)."""
     root = open_demo_workspace(tmp_path)
-    with app_in_browser_no_session(root, require_token=True) as (app, page):
+    with app_in_browser(root, wait_session=False, require_token=True) as (app, _browser, page, _):
         assert app.token
         page.get_by_text("no login").wait_for(timeout=20_000)
         field = page.get_by_role("dialog").locator("input").last  # viser links no label to it

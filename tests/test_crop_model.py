@@ -1,0 +1,70 @@
+"""The bundled crop keypoint model: its ONNX decoding against PyTorch's own output on
+the same weights (tests/fixtures/crop, made by build_crop_fixture.py), its metadata,
+and the second stage in `gauge read`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.cli import DEFAULT_CROP_MODEL, DEFAULT_MODEL
+from pipeline.detector import CropKeypointModel, PoseModel
+from pipeline.schema import KEYPOINT_NAMES
+
+FIXTURE = Path(__file__).parent / "fixtures" / "crop"
+
+
+@pytest.fixture(scope="module")
+def crop_model():
+    return CropKeypointModel(DEFAULT_CROP_MODEL)
+
+
+def test_onnx_decoding_matches_pytorch_on_the_same_weights(crop_model):
+    ref = json.loads((FIXTURE / "torch_outputs.json").read_text())
+    crops = np.stack([cv2.imread(str(FIXTURE / name), cv2.IMREAD_COLOR) for name in ref["crops"]])
+    xy, spread, vis = crop_model.infer(crops)
+    assert np.abs(xy - np.array(ref["keypoints_xy"])).max() <= 0.01
+    assert np.abs(spread - np.array(ref["spread_px"])).max() <= 0.01
+    assert np.abs(vis - np.array(ref["visibility"])).max() <= 1e-4
+
+
+def test_metadata_names_the_crop_and_the_keypoints(crop_model):
+    meta = crop_model.metadata
+    assert meta["gauge_reader_kind"] == "crop_keypoints" and meta["normalisation"] == "RGB, /255"
+    assert crop_model.input_size == int(meta["input_size"]) and crop_model.margin == float(
+        meta["crop_margin"]
+    )
+    assert json.loads(meta["keypoint_names"]) == list(KEYPOINT_NAMES)
+    assert 192 <= crop_model.input_size <= 256
+
+
+def test_the_second_stage_replaces_the_keypoints_and_keeps_the_detectors(crop_model):
+    img = cv2.imread(str(Path(__file__).parents[1] / "static" / "samples" / "synthetic-0.jpg"))
+    dets = PoseModel(DEFAULT_MODEL).predict(img)
+    assert dets
+    refined = crop_model.refine_detections(img, dets)
+    for d, r in zip(dets, refined, strict=True):
+        np.testing.assert_array_equal(r.detector_keypoints_xy, d.keypoints_xy)
+        np.testing.assert_array_equal(r.box_xyxy, d.box_xyxy)
+        assert r.keypoints_xy.shape == (5, 2) and np.all(np.isfinite(r.keypoints_xy))
+        assert r.keypoints_spread_px.shape == (5,) and np.all(r.keypoints_spread_px > 0)
+        assert "detector_keypoints" in r.to_json()
+    # A box too small to crop keeps the detector's keypoints.
+    tiny = [type(dets[0])(**{**dets[0].__dict__, "box_xyxy": np.array([5.0, 5.0, 6.0, 6.0])})]
+    (kept,) = crop_model.refine_detections(img, tiny)
+    assert kept.detector_keypoints_xy is None and np.array_equal(kept.keypoints_xy, dets[0].keypoints_xy)
+
+
+def test_gauge_read_uses_the_bundled_second_stage_by_default():
+    from conftest import run_gauge
+
+    args = ("read", "static/samples/synthetic-0.jpg", "--min", "0", "--max", "10", "--json")
+    with_crop = [json.loads(x) for x in run_gauge(*args).stdout.splitlines()]
+    without = [json.loads(x) for x in run_gauge(*args, "--no-crop-model").stdout.splitlines()]
+    assert with_crop and all("detector_keypoints" in r for r in with_crop)
+    assert without and not any("detector_keypoints" in r for r in without)
+    assert with_crop[0]["detector_keypoints"] == without[0]["model_keypoints"]
