@@ -46,10 +46,10 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     and ``crop_label_box`` (on the label's box, reference): centre / tip errors in % of
     the needle length and direction errors, over every labelled needle."""
     from pipeline.images import load_image
+    from pipeline.refine import find_needle
 
-    rows: dict[str, dict[str, list]] = {
-        k: {"c": [], "t": [], "d": []} for k in ("detector", "crop", "crop_label_box")
-    }
+    names = ("detector", "detector_needle", "crop", "crop_needle", "crop_polished", "crop_label_box")
+    rows: dict[str, dict[str, list]] = {k: {"c": [], "t": [], "d": []} for k in names}
     n = 0
     for smp in samples:
         img = load_image(smp.image_path)
@@ -67,7 +67,25 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
             if d is None:
                 continue
             k = crop.predict(img, d.box_xyxy[None])[0].keypoints_xy
-            for name, pc, pt in (("detector", d.keypoints_xy[3], d.keypoints_xy[4]), ("crop", k[3], k[4])):
+            cands = [("detector", d.keypoints_xy[3], d.keypoints_xy[4]), ("crop", k[3], k[4])]
+            # The dial refinement's needle line (found over all directions), seeded by
+            # either centre; "polished": the crop model's centre, its needle turned to
+            # the line's direction where the two agree within 10 degrees.
+            for name, seed in (("detector_needle", d.keypoints_xy[3]), ("crop_needle", k[3])):
+                nf = find_needle(img, d.box_xyxy, seed)
+                found = nf.centre_xy is not None and nf.tip_xy is not None
+                if found:
+                    cands.append((name, nf.centre_xy, nf.tip_xy))
+                if name == "crop_needle":
+                    agree = found and _direction_err_deg(nf.centre_xy, nf.tip_xy, k[3], k[4]) <= 10
+                    tip = k[4]
+                    if agree:  # the line's direction from the crop model's centre, its length kept
+                        u = (nf.tip_xy - nf.centre_xy) / max(
+                            float(np.linalg.norm(nf.tip_xy - nf.centre_xy)), 1e-9
+                        )
+                        tip = k[3] + u * float(np.linalg.norm(k[4] - k[3]))
+                    cands.append(("crop_polished", k[3], tip))
+            for name, pc, pt in cands:
                 rows[name]["c"].append(np.linalg.norm(pc - c) / length * 100)
                 rows[name]["t"].append(np.linalg.norm(pt - t) / length * 100)
                 rows[name]["d"].append(_direction_err_deg(pc, pt, c, t))
@@ -185,7 +203,10 @@ def main(
         print("|---|---|---|---|---|---|---|---|---|")
         for name, label in (
             ("detector", "detector (its own keypoints)"),
+            ("detector_needle", "needle line fit from the detector's centre (refine.find_needle)"),
             ("crop", "crop model on the detector's box"),
+            ("crop_needle", "needle line fit from the crop model's centre"),
+            ("crop_polished", "crop model, needle turned to the line fit where they agree within 10°"),
             ("crop_label_box", "crop model on the label's box (reference)"),
         ):
             r = res[name]
