@@ -492,3 +492,59 @@ def export_onnx(checkpoint: Path, dest: Path, *, status: str = "preview") -> Pat
         m.metadata_props.add(key=k, value=v)
     onnx.save(m, str(dest))
     return dest
+
+
+# -- the whole recipe (gauge train-crop) ---------------------------------------------------------
+
+
+def render_shards(out: Path, seeds: range, *, shard: int = 400) -> None:
+    """Render the synthetic pool of ``seeds`` into shards ``out/syn-<first seed>.npz`` of
+    ``shard`` scenes each; shards already there are kept (resumable)."""
+    for a in range(seeds.start, seeds.stop, shard):
+        path = out / f"syn-{a}.npz"
+        if not path.exists():
+            synthetic_pool(range(a, min(a + shard, seeds.stop))).save(path)
+
+
+def run(
+    run_dir: Path,
+    *,
+    minutes: float,
+    scenes: int,
+    seed: int,
+    real: Path | None,
+    workers: int = 2,
+    shard: int = 400,
+    log=print,
+) -> Path:
+    """The recipe of the bundled crop model: ``workers`` processes render the synthetic
+    pool (``scenes`` scenes from seed ``seed``, in shards) while the training takes the
+    shards as they appear; the real pool is built from ``real``'s ``train`` splits.
+    Resumes where a previous call stopped.  Returns the checkpoint."""
+    import multiprocessing as mp
+
+    pool_dir = run_dir / "pool"
+    pool_dir.mkdir(parents=True, exist_ok=True)
+    real_path = None
+    if real is not None:
+        real_path = pool_dir / "real-train.npz"
+        if not real_path.exists():
+            real_pool(real, "train").save(real_path)
+    per = -(-scenes // workers)
+    procs = [
+        mp.get_context("spawn").Process(
+            target=render_shards,
+            args=(pool_dir, range(seed + k * per, min(seed + (k + 1) * per, seed + scenes))),
+            kwargs={"shard": shard},
+            daemon=True,
+        )
+        for k in range(workers)
+    ]
+    for pr in procs:
+        pr.start()
+    try:
+        return train(run_dir, synthetic=str(pool_dir / "syn-*.npz"), real=real_path, minutes=minutes, log=log)
+    finally:
+        for pr in procs:
+            if pr.is_alive():
+                pr.terminate()

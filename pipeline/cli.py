@@ -281,6 +281,30 @@ def _read_workspace(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_crop(args: argparse.Namespace) -> int:
+    from .compat import require_our_datasets
+
+    require_our_datasets()
+    try:
+        from datasets.crop_model import export_onnx, run
+    except ImportError as e:
+        raise UsageError(f"training needs the train extra (torch): {e}") from e
+    run_dir = Path(args.run)
+    ckpt = run(
+        run_dir,
+        minutes=args.minutes,
+        scenes=args.scenes,
+        seed=args.seed,
+        real=Path(args.real) if args.real else None,
+        workers=args.workers,
+        log=lambda m: print(m, file=sys.stderr, flush=True),
+    )
+    print(f"checkpoint: {ckpt}")
+    if args.export:
+        print(f"exported: {export_onnx(ckpt, Path(args.export), status=args.status)}")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "geometry":
         from benchmarks.geometry import main as bench_geometry
@@ -842,6 +866,22 @@ def build_parser() -> argparse.ArgumentParser:
         "--status", default="", help="model status in the ONNX metadata ('preview': every reading flagged)"
     )
     tr.set_defaults(func=_cmd_train)
+
+    tc = sub.add_parser(
+        "train-crop",
+        help="train the second-stage crop keypoint model (train extra; resumable: datasets/crop_model.py)",
+    )
+    tc.add_argument("run", help="run folder (checkpoint last.pt, pool/ shards); an existing one is resumed")
+    tc.add_argument("--minutes", type=float, default=85.0, help="wall time to train this call")
+    tc.add_argument("--scenes", type=int, default=6000, help="synthetic scenes in the pool")
+    tc.add_argument("--seed", type=int, default=1_000_000, help="first scene seed (benchmarks use others)")
+    tc.add_argument(
+        "--real", help="real-needles folder (its */train splits), e.g. ../shared/data/real-needles"
+    )
+    tc.add_argument("--workers", type=int, default=2, help="processes rendering the pool beside the training")
+    tc.add_argument("--export", metavar="FILE.onnx", help="export the checkpoint to ONNX here")
+    tc.add_argument("--status", default="preview", help="model status in the ONNX metadata")
+    tc.set_defaults(func=_cmd_train_crop)
 
     bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")
     bn.add_argument("what", choices=["geometry", "model", "augment", "clone", "arch", "crop"])
