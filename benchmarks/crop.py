@@ -32,6 +32,15 @@ def _direction_err_deg(pc, pt, c, t) -> float:
     return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
+def _direction_spread_deg(kps: np.ndarray) -> float:
+    """Largest deviation (degrees) of the needle's direction (centre → tip) of (P, 5, 2)
+    keypoints from their circular mean."""
+    v = kps[:, 4] - kps[:, 3]
+    a = np.arctan2(v[:, 1], v[:, 0])
+    mean = np.arctan2(np.sin(a).mean(), np.cos(a).mean())
+    return float(np.degrees(np.abs((a - mean + np.pi) % (2 * np.pi) - np.pi)).max())
+
+
 def _box_holding(dets, xy):
     inside = [
         d for d in dets if d.box_xyxy[0] <= xy[0] <= d.box_xyxy[2] and d.box_xyxy[1] <= xy[1] <= d.box_xyxy[3]
@@ -50,6 +59,7 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
 
     names = ("detector", "detector_needle", "crop", "crop_needle", "crop_polished", "crop_label_box")
     rows: dict[str, dict[str, list]] = {k: {"c": [], "t": [], "d": []} for k in names}
+    spread_vs_err: list[tuple[float, float]] = []
     n = 0
     for smp in samples:
         img = load_image(smp.image_path)
@@ -67,6 +77,8 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
             if d is None:
                 continue
             k = crop.predict(img, d.box_xyxy[None])[0].keypoints_xy
+            spread = _direction_spread_deg(crop.predict_perturbed(img, d.box_xyxy))
+            spread_vs_err.append((spread, _direction_err_deg(k[3], k[4], c, t)))
             cands = [("detector", d.keypoints_xy[3], d.keypoints_xy[4]), ("crop", k[3], k[4])]
             # The dial refinement's needle line (found over all directions), seeded by
             # either centre; "polished": the crop model's centre, its needle turned to
@@ -105,6 +117,7 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
             "tip_median": float(np.median(te)) if te.size else float("nan"),
             "direction_median": float(np.median(de)) if de.size else float("nan"),
         }
+    out["spread_vs_error"] = spread_vs_err
     return out
 
 
@@ -171,6 +184,43 @@ def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: lis
     return out
 
 
+def print_spread_calibration(pairs: list[tuple[float, float]]) -> None:
+    """How the needle direction's spread over the perturbed crops (``PERTURBATIONS``)
+    tells its error: per band of spread, and what refusing above a threshold keeps."""
+    a = np.array(pairs, float).reshape(-1, 2)
+    spread, err = a[:, 0], a[:, 1]
+    print(
+        "\nSelf-consistency: the needle direction's largest deviation over the 7 perturbed crops "
+        "(turned ±8°, scaled 0.9 / 1.1, shifted 4 %) against its error"
+    )
+    print("| spread | needles | direction ≤ 3° | ≤ 10° | median error ° |")
+    print("|---|---|---|---|---|")
+    for lo, hi in ((0, 2), (2, 5), (5, 10), (10, 1e9)):
+        sel = (spread >= lo) & (spread < hi)
+        e = err[sel]
+        band = f"{lo}–{hi}°" if hi < 1e9 else f"≥ {lo}°"
+        if not e.size:
+            print(f"| {band} | 0 | – | – | – |")
+            continue
+        print(
+            f"| {band} | {e.size} | {np.mean(e <= 3) * 100:.0f} % | {np.mean(e <= 10) * 100:.0f} % "
+            f"| {np.median(e):.1f} |"
+        )
+    print("| refuse spread above | kept | kept ≤ 3° | kept > 10° (wrong) |")
+    print("|---|---|---|---|")
+    for tau in (2, 3, 5, 8):
+        kept = err[spread <= tau]
+        if kept.size:
+            print(
+                f"| {tau}° | {kept.size / max(err.size, 1) * 100:.0f} % | {np.mean(kept <= 3) * 100:.0f} % "
+                f"| {np.mean(kept > 10) * 100:.0f} % |"
+            )
+    ranks = lambda x: np.argsort(np.argsort(x))  # noqa: E731
+    if err.size > 2:
+        rho = np.corrcoef(ranks(spread), ranks(err))[0, 1]
+        print(f"rank correlation of spread and error: {rho:+.2f} over {err.size} needles")
+
+
 def main(
     *,
     detector_path: Path,
@@ -216,7 +266,8 @@ def main(
                 f"| {r['direction_within_3']:.1f} % | {r['direction_within_10']:.1f} % "
                 f"| {r['centre_median']:.1f} / {r['tip_median']:.1f} | {r['direction_median']:.1f} |"
             )
-    for family in ("train", "heldout"):
+        print_spread_calibration(res["spread_vs_error"])
+    for family in ("train", "heldout") if n > 0 else ():
         scenes = [render_scene(np.random.default_rng(seed + i), SceneParams(family=family)) for i in range(n)]
         res = evaluate_synthetic(detector, crop, scenes, conf=conf)
         print(

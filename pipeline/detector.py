@@ -352,6 +352,19 @@ class PoseModel:
         return detections
 
 
+PERTURBATIONS = (
+    (0.0, 1.0, (0.0, 0.0)),
+    (8.0, 1.0, (0.0, 0.0)),
+    (-8.0, 1.0, (0.0, 0.0)),
+    (0.0, 0.9, (0.0, 0.0)),
+    (0.0, 1.1, (0.0, 0.0)),
+    (0.0, 1.0, (0.04, 0.0)),
+    (0.0, 1.0, (0.0, 0.04)),
+)
+"""Small turns, scalings and shifts of a crop (rotation_deg, scale, shift as a fraction
+of the crop), well inside the training jitter: a crop the model reads the same under
+all of them is one it has learnt."""
+
 CROP_KIND = "crop_keypoints"
 """ONNX metadata ``gauge_reader_kind`` of a second-stage crop keypoint model."""
 
@@ -417,6 +430,24 @@ class CropKeypointModel:
         x = np.ascontiguousarray(crops_bgr[..., ::-1].transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
         xy, spread, vis = self.session.run(None, {self.input_name: x})
         return xy.astype(np.float64), spread.astype(np.float64), vis.astype(np.float64)
+
+    def predict_perturbed(
+        self, image_bgr: np.ndarray, box_xyxy: np.ndarray, perturbations=None
+    ) -> np.ndarray:
+        """The keypoints (P, 5, 2) in image pixels of one box read under each
+        perturbation (rotation_deg, scale, (shift_x, shift_y)) of its crop, in one
+        batch: their spread measures how far the model can be trusted on this crop."""
+        from .crop import crop_affine, crop_pixels, crop_to_image_xy
+
+        perts = PERTURBATIONS if perturbations is None else perturbations
+        affines = [
+            crop_affine(
+                box_xyxy, size_px=self.input_size, margin=self.margin, rotation_deg=r, scale=k, shift_xy=sh
+            )
+            for r, k, sh in perts
+        ]
+        xy, _, _ = self.infer(np.stack([crop_pixels(image_bgr, A, self.input_size) for A in affines]))
+        return np.stack([crop_to_image_xy(A, k) for A, k in zip(affines, xy, strict=True)])
 
     def refine_detections(self, image_bgr: np.ndarray, detections: list[Detection]) -> list[Detection]:
         """The detections with this model's keypoints (one batch of crops); the
