@@ -289,8 +289,11 @@ def spec_for_type(specs: dict[int, GaugeSpec], type_id: int | None) -> GaugeSpec
     return spec or next(iter(specs.values()), GaugeSpec())
 
 
-def reread(ws, it: ReviewItem, keypoints: np.ndarray, *, image: np.ndarray | None = None):
-    """The engine's reading of corrected ``keypoints`` (5, 3) on the item's image with its gauge type."""
+def reread(
+    ws, it: ReviewItem, keypoints: np.ndarray, *, image: np.ndarray | None = None, method: str = "auto"
+):
+    """The engine's reading of corrected ``keypoints`` (5, 3) on the item's image with its
+    gauge type (``method``: ``auto``, or ``raw`` for the angles in the image unrectified)."""
     from pipeline.reader import read_skeleton
 
     spec = spec_for_type(ws.gauge_types(), it.gauge_type_id)
@@ -298,7 +301,7 @@ def reread(ws, it: ReviewItem, keypoints: np.ndarray, *, image: np.ndarray | Non
     kp = np.asarray(keypoints, np.float64).reshape(5, 3)
     sk = Skeleton.from_xy(kp[:, :2], visibility=kp[:, 2])
     h, w = img.shape[:2]
-    return read_skeleton(sk, spec, image=img, image_wh=(w, h))
+    return read_skeleton(sk, spec, image=img, image_wh=(w, h), method=method)
 
 
 def decide(

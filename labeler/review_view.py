@@ -331,10 +331,11 @@ class ReviewView:
         spec = self._spec()
         if self.kp is not None and np.all(self.kp[:, 2] > 0):
             r_kp = reread(self.ws, it, self.kp, image=img)
+            r_raw = reread(self.ws, it, self.kp, image=img, method="raw")
             sk = Skeleton.from_xy(self.kp[:, :2], visibility=self.kp[:, 2])
             r_ar = read_with_marker(img, sk, spec, keypoint_reading=r_kp)
         else:
-            r_kp = r_ar = None
+            r_kp = r_ar = r_raw = None
         if frame:
             self._show_photo(it, img)
         # Rectified panels, each as tall as the photo, to its right.
@@ -401,6 +402,15 @@ class ReviewView:
             else None,
         )
         kp_line = "place all five points" if r_kp is None else md_text(reading_line(r_kp, spec.unit))
+        raw_line = "place all five points" if r_raw is None else md_text(reading_line(r_raw, spec.unit))
+        fs = spec.max_value - spec.min_value
+
+        def vs_kp(r) -> str:
+            """The difference from the keypoint-rectified reading, in % of full scale."""
+            if r is None or r_kp is None or not (r.ok and r_kp.ok):
+                return "–"
+            return f"{(r.value - r_kp.value) / fs * 100:+.2f} % FS"
+
         if r_ar is None:
             ar_line = "—"
         elif r_ar.marker is None:
@@ -419,10 +429,13 @@ class ReviewView:
         self.panels_md.content = (
             f"**Reading #{it.reading_id}** — {md_text(it.image_file)}, {md_text(spec.name)}; "
             f"flags: {', '.join(it.flags) or 'none'}\n\n"
-            f"| panel | reading |\n|---|---|\n"
-            f"| raw (model) | {md_text(self._stored(it))} |\n"
-            f"| keypoint-rectified{edited} | {kp_line} |\n"
-            f"| ArUco-rectified | {ar_line} |" + decision
+            f"| panel | method | reading | vs keypoint-rectified |\n|---|---|---|---|\n"
+            f"| raw | raw: angles in the image{edited} | {raw_line} | {vs_kp(r_raw)} |\n"
+            f"| keypoint-rectified | {r_kp.method.value if r_kp is not None and r_kp.method else '–'}"
+            f"{edited} | {kp_line} | – |\n"
+            f"| ArUco-rectified | marker homography | {ar_line} | "
+            f"{vs_kp(None if r_ar is None else r_ar.reading)} |\n\n"
+            f"Stored reading (the model's): {md_text(self._stored(it))}" + decision
         )
         if frame:
             self.frame()

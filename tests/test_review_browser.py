@@ -71,6 +71,9 @@ def test_correct_one_keypoint_and_accept(tmp_path):
         assert np.abs(rv.kp[4, :2] - tip).max() < 1.0, rv.kp[4]
         # The reading is recomputed live from the corrected skeleton.
         page.get_by_text(f"{true_value:.4g} bar").first.wait_for(timeout=10_000)
+        # The raw panel reads the same points with method raw (angles in the image), and
+        # each panel says how far it is from the keypoint-rectified reading (issue 18).
+        assert "raw: angles in the image" in rv.panels_md.content and "% FS" in rv.panels_md.content
         page.get_by_role("button", name="Accept", exact=True).click()
         with Workspace(root) as ws:
             row = _wait(
