@@ -99,7 +99,7 @@ def test_a_stray_click_never_moves_a_finished_point(tmp_path):
         (before,) = _instances(root, image_id)
         assert before.keypoints[:, 2].tolist() == [2, 2, 2, 2, 2]
         redraws = sess.redraws
-        notice = page.get_by_text("Nothing placed").first
+        notice = page.locator("text=Nothing placed >> visible=true").first
         for u, v in [(40.0, 700.0), (900.0, 60.0), (500.0, 650.0)] * 3:
             # Software WebGL under load can drop a click: click on until the app says
             # it placed nothing.
@@ -137,7 +137,8 @@ def test_prelabels_are_stored_unconfirmed_and_confirmed_by_a_key(tmp_path):
         page.get_by_role("button", name="Pre-label with the model").click()
         rows = _wait(lambda: _instances(root, image_id), timeout=60.0, what="the proposal")
         assert all(r.source == "model" and r.unverified == (0, 1, 2, 3, 4) for r in rows)
-        page.get_by_text("Model proposal").first.wait_for(timeout=10_000)
+        _wait(lambda: "Model proposal" in sess.reading.content, what="the proposal's notice")
+        _wait(lambda: page.locator("strong", has_text="Model proposal").count() > 0, what="the notice shown")
         page.keyboard.press("c")
         _wait(lambda: _instances(root, image_id)[-1].verified, what="the confirmation")
         assert _instances(root, image_id)[-1].author == "ana"
@@ -262,7 +263,7 @@ def test_stored_markup_in_names_is_shown_as_text(tmp_path):
         page.on("request", lambda req: fetched.append(req.url))
         _ready(page, sess)
         sess.open_image(sess.image_ids.index(image_id))
-        page.get_by_text("onerror").first.wait_for(timeout=10_000)
+        page.locator("text=onerror >> visible=true").first.wait_for(timeout=10_000)
         page.wait_for_timeout(1500)
         assert page.evaluate("window.__xss") is None
         assert page.locator("iframe").count() == 0 and page.locator("img[src='x']").count() == 0
@@ -361,11 +362,11 @@ def test_a_tab_sees_nothing_until_it_gives_the_access_token(tmp_path):
     root = open_demo_workspace(tmp_path)
     with app_in_browser(root, wait_session=False, require_token=True) as (app, _browser, page, _):
         assert app.token
-        page.get_by_text("no login").wait_for(timeout=20_000)
+        page.locator("text=no login >> visible=true").first.wait_for(timeout=20_000)
         field = page.get_by_role("dialog").locator("input").last  # viser links no label to it
         field.fill("wrong")
         page.get_by_role("button", name="Open").click()
-        page.get_by_text("Wrong token").wait_for(timeout=10_000)
+        page.locator("text=Wrong token >> visible=true").first.wait_for(timeout=10_000)
         assert app.sessions == {}
         field.fill(app.token)
         page.get_by_role("button", name="Open").click()
