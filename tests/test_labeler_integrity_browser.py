@@ -28,6 +28,13 @@ from pipeline.schema import GaugeSpec, Skeleton
 TARGETS = [(330.0, 430.0), (470.0, 250.0), (610.0, 430.0), (470.0, 380.0), (540.0, 300.0)]
 
 
+def _shows(page, text: str) -> bool:
+    """Some visible element of the page holds ``text`` (hidden dropdown options and
+    command-palette entries may hold it too)."""
+    loc = page.get_by_text(text)
+    return any(loc.nth(i).is_visible() for i in range(loc.count()))
+
+
 def _ready(page, sess):
     _wait(lambda: sess._camera_fixed, what="the browser's first camera report")
     _wait(lambda: np.allclose(sess.client.camera.wxyz, [1, 0, 0, 0], atol=1e-3), what="the face-on camera")
@@ -99,18 +106,17 @@ def test_a_stray_click_never_moves_a_finished_point(tmp_path):
         (before,) = _instances(root, image_id)
         assert before.keypoints[:, 2].tolist() == [2, 2, 2, 2, 2]
         redraws = sess.redraws
-        notice = page.locator("text=Nothing placed >> visible=true").first
         for u, v in [(40.0, 700.0), (900.0, 60.0), (500.0, 650.0)] * 3:
             # Software WebGL under load can drop a click: click on until the app says
             # it placed nothing.
             x, y = _screen(sess.client.camera, world_from_pixel(u, v, sess.image_wh))
             page.mouse.click(x, y, delay=60)
             try:
-                notice.wait_for(timeout=3_000)
+                _wait(lambda: _shows(page, "Nothing placed"), timeout=3.0, what="the notice")
                 break
-            except Exception:
+            except AssertionError:
                 continue
-        notice.wait_for(timeout=10_000)
+        _wait(lambda: _shows(page, "Nothing placed"), timeout=10.0, what="the notice")
         (after,) = _instances(root, image_id)
         assert np.array_equal(after.keypoints, before.keypoints) and after.version == before.version
         assert sess.redraws == redraws
@@ -263,7 +269,7 @@ def test_stored_markup_in_names_is_shown_as_text(tmp_path):
         page.on("request", lambda req: fetched.append(req.url))
         _ready(page, sess)
         sess.open_image(sess.image_ids.index(image_id))
-        page.locator("text=onerror >> visible=true").first.wait_for(timeout=10_000)
+        _wait(lambda: _shows(page, "onerror"), what="the type name shown as text")
         page.wait_for_timeout(1500)
         assert page.evaluate("window.__xss") is None
         assert page.locator("iframe").count() == 0 and page.locator("img[src='x']").count() == 0
@@ -362,11 +368,11 @@ def test_a_tab_sees_nothing_until_it_gives_the_access_token(tmp_path):
     root = open_demo_workspace(tmp_path)
     with app_in_browser(root, wait_session=False, require_token=True) as (app, _browser, page, _):
         assert app.token
-        page.locator("text=no login >> visible=true").first.wait_for(timeout=20_000)
+        _wait(lambda: _shows(page, "no login"), what="the token modal")
         field = page.get_by_role("dialog").locator("input").last  # viser links no label to it
         field.fill("wrong")
         page.get_by_role("button", name="Open").click()
-        page.locator("text=Wrong token >> visible=true").first.wait_for(timeout=10_000)
+        _wait(lambda: _shows(page, "Wrong token"), what="the wrong-token notice")
         assert app.sessions == {}
         field.fill(app.token)
         page.get_by_role("button", name="Open").click()
