@@ -21,15 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.model import direction_err_deg as _direction_err_deg
 from pipeline.detector import CropKeypointModel, PoseModel
 from pipeline.errors import GeometryError
 from pipeline.schema import KEYPOINT_NAMES
-
-
-def _direction_err_deg(pc, pt, c, t) -> float:
-    u, v = pt - pc, t - c
-    cos = float(u @ v / max(np.linalg.norm(u) * np.linalg.norm(v), 1e-9))
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
 def _direction_spread_deg(kps: np.ndarray) -> float:
@@ -69,21 +64,18 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
             c, t = lbl.keypoints[3], lbl.keypoints[4]
             length = float(np.linalg.norm(t - c))
             ref = crop.predict(img, lbl.box_xyxy[None])[0].keypoints_xy
-            for name, pc, pt in [("crop_label_box", ref[3], ref[4])]:
-                rows[name]["c"].append(np.linalg.norm(pc - c) / length * 100)
-                rows[name]["t"].append(np.linalg.norm(pt - t) / length * 100)
-                rows[name]["d"].append(_direction_err_deg(pc, pt, c, t))
+            cands = [("crop_label_box", ref[3], ref[4])]
             d = _box_holding(dets, c)
-            if d is None:
-                continue
-            k = crop.predict(img, d.box_xyxy[None])[0].keypoints_xy
-            spread = _direction_spread_deg(crop.predict_perturbed(img, d.box_xyxy))
-            spread_vs_err.append((spread, _direction_err_deg(k[3], k[4], c, t)))
-            cands = [("detector", d.keypoints_xy[3], d.keypoints_xy[4]), ("crop", k[3], k[4])]
+            if d is not None:
+                perturbed = crop.predict_perturbed(img, d.box_xyxy)
+                k = perturbed[0]  # PERTURBATIONS[0] is the crop itself
+                spread_vs_err.append((_direction_spread_deg(perturbed), _direction_err_deg(k[3], k[4], c, t)))
+                cands += [("detector", d.keypoints_xy[3], d.keypoints_xy[4]), ("crop", k[3], k[4])]
             # The dial refinement's needle line (found over all directions), seeded by
             # either centre; "polished": the crop model's centre, its needle turned to
             # the line's direction where the two agree within 10 degrees.
-            for name, seed in (("detector_needle", d.keypoints_xy[3]), ("crop_needle", k[3])):
+            seeds = () if d is None else (("detector_needle", d.keypoints_xy[3]), ("crop_needle", k[3]))
+            for name, seed in seeds:
                 nf = find_needle(img, d.box_xyxy, seed)
                 found = nf.centre_xy is not None and nf.tip_xy is not None
                 if found:

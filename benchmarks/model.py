@@ -173,6 +173,14 @@ def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool, refine
     }
 
 
+def direction_err_deg(pc: np.ndarray, pt: np.ndarray, c: np.ndarray, t: np.ndarray) -> float:
+    """Angle (degrees) between the needle found (centre ``pc`` → tip ``pt``) and the
+    labelled one (``c`` → ``t``)."""
+    u, v = pt - pc, t - c
+    cos = float(u @ v / max(np.linalg.norm(u) * np.linalg.norm(v), 1e-9))
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
 def evaluate_real(model: PoseModel, samples: list, *, two_pass: bool, refine: bool = False) -> dict:
     """Centre and tip against the real photos' needle labels.  With ``refine``, the
     dial refinement's needle and pivot (:func:`pipeline.refine.find_needle`, from
@@ -204,9 +212,7 @@ def evaluate_real(model: PoseModel, samples: list, *, two_pass: bool, refine: bo
             found += 1
             centre_err.append(np.linalg.norm(pc - c) / length * 100)
             tip_err.append(np.linalg.norm(pt - t) / length * 100)
-            u, v = pt - pc, t - c
-            cos = float(u @ v / max(np.linalg.norm(u) * np.linalg.norm(v), 1e-9))
-            dir_err.append(float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))))
+            dir_err.append(direction_err_deg(pc, pt, c, t))
     ce, te, de = np.array(centre_err), np.array(tip_err), np.array(dir_err)
 
     def pck(e: np.ndarray, thr: float) -> float:

@@ -36,7 +36,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.crop import crop_affine, crop_pixels, image_to_crop_xy
+from pipeline.crop import crop_affine, crop_pixels, crops_to_input, image_to_crop_xy
 from pipeline.errors import GeometryError
 from pipeline.schema import KEYPOINT_NAMES
 
@@ -192,11 +192,6 @@ def photometric(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return out
 
 
-def to_input(crops_bgr: np.ndarray) -> np.ndarray:
-    """(N, S, S, 3) uint8 BGR -> (N, 3, S, S) float32 RGB in [0, 1] (the model's input)."""
-    return np.ascontiguousarray(crops_bgr[..., ::-1].transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
-
-
 # -- the network (torch) ------------------------------------------------------------------------
 
 
@@ -335,7 +330,7 @@ def _batch(pools, rng, batch: int, real_fraction: float):
         # real ones only where labelled.
         v = np.where(pool.labelled[i] > 0, pool.visible[i] * (mask > 0), -1.0)
         vis.append(v)
-    return to_input(np.stack(imgs)), np.stack(kps), np.stack(masks), np.stack(vis)
+    return crops_to_input(np.stack(imgs)), np.stack(kps), np.stack(masks), np.stack(vis)
 
 
 def _load_shards(paths: list[Path]) -> Pool:
@@ -442,13 +437,15 @@ def _save(path: Path, net, opt, step: int, history: list, seconds: float) -> Non
     tmp.replace(path)
 
 
-def load_net(checkpoint: Path):
-    """The trained network of a checkpoint (eval mode)."""
+def load_decoded(checkpoint: Path | dict):
+    """The exported graph of a checkpoint's network (eval mode): crop pixels, spread,
+    visibility, as the ONNX file gives them.  ``checkpoint``: its path, or its loaded state."""
     import torch
 
-    net, _ = build_net()
-    net.load_state_dict(torch.load(checkpoint, weights_only=False)["model"])
-    return net.eval()
+    state = checkpoint if isinstance(checkpoint, dict) else torch.load(checkpoint, weights_only=False)
+    net, Decoded = build_net()
+    net.load_state_dict(state["model"])
+    return Decoded(net.eval()).eval()
 
 
 def export_onnx(checkpoint: Path, dest: Path, *, status: str = "preview") -> Path:
@@ -457,9 +454,8 @@ def export_onnx(checkpoint: Path, dest: Path, *, status: str = "preview") -> Pat
     import onnx
     import torch
 
-    net = load_net(checkpoint)
-    _, Decoded = build_net()
-    model = Decoded(net).eval()
+    state = torch.load(checkpoint, weights_only=False)
+    model = load_decoded(state)
     dest.parent.mkdir(parents=True, exist_ok=True)
     x = torch.zeros(1, 3, CROP_SIZE, CROP_SIZE)
     torch.onnx.export(
@@ -485,7 +481,7 @@ def export_onnx(checkpoint: Path, dest: Path, *, status: str = "preview") -> Pat
         "normalisation": "RGB, /255",
         "keypoint_names": json.dumps(list(KEYPOINT_NAMES)),
         "gauge_reader_status": status,
-        "step": str(torch.load(checkpoint, weights_only=False)["step"]),
+        "step": str(state["step"]),
     }
     del m.metadata_props[:]
     for k, v in meta.items():

@@ -387,14 +387,16 @@ def import_labels(ws: Workspace, root: Path, *, author: str = "import") -> dict:
     added = {"images": 0, "instances": 0, "matched": 0, "unknown_classes": []}
     unknown: set[str] = set()
     writes: list[tuple[int, np.ndarray, np.ndarray, int | None]] = []
+    by_sha = {r.sha256: r for r in ws.images()}
     for path, gauges in found:
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
-        row = next((r for r in ws.images() if r.sha256 == digest), None)
+        row = by_sha.get(digest)
         if row is None:
             report = ws.import_images([path])
             if report.failed:
                 raise AnnotationFileError(f"{path}: {report.failed[0][1]}")
-            row = next(r for r in ws.images() if r.sha256 == digest)
+            by_sha = {r.sha256: r for r in ws.images()}
+            row = by_sha[digest]
             added["images"] += 1
         stored = [i.keypoints for i in ws.instances(row.id)]
         for kp, box, name in gauges:

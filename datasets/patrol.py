@@ -169,8 +169,7 @@ def read_workspace(
                     "image": im.file,
                     "gauge_index": i,
                     "box_xyxy": [float(v) for v in res.detection.box_xyxy],
-                    "model_keypoints": res.detection.to_json()["keypoints"],
-                    **{k: v for k, v in res.detection.to_json().items() if k == "detector_keypoints"},
+                    **res.detection.reading_fields(),
                     "aruco": None if res.aruco is None else res.aruco.to_json(),
                 }
                 marker = None if res.aruco is None or res.aruco.marker is None else res.aruco.marker.id

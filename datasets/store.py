@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import socket
 import sqlite3
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -342,9 +344,6 @@ class Workspace:
         """Claim an image for reading with ``model_id`` (atomically): False if it already
         has a reading from that model or a live run holds it.  A claim of a process that
         is gone (this host) or older than :data:`CLAIM_LEASE_S` (another host) is taken over."""
-        import os
-        import socket
-
         me, host = os.getpid(), socket.gethostname()
         with self.transaction() as c:
             if c.execute(
@@ -476,13 +475,11 @@ class Workspace:
         source: str = "human",
         author: str = "",
         unverified: tuple[int, ...] = (),
-        expected_version: int | None = None,
     ) -> int:
         """Insert or update one gauge instance; ``keypoints`` (5, 3) x, y, visibility.
-        Without ``box_xyxy`` the box is derived from the labelled points.  With
-        ``expected_version`` an update happens only if the stored row still has that
-        version (else :class:`StaleWriteError` and nothing is written); every update
-        increments the version (:meth:`instance_version`)."""
+        Without ``box_xyxy`` the box is derived from the labelled points.  Every update
+        increments the row's version (a tab's stale write is then refused:
+        :meth:`write_instances`)."""
         kp = np.asarray(keypoints, dtype=np.float64).reshape(5, 3)
         manual = box_xyxy is not None
         box = np.asarray(box_xyxy, float) if manual else derive_box(kp, self.image(image_id))
@@ -491,13 +488,8 @@ class Workspace:
             if instance_id is None:
                 return self._insert_instance(c, image_id, kp, box, unverified=unverified, **fields)
             if not self._update_instance(
-                c, instance_id, kp, box, unverified=unverified, expected_version=expected_version, **fields
+                c, instance_id, kp, box, unverified=unverified, expected_version=None, **fields
             ):
-                if expected_version is not None:
-                    raise StaleWriteError(
-                        f"gauge instance {instance_id} changed or was deleted since version "
-                        f"{expected_version} was read"
-                    )
                 raise WorkspaceError(f"no gauge instance with id {instance_id}")
             return instance_id
 
@@ -518,9 +510,7 @@ class Workspace:
                     (iid, version, image_id),
                 )
                 if cur.rowcount == 0:
-                    raise StaleWriteError(
-                        f"gauge instance {iid} changed or was deleted since version {version}"
-                    )
+                    raise _stale(iid, version)
             for w in writes:
                 kp = np.asarray(w.keypoints, dtype=np.float64).reshape(5, 3)
                 fields = dict(
@@ -543,10 +533,7 @@ class Workspace:
                     image_id=image_id,
                     **fields,
                 ):
-                    raise StaleWriteError(
-                        f"gauge instance {w.instance_id} changed or was deleted since version "
-                        f"{w.expected_version}"
-                    )
+                    raise _stale(w.instance_id, w.expected_version)
                 out.append((w.instance_id, int(w.expected_version) + 1))
         return out
 
@@ -568,26 +555,9 @@ class Workspace:
                 )
         return out
 
-    def instance_version(self, instance_id: int) -> int | None:
-        """The stored version of an instance, or None if there is no such instance."""
-        r = self.conn.execute("SELECT version FROM gauge_instances WHERE id = ?", (instance_id,)).fetchone()
-        return None if r is None else int(r["version"])
-
-    def delete_instance(self, instance_id: int, *, expected_version: int | None = None) -> None:
-        """Delete an instance; with ``expected_version`` only that version of it
-        (else :class:`StaleWriteError` and nothing is deleted)."""
+    def delete_instance(self, instance_id: int) -> None:
         with self.transaction() as c:
-            if expected_version is None:
-                c.execute("DELETE FROM gauge_instances WHERE id = ?", (instance_id,))
-                return
-            cur = c.execute(
-                "DELETE FROM gauge_instances WHERE id = ? AND version = ?", (instance_id, expected_version)
-            )
-            if cur.rowcount == 0:
-                raise StaleWriteError(
-                    f"gauge instance {instance_id} changed or was deleted since version "
-                    f"{expected_version} was read"
-                )
+            c.execute("DELETE FROM gauge_instances WHERE id = ?", (instance_id,))
 
     def instances(self, image_id: int | None = None) -> list[InstanceRow]:
         q = (
@@ -652,6 +622,10 @@ class Workspace:
         return default if r is None else json.loads(r["value_json"])
 
 
+def _stale(instance_id: int, version: int | None) -> StaleWriteError:
+    return StaleWriteError(f"gauge instance {instance_id} changed or was deleted since version {version}")
+
+
 def _instance_values(kp, box, manual: bool, source: str, author: str, unverified) -> tuple:
     """keypoints, box, box_manual, source, author, created, updated, unverified: as stored."""
     now = _now()
@@ -668,8 +642,6 @@ def _instance_values(kp, box, manual: bool, source: str, author: str, unverified
 
 
 def _pid_alive(pid: int) -> bool:
-    import os
-
     try:
         os.kill(pid, 0)
     except ProcessLookupError:

@@ -194,8 +194,7 @@ def prelabel_drafts(
     for d in detections:
         xy = d.keypoints_xy
         if spec is not None and spec.layout is not None:
-            seed = d.keypoints_xy if d.detector_keypoints_xy is None else d.detector_keypoints_xy
-            ref = refine_skeleton(image, d.box_xyxy, seed[3], spec)
+            ref = refine_skeleton(image, d.box_xyxy, d.stage1_keypoints_xy[3], spec)
             if ref.skeleton_xy is not None:
                 xy = ref.skeleton_xy
         drafts.append(

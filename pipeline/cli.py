@@ -220,12 +220,7 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
                 "gauge_index": i,
                 "image_size": [w, h],
                 "box_xyxy": [float(v) for v in res.detection.box_xyxy],
-                "model_keypoints": res.detection.to_json()["keypoints"],
-                **(
-                    {}
-                    if res.detection.detector_keypoints_xy is None
-                    else {"detector_keypoints": res.detection.to_json()["detector_keypoints"]}
-                ),
+                **res.detection.reading_fields(),
                 "class_name": res.detection.class_name,
                 "time_ms": round(res.time_ms, 2),
             }

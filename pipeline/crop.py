@@ -101,3 +101,9 @@ def crop_pixels(image: np.ndarray, A: np.ndarray, size_px: int) -> np.ndarray:
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=CROP_FILL,
     )
+
+
+def crops_to_input(crops_bgr: np.ndarray) -> np.ndarray:
+    """(N, S, S, 3) uint8 BGR crops -> (N, 3, S, S) float32 RGB in [0, 1]: the crop
+    model's input (metadata ``normalisation``: RGB, /255)."""
+    return np.ascontiguousarray(crops_bgr[..., ::-1].transpose(0, 3, 1, 2), dtype=np.float32) / 255.0

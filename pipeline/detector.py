@@ -120,6 +120,17 @@ class Detection:
     keypoints_spread_px: np.ndarray | None = None
     """(5,) the crop model's heatmap spread about each keypoint (image pixels)."""
 
+    @property
+    def stage1_keypoints_xy(self) -> np.ndarray:
+        """(5, 2) the detector's own keypoints, whether or not a crop model replaced them."""
+        return self.keypoints_xy if self.detector_keypoints_xy is None else self.detector_keypoints_xy
+
+    def reading_fields(self) -> dict:
+        """The keypoints a reading's JSON carries: ``model_keypoints``, and with a second
+        stage ``detector_keypoints`` (the detector's own)."""
+        js = self.to_json()
+        return {"model_keypoints": js["keypoints"], **{k: js[k] for k in ("detector_keypoints",) if k in js}}
+
     def skeleton(self) -> Skeleton:
         return Skeleton.from_xy(
             self.keypoints_xy,
@@ -427,9 +438,40 @@ class CropKeypointModel:
     def infer(self, crops_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Bare inference on (N, S, S, 3) uint8 BGR crops: keypoints (N, 5, 2) and spread
         (N, 5) in crop pixels, visibility (N, 5)."""
-        x = np.ascontiguousarray(crops_bgr[..., ::-1].transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
-        xy, spread, vis = self.session.run(None, {self.input_name: x})
+        from .crop import crops_to_input
+
+        xy, spread, vis = self.session.run(None, {self.input_name: crops_to_input(crops_bgr)})
         return xy.astype(np.float64), spread.astype(np.float64), vis.astype(np.float64)
+
+    def _affine(self, box_xyxy: np.ndarray, rotation_deg=0.0, scale=1.0, shift_xy=(0.0, 0.0)) -> np.ndarray:
+        from .crop import crop_affine
+
+        return crop_affine(
+            box_xyxy,
+            size_px=self.input_size,
+            margin=self.margin,
+            rotation_deg=rotation_deg,
+            scale=scale,
+            shift_xy=shift_xy,
+        )
+
+    def read_crops(self, image_bgr: np.ndarray, affines: list[np.ndarray]) -> list[CropKeypoints]:
+        """Keypoints in image pixels of the crops ``affines`` (image → crop, (2, 3) each)
+        of ``image_bgr``, in one batch."""
+        from .crop import crop_pixels, crop_to_image_xy
+
+        if not affines:
+            return []
+        xy, spread, vis = self.infer(np.stack([crop_pixels(image_bgr, A, self.input_size) for A in affines]))
+        out = []
+        for A, k, s, v in zip(affines, xy, spread, vis, strict=True):
+            px_per_crop = 1.0 / float(np.sqrt(abs(np.linalg.det(A[:, :2]))))
+            out.append(
+                CropKeypoints(
+                    keypoints_xy=crop_to_image_xy(A, k), spread_px=s * px_per_crop, visibility=v, affine=A
+                )
+            )
+        return out
 
     def predict_perturbed(
         self, image_bgr: np.ndarray, box_xyxy: np.ndarray, perturbations=None
@@ -437,17 +479,9 @@ class CropKeypointModel:
         """The keypoints (P, 5, 2) in image pixels of one box read under each
         perturbation (rotation_deg, scale, (shift_x, shift_y)) of its crop, in one
         batch: their spread measures how far the model can be trusted on this crop."""
-        from .crop import crop_affine, crop_pixels, crop_to_image_xy
-
         perts = PERTURBATIONS if perturbations is None else perturbations
-        affines = [
-            crop_affine(
-                box_xyxy, size_px=self.input_size, margin=self.margin, rotation_deg=r, scale=k, shift_xy=sh
-            )
-            for r, k, sh in perts
-        ]
-        xy, _, _ = self.infer(np.stack([crop_pixels(image_bgr, A, self.input_size) for A in affines]))
-        return np.stack([crop_to_image_xy(A, k) for A, k in zip(affines, xy, strict=True)])
+        found = self.read_crops(image_bgr, [self._affine(box_xyxy, r, k, sh) for r, k, sh in perts])
+        return np.stack([ck.keypoints_xy for ck in found])
 
     def refine_detections(self, image_bgr: np.ndarray, detections: list[Detection]) -> list[Detection]:
         """The detections with this model's keypoints (one batch of crops); the
@@ -455,21 +489,17 @@ class CropKeypointModel:
         the detector's keypoints."""
         from dataclasses import replace
 
-        from .crop import crop_affine
         from .errors import GeometryError
 
-        usable = []
+        usable, affines = [], []
         for i, d in enumerate(detections):
             try:
-                crop_affine(d.box_xyxy, size_px=self.input_size, margin=self.margin)
+                affines.append(self._affine(d.box_xyxy))
             except GeometryError:
                 continue
             usable.append(i)
         out = list(detections)
-        if not usable:
-            return out
-        found = self.predict(image_bgr, np.stack([detections[i].box_xyxy for i in usable]))
-        for i, ck in zip(usable, found, strict=True):
+        for i, ck in zip(usable, self.read_crops(image_bgr, affines), strict=True):
             d = detections[i]
             out[i] = replace(
                 d,
@@ -490,32 +520,6 @@ class CropKeypointModel:
         shift_xy: tuple[float, float] = (0.0, 0.0),
     ) -> list[CropKeypoints]:
         """Keypoints of each box (N, 4) in ``image_bgr``, from one batch of crops; the crop
-        may be turned, scaled and shifted (the reliability gate's perturbations).
-        Raises GeometryError for an empty box."""
-        from .crop import crop_affine, crop_pixels, crop_to_image_xy
-
+        may be turned, scaled and shifted.  Raises GeometryError for an empty box."""
         boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
-        if not len(boxes):
-            return []
-        affines = [
-            crop_affine(
-                b,
-                size_px=self.input_size,
-                margin=self.margin,
-                rotation_deg=rotation_deg,
-                scale=scale,
-                shift_xy=shift_xy,
-            )
-            for b in boxes
-        ]
-        crops = np.stack([crop_pixels(image_bgr, A, self.input_size) for A in affines])
-        xy, spread, vis = self.infer(crops)
-        out = []
-        for A, k, s, v in zip(affines, xy, spread, vis, strict=True):
-            px_per_crop = 1.0 / float(np.sqrt(abs(np.linalg.det(A[:, :2]))))
-            out.append(
-                CropKeypoints(
-                    keypoints_xy=crop_to_image_xy(A, k), spread_px=s * px_per_crop, visibility=v, affine=A
-                )
-            )
-        return out
+        return self.read_crops(image_bgr, [self._affine(b, rotation_deg, scale, shift_xy) for b in boxes])

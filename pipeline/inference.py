@@ -113,8 +113,7 @@ def read_detection(
     h, w = image.shape[:2]
     skeleton, flags = det.skeleton(), ()
     if refine and spec.layout is not None and Method(method) in (Method.AUTO, Method.LAYOUT):
-        seed = det.keypoints_xy if det.detector_keypoints_xy is None else det.detector_keypoints_xy
-        ref = refine_skeleton(image, det.box_xyxy, seed[3], spec, refine_params)
+        ref = refine_skeleton(image, det.box_xyxy, det.stage1_keypoints_xy[3], spec, refine_params)
         if ref.skeleton_xy is None:
             return unavailable(
                 Reason.DIAL_NOT_FOUND,

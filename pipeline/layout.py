@@ -38,7 +38,7 @@ import numpy as np
 
 from .camera import look_at_homography
 from .errors import GeometryError
-from .geometry import as_points, cw_delta_deg, dial_angle_deg, dial_point, warp_points
+from .geometry import as_points, circular_distance_deg, cw_delta_deg, dial_angle_deg, dial_point, warp_points
 from .schema import DialLayout, Direction
 
 CLICK_NOISE_PX = 1.5
@@ -72,37 +72,40 @@ class LayoutEstimate:
         return self.uncertainty_deg > MAX_TRUSTED_UNCERTAINTY_DEG
 
 
-def _affine_rectify(xy: np.ndarray) -> np.ndarray:
-    """Map S, M, E, C (rows 0–3) so the ellipse through S, M, E and their point
-    reflections becomes a circle about C.  Raises GeometryError if no ellipse fits."""
+def _ellipse_about_centre(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ellipse through S, M, E (rows 0–2) and their point reflections about C (row
+    3): the points about C (3, 2), and the eigenvalues (ascending) and eigenvectors of
+    its quadratic form.  Raises GeometryError if no ellipse fits."""
     d = xy[:3] - xy[3]
     # Conic a x² + b xy + c y² = 1 centred on C: three points fix it exactly.
     A = np.column_stack([d[:, 0] ** 2, d[:, 0] * d[:, 1], d[:, 1] ** 2])
     if abs(np.linalg.det(A)) < 1e-12 * np.abs(A).max() ** 3:
         raise GeometryError("start, mid and end do not fix an ellipse about the center")
     a, b, c = np.linalg.solve(A, np.ones(3))
-    Q = np.array([[a, b / 2], [b / 2, c]])
-    evals, evecs = np.linalg.eigh(Q)
+    evals, evecs = np.linalg.eigh(np.array([[a, b / 2], [b / 2, c]]))
     if np.any(evals <= 0):
         raise GeometryError("start, mid and end about the center fit a hyperbola, not an ellipse")
+    return d, evals, evecs
+
+
+def _affine_rectify(xy: np.ndarray) -> np.ndarray:
+    """Map S, M, E, C (rows 0–3) so the ellipse through S, M, E and their point
+    reflections becomes a circle about C.  Raises GeometryError if no ellipse fits."""
+    d, evals, evecs = _ellipse_about_centre(xy)
     # Symmetric square root: Q = M^T M with M = V sqrt(L) V^T, no reflection.
     M = evecs @ np.diag(np.sqrt(evals)) @ evecs.T
     return np.vstack([(M @ d.T).T, np.zeros((1, 2))])
 
 
 def _view_tilt_deg(xy: np.ndarray) -> float:
-    """Tilt of the dial plane from the axis ratio of the ellipse through S, M, E and their
-    point reflections about C (0 for a circle); affine reading of a (4, 2) skeleton."""
-    d = xy[:3] - xy[3]
-    A = np.column_stack([d[:, 0] ** 2, d[:, 0] * d[:, 1], d[:, 1] ** 2])
-    a, b, c = np.linalg.solve(A, np.ones(3))
-    evals = np.linalg.eigvalsh(np.array([[a, b / 2], [b / 2, c]]))
+    """Tilt of the dial plane from the axis ratio of that ellipse (0 for a circle);
+    affine reading of a (4, 2) skeleton."""
+    _, evals, _ = _ellipse_about_centre(xy)
     return float(np.degrees(np.arccos(np.clip(np.sqrt(evals[0] / evals[1]), 0.0, 1.0))))
 
 
 def _angle_error_deg(a: tuple[float, float, float], b: tuple[float, float, float]) -> float:
-    d = (np.asarray(a) - np.asarray(b) + 180.0) % 360.0 - 180.0
-    return float(np.abs(d).max())
+    return float(np.max(circular_distance_deg(np.asarray(a), np.asarray(b))))
 
 
 def perspective_bias_deg(angles: tuple[float, float, float], tilt_deg: float) -> float:
@@ -142,7 +145,7 @@ def _click_noise_deg(xy: np.ndarray, assume: str, homography: np.ndarray | None)
             a = frontal_angles(xy + rng.normal(0.0, sigma, xy.shape), assume=assume, homography=homography)
         except GeometryError:
             continue
-        errs.append((np.asarray(a) - np.asarray(base) + 180.0) % 360.0 - 180.0)
+        errs.append(circular_distance_deg(np.asarray(a), np.asarray(base)))
     if len(errs) < _NOISE_DRAWS // 2:
         return 180.0  # the estimate falls apart under click noise: no trust at all
     return float(np.sqrt(np.mean(np.square(errs), axis=0)).max())
