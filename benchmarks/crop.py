@@ -22,8 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.model import direction_err_deg as _direction_err_deg
+from datasets.crop_model import box_holding
 from pipeline.detector import CropKeypointModel, PoseModel
 from pipeline.errors import GeometryError
+from pipeline.reader import DEFAULT_PARAMS
 from pipeline.schema import KEYPOINT_NAMES
 
 
@@ -36,15 +38,6 @@ def _direction_spread_deg(kps: np.ndarray) -> float:
     return float(np.degrees(np.abs((a - mean + np.pi) % (2 * np.pi) - np.pi)).max())
 
 
-def _box_holding(dets, xy):
-    inside = [
-        d for d in dets if d.box_xyxy[0] <= xy[0] <= d.box_xyxy[2] and d.box_xyxy[1] <= xy[1] <= d.box_xyxy[3]
-    ]
-    if not inside:
-        return None
-    return min(inside, key=lambda d: float(np.linalg.norm((d.box_xyxy[:2] + d.box_xyxy[2:]) / 2 - xy)))
-
-
 def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *, conf: float) -> dict:
     """Rows ``detector`` (its own keypoints), ``crop`` (crop model on the stage-1 box)
     and ``crop_label_box`` (on the label's box, reference): centre / tip errors in % of
@@ -52,7 +45,15 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     from pipeline.images import load_image
     from pipeline.refine import find_needle
 
-    names = ("detector", "detector_needle", "crop", "crop_needle", "crop_polished", "crop_label_box")
+    names = (
+        "detector",
+        "detector_needle",
+        "crop",
+        "crop_median",
+        "crop_needle",
+        "crop_polished",
+        "crop_label_box",
+    )
     rows: dict[str, dict[str, list]] = {k: {"c": [], "t": [], "d": []} for k in names}
     spread_vs_err: list[tuple[float, float]] = []
     n = 0
@@ -65,12 +66,14 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
             length = float(np.linalg.norm(t - c))
             ref = crop.predict(img, lbl.box_xyxy[None])[0].keypoints_xy
             cands = [("crop_label_box", ref[3], ref[4])]
-            d = _box_holding(dets, c)
+            d = box_holding(dets, c)
             if d is not None:
                 perturbed = crop.predict_perturbed(img, d.box_xyxy)
                 k = perturbed[0]  # PERTURBATIONS[0] is the crop itself
                 spread_vs_err.append((_direction_spread_deg(perturbed), _direction_err_deg(k[3], k[4], c, t)))
+                med = np.median(perturbed, axis=0)
                 cands += [("detector", d.keypoints_xy[3], d.keypoints_xy[4]), ("crop", k[3], k[4])]
+                cands.append(("crop_median", med[3], med[4]))
             # The dial refinement's needle line (found over all directions), seeded by
             # either centre; "polished": the crop model's centre, its needle turned to
             # the line's direction where the two agree within 10 degrees.
@@ -130,13 +133,21 @@ def _read_without_layout(kp: np.ndarray, g, image: np.ndarray) -> float | None:
 def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: list, *, conf: float) -> dict:
     """Median and 90th-percentile keypoint errors (% of the tick-arc radius) per
     keypoint: the detector's own, the crop model on the true box and on the detector's
-    box; and readings without a layout (virtual points) from the detector's and the
-    crop model's keypoints: unavailable, median error, confidently wrong (> 5 % FS)."""
-    errs: dict[str, list] = {"detector": [], "crop_true_box": [], "crop": []}
+    box (plain crop, and the median of the perturbed crops the reader uses); and
+    readings without a layout (virtual points): from the detector's keypoints, and
+    the reader's own path from the crop model's (:func:`pipeline.inference.read_detection`,
+    the gate measuring but not refusing) with each reading's ``spread_fs``."""
+    from pipeline.inference import read_detection
+    from pipeline.reader import ValidityParams
+    from pipeline.schema import Method
+
+    measure = ValidityParams(max_spread_fs=None)
+    errs: dict[str, list] = {"detector": [], "crop_true_box": [], "crop": [], "crop_median": []}
     readings: dict[str, list] = {"detector": [], "crop": []}
+    gated: list[tuple[float | None, float]] = []  # (error % FS or None, spread_fs) of the reader's path
     n, found = 0, 0
     for sc in scenes:
-        dets = detector.predict(sc.image, conf=conf)
+        dets = crop.refine_detections(sc.image, detector.predict(sc.image, conf=conf))
         for g in sc.gauges:
             if not np.all(g.visibility > 0):
                 continue
@@ -148,24 +159,22 @@ def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: lis
             except GeometryError:
                 continue
             errs["crop_true_box"].append(np.linalg.norm(k - kp, axis=1) / radius * 100)
-            d = _box_holding(dets, kp[3])
-            if d is None:
+            d = box_holding(dets, kp[3])
+            if d is None or d.keypoints_perturbed_xy is None:
                 continue
             found += 1
-            errs["detector"].append(np.linalg.norm(d.keypoints_xy - kp, axis=1) / radius * 100)
-            k = crop.predict(sc.image, d.box_xyxy[None])[0].keypoints_xy
-            errs["crop"].append(np.linalg.norm(k - kp, axis=1) / radius * 100)
-            readings["detector"].append(_read_without_layout(d.keypoints_xy, g, sc.image))
-            readings["crop"].append(_read_without_layout(k, g, sc.image))
-    out = {"n": n, "found": found, "no_layout": {}}
+            errs["detector"].append(np.linalg.norm(d.detector_keypoints_xy - kp, axis=1) / radius * 100)
+            errs["crop"].append(np.linalg.norm(d.keypoints_perturbed_xy[0] - kp, axis=1) / radius * 100)
+            errs["crop_median"].append(np.linalg.norm(d.keypoints_xy - kp, axis=1) / radius * 100)
+            readings["detector"].append(_read_without_layout(d.detector_keypoints_xy, g, sc.image))
+            spec = g.spec.model_copy(update={"layout": None})
+            r = read_detection(sc.image, d, spec, Method.AUTO, measure, True, None)
+            err = abs(r.value - g.value) / (spec.max_value - spec.min_value) * 100 if r.ok else None
+            readings["crop"].append(err)
+            gated.append((err, float("inf") if r.spread_fs is None else r.spread_fs))
+    out = {"n": n, "found": found, "no_layout": {}, "gated": gated}
     for name, rs in readings.items():
-        ok = np.array([e for e in rs if e is not None])
-        out["no_layout"][name] = {
-            "unavailable": (1 - len(ok) / max(len(rs), 1)) * 100,
-            "median": float(np.median(ok)) if len(ok) else float("nan"),
-            "p90": float(np.percentile(ok, 90)) if len(ok) else float("nan"),
-            "wrong": float(np.sum(ok > 5) / max(len(rs), 1) * 100),
-        }
+        out["no_layout"][name] = _reading_rates(rs)
     for name, e in errs.items():
         a = np.array(e).reshape(-1, 5)
         out[name] = {
@@ -174,6 +183,36 @@ def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: lis
             "within_10": (np.mean(a <= 10, axis=0) * 100).tolist() if len(a) else [float("nan")] * 5,
         }
     return out
+
+
+def _reading_rates(errors: list[float | None]) -> dict:
+    """Unavailable %, median and p90 error (% FS) of the read ones, confidently wrong
+    (> 5 % FS) as a share of all."""
+    ok = np.array([e for e in errors if e is not None])
+    return {
+        "unavailable": (1 - len(ok) / max(len(errors), 1)) * 100,
+        "median": float(np.median(ok)) if len(ok) else float("nan"),
+        "p90": float(np.percentile(ok, 90)) if len(ok) else float("nan"),
+        "wrong": float(np.sum(ok > 5) / max(len(errors), 1) * 100),
+    }
+
+
+def print_gate_calibration(gated: list[tuple[float | None, float]], default: float | None) -> None:
+    """What refusing readings whose perturbed crops spread more than a threshold
+    (``ValidityParams.max_spread_fs``) does to the readings without a layout."""
+    print(
+        "\nSelf-consistency gate: refuse when the 7 perturbed crops' readings deviate from their "
+        f"median by more than (% of the sweep; default {default})"
+    )
+    print("| refuse spread above | unavailable | median % FS | p90 % FS | confidently wrong (> 5 % FS) |")
+    print("|---|---|---|---|---|")
+    for tau in (0.5, 1.0, 1.5, 2.0, 3.0, 5.0, None):
+        rates = _reading_rates([e if tau is None or s <= tau else None for e, s in gated])
+        label = "no gate" if tau is None else f"{tau:g} %"
+        print(
+            f"| {label} | {rates['unavailable']:.1f} % | {rates['median']:.2f} | {rates['p90']:.2f} "
+            f"| {rates['wrong']:.1f} % |"
+        )
 
 
 def print_spread_calibration(pairs: list[tuple[float, float]]) -> None:
@@ -247,6 +286,7 @@ def main(
             ("detector", "detector (its own keypoints)"),
             ("detector_needle", "needle line fit from the detector's centre (refine.find_needle)"),
             ("crop", "crop model on the detector's box"),
+            ("crop_median", "crop model, median of the 7 perturbed crops (the reader's keypoints)"),
             ("crop_needle", "needle line fit from the crop model's centre"),
             ("crop_polished", "crop model, needle turned to the line fit where they agree within 10°"),
             ("crop_label_box", "crop model on the label's box (reference)"),
@@ -271,6 +311,7 @@ def main(
         for name, label in (
             ("detector", "detector"),
             ("crop", "crop model, detector's box"),
+            ("crop_median", "crop model, detector's box, median of 7 perturbed crops"),
             ("crop_true_box", "crop model, true box"),
         ):
             r = res[name]
@@ -279,10 +320,14 @@ def main(
         print("\nRead with the scale but no registered layout (virtual points), the found gauges:")
         print("| keypoints from | unavailable | median % FS | p90 % FS | confidently wrong (> 5 % FS) |")
         print("|---|---|---|---|---|")
-        for name, label in (("detector", "detector"), ("crop", "crop model, detector's box")):
+        for name, label in (
+            ("detector", "detector"),
+            ("crop", "crop model, detector's box (the reader's path, no gate)"),
+        ):
             r = res["no_layout"][name]
             print(
                 f"| {label} | {r['unavailable']:.1f} % | {r['median']:.2f} | {r['p90']:.2f} "
                 f"| {r['wrong']:.1f} % |"
             )
+        print_gate_calibration(res["gated"], DEFAULT_PARAMS.max_spread_fs)
     return 0

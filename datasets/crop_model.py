@@ -129,26 +129,51 @@ def synthetic_pool(seeds: range, *, params=None, progress=None) -> Pool:
     return Pool(**{k: np.asarray(v) for k, v in out.items()})
 
 
-def real_pool(root: Path, split: str = "train") -> Pool:
-    """Context crops of the real needle photos of ``root/*/split`` (centre and tip)."""
+def real_pool(root: Path, split: str = "train", *, detector: Path | None = None, conf: float = 0.05) -> Pool:
+    """Context crops of the real needle photos of ``root/*/split`` (centre and tip).
+
+    Each needle is cut about its square needle box (the sources have no gauge
+    boxes); with ``detector`` (a stage-1 ONNX model) also about the stage-1 box that
+    holds its centre at score >= ``conf``, so that training sees the real framing
+    the reader hands the model (v1 read the development set's tips better on the
+    detector's boxes than on the needle boxes it was trained on: 61 against 48 %)."""
+    from pipeline.detector import PoseModel
+
     from .real_needles import load_split
 
+    stage1 = PoseModel(detector) if detector is not None else None
     out: dict[str, list] = {k: [] for k in Pool.__dataclass_fields__}
     for source in sorted(p for p in Path(root).iterdir() if (p / split).is_dir()):
         for sample in load_split(source, split):
             image = cv2.imread(str(sample.image_path), cv2.IMREAD_COLOR)
+            dets = stage1.predict(image, conf=conf) if stage1 is not None else []
             for lb in sample.labels:
-                try:
-                    img, kp, box = _context(image, lb.box_xyxy, lb.keypoints)
-                except GeometryError:
-                    continue
-                out["images"].append(img)
-                out["keypoints"].append(kp)
-                out["labelled"].append((lb.visibility > 0).astype(float))
-                out["visible"].append((lb.visibility > 0).astype(float))
-                out["boxes"].append(box)
-                out["real"].append(1.0)
+                boxes = [lb.box_xyxy]
+                holding = box_holding(dets, lb.keypoints[3])
+                if holding is not None:
+                    boxes.append(holding.box_xyxy)
+                for box in boxes:
+                    try:
+                        img, kp, ctx_box = _context(image, box, lb.keypoints)
+                    except GeometryError:
+                        continue
+                    out["images"].append(img)
+                    out["keypoints"].append(kp)
+                    out["labelled"].append((lb.visibility > 0).astype(float))
+                    out["visible"].append((lb.visibility > 0).astype(float))
+                    out["boxes"].append(ctx_box)
+                    out["real"].append(1.0)
     return Pool(**{k: np.asarray(v) for k, v in out.items()})
+
+
+def box_holding(dets, xy: np.ndarray):
+    """The detection whose box holds ``xy``, the nearest box centre first; None if none."""
+    inside = [
+        d for d in dets if d.box_xyxy[0] <= xy[0] <= d.box_xyxy[2] and d.box_xyxy[1] <= xy[1] <= d.box_xyxy[3]
+    ]
+    if not inside:
+        return None
+    return min(inside, key=lambda d: float(np.linalg.norm((d.box_xyxy[:2] + d.box_xyxy[2:]) / 2 - xy)))
 
 
 def jittered_crop(
@@ -511,21 +536,24 @@ def run(
     real: Path | None,
     workers: int = 2,
     shard: int = 400,
+    real_fraction: float = 0.25,
+    detector: Path | None = None,
     log=print,
 ) -> Path:
     """The recipe of the bundled crop model: ``workers`` processes render the synthetic
     pool (``scenes`` scenes from seed ``seed``, in shards) while the training takes the
-    shards as they appear; the real pool is built from ``real``'s ``train`` splits.
-    Resumes where a previous call stopped.  Returns the checkpoint."""
+    shards as they appear; the real pool is built from ``real``'s ``train`` splits
+    (with ``detector``, also on its boxes: :func:`real_pool`), ``real_fraction`` of
+    each batch.  Resumes where a previous call stopped.  Returns the checkpoint."""
     import multiprocessing as mp
 
     pool_dir = run_dir / "pool"
     pool_dir.mkdir(parents=True, exist_ok=True)
     real_path = None
     if real is not None:
-        real_path = pool_dir / "real-train.npz"
+        real_path = pool_dir / ("real-train.npz" if detector is None else "real-train-stage1.npz")
         if not real_path.exists():
-            real_pool(real, "train").save(real_path)
+            real_pool(real, "train", detector=detector).save(real_path)
     per = -(-scenes // workers)
     procs = [
         mp.get_context("spawn").Process(
@@ -539,7 +567,14 @@ def run(
     for pr in procs:
         pr.start()
     try:
-        return train(run_dir, synthetic=str(pool_dir / "syn-*.npz"), real=real_path, minutes=minutes, log=log)
+        return train(
+            run_dir,
+            synthetic=str(pool_dir / "syn-*.npz"),
+            real=real_path,
+            minutes=minutes,
+            real_fraction=real_fraction,
+            log=log,
+        )
     finally:
         for pr in procs:
             if pr.is_alive():

@@ -6,7 +6,7 @@ never renamed or dropped.  One JSON object per line per gauge::
     image, id, gauge_index, status, reason, message, value, normalized, position,
     unit, confidence, quality, method, requested_method, keypoints {name: [x, y]},
     rectified_keypoints, homography, needle_angle_deg, needle_source, flags,
-    image_size [w, h], box_xyxy, class_name, spec, aruco (with --aruco)
+    image_size [w, h], box_xyxy, class_name, spec, spread_fs, aruco (with --aruco)
 
 Exit status: 0 when every input was read (some readings may be unavailable);
 1 when at least one input could not be read (reason ``bad_image`` or
@@ -292,6 +292,8 @@ def _cmd_train_crop(args: argparse.Namespace) -> int:
         seed=args.seed,
         real=Path(args.real) if args.real else None,
         workers=args.workers,
+        real_fraction=args.real_fraction,
+        detector=Path(args.detector) if args.detector else None,
         log=lambda m: print(m, file=sys.stderr, flush=True),
     )
     print(f"checkpoint: {ckpt}")
@@ -874,6 +876,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--real", help="real-needles folder (its */train splits), e.g. ../shared/data/real-needles"
     )
     tc.add_argument("--workers", type=int, default=2, help="processes rendering the pool beside the training")
+    tc.add_argument("--real-fraction", type=float, default=0.25, help="share of each batch from real photos")
+    tc.add_argument(
+        "--detector",
+        metavar="FILE.onnx",
+        help="also cut the real photos about this stage-1 model's boxes (e.g. the bundled gauge-pose.onnx)",
+    )
     tc.add_argument("--export", metavar="FILE.onnx", help="export the checkpoint to ONNX here")
     tc.add_argument("--status", default="preview", help="model status in the ONNX metadata")
     tc.set_defaults(func=_cmd_train_crop)

@@ -119,6 +119,10 @@ class Detection:
     """(5, 2) the detector's own keypoints, where a crop model placed ``keypoints_xy``."""
     keypoints_spread_px: np.ndarray | None = None
     """(5,) the crop model's heatmap spread about each keypoint (image pixels)."""
+    keypoints_perturbed_xy: np.ndarray | None = None
+    """(P, 5, 2) the crop model's keypoints of each perturbed crop (:data:`PERTURBATIONS`),
+    where it read several: ``keypoints_xy`` is their median, their spread the
+    self-consistency the reader's gate measures."""
 
     @property
     def stage1_keypoints_xy(self) -> np.ndarray:
@@ -483,30 +487,42 @@ class CropKeypointModel:
         found = self.read_crops(image_bgr, [self._affine(box_xyxy, r, k, sh) for r, k, sh in perts])
         return np.stack([ck.keypoints_xy for ck in found])
 
-    def refine_detections(self, image_bgr: np.ndarray, detections: list[Detection]) -> list[Detection]:
-        """The detections with this model's keypoints (one batch of crops); the
-        detector's stay in ``detector_keypoints_xy``.  A box too small to crop keeps
-        the detector's keypoints."""
+    def refine_detections(
+        self, image_bgr: np.ndarray, detections: list[Detection], perturbations=PERTURBATIONS
+    ) -> list[Detection]:
+        """The detections with this model's keypoints, every crop of every detection in
+        one batch; the detector's stay in ``detector_keypoints_xy``.  Each box is read
+        under ``perturbations`` (the plain crop first): the keypoints are the
+        coordinate-wise median of the perturbed crops' (measured a little closer to
+        the labels on the real development set than the plain crop's alone,
+        CROP_MODEL_CARD.md), all of them kept in ``keypoints_perturbed_xy``; ``None``
+        or ``()`` reads the plain crop only.  A box too small to crop keeps the
+        detector's keypoints."""
         from dataclasses import replace
 
         from .errors import GeometryError
 
+        perts = tuple(perturbations or ((0.0, 1.0, (0.0, 0.0)),))
         usable, affines = [], []
         for i, d in enumerate(detections):
             try:
-                affines.append(self._affine(d.box_xyxy))
+                affines += [self._affine(d.box_xyxy, r, k, sh) for r, k, sh in perts]
             except GeometryError:
                 continue
             usable.append(i)
+        found = self.read_crops(image_bgr, affines)
         out = list(detections)
-        for i, ck in zip(usable, self.read_crops(image_bgr, affines), strict=True):
+        for j, i in enumerate(usable):
+            group = found[j * len(perts) : (j + 1) * len(perts)]
+            kps = np.stack([ck.keypoints_xy for ck in group])
             d = detections[i]
             out[i] = replace(
                 d,
-                keypoints_xy=ck.keypoints_xy,
-                keypoints_conf=ck.visibility,
+                keypoints_xy=np.median(kps, axis=0) if len(perts) > 1 else kps[0],
+                keypoints_conf=np.mean([ck.visibility for ck in group], axis=0),
                 detector_keypoints_xy=d.keypoints_xy,
-                keypoints_spread_px=ck.spread_px,
+                keypoints_spread_px=group[0].spread_px,
+                keypoints_perturbed_xy=kps if len(perts) > 1 else None,
             )
         return out
 

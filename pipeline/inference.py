@@ -142,7 +142,56 @@ def read_detection(
     )
     if flags:
         reading = reading.model_copy(update={"flags": (*flags, *reading.flags)})
+    if "dial_refined" not in flags and det.keypoints_perturbed_xy is not None and reading.ok:
+        reading = consistency_gate(reading, det, spec, image_wh=(w, h), params=params)
     return reading
+
+
+def consistency_gate(
+    reading: Reading, det: Detection, spec: GaugeSpec, *, image_wh: tuple[int, int], params: ValidityParams
+) -> Reading:
+    """``reading`` (ok, read from the crop model's keypoints) with ``spread_fs``, the
+    largest deviation of its perturbed crops' readings from their median in % of
+    the sweep; unavailable (``inconsistent``) when that exceeds
+    ``params.max_spread_fs`` or when most perturbed crops give no reading at all.
+    Each perturbed skeleton is read with the method ``reading`` used, from its own
+    needle keypoint (no image): the gate measures the model, not the needle search.
+    Not applied to readings from the dial refinement's skeleton."""
+    positions = []
+    for kp in det.keypoints_perturbed_xy:
+        r = read_skeleton(
+            Skeleton.from_xy(kp, confidence=det.keypoints_conf.tolist()),
+            spec,
+            image_wh=image_wh,
+            method=reading.method or Method.AUTO,
+            params=params,
+        )
+        if r.ok and r.position is not None:
+            positions.append(r.position)
+    n = len(det.keypoints_perturbed_xy)
+    if len(positions) * 2 <= n:
+        return unavailable(
+            Reason.INCONSISTENT,
+            f"only {len(positions)} of {n} perturbed crops give a reading",
+            **_kept(reading),
+        )
+    p = np.array(positions)
+    spread = float(np.abs(p - np.median(p)).max() * 100)
+    if params.max_spread_fs is not None and spread > params.max_spread_fs:
+        return unavailable(
+            Reason.INCONSISTENT,
+            f"the perturbed crops' readings spread {spread:.1f} % of the sweep > {params.max_spread_fs}",
+            spread_fs=spread,
+            **_kept(reading),
+        )
+    return reading.model_copy(update={"spread_fs": spread})
+
+
+def _kept(reading: Reading) -> dict:
+    """What an unavailable reading keeps of the ok one it replaces: its geometry, not its value."""
+    keep = ("unit", "confidence", "quality", "method", "requested_method", "skeleton", "rectified_skeleton")
+    keep += ("homography", "needle_angle_deg", "needle_source", "flags", "spec_id")
+    return {k: getattr(reading, k) for k in keep}
 
 
 def _any_marker(specs: list[GaugeSpec]) -> bool:

@@ -109,6 +109,10 @@ class ValidityParams(BaseModel):
     """With an image: no number unless the needle is found in the image along the
     tip keypoint's direction (refinement succeeded and agrees).  Geometry cannot
     catch a skeleton that is consistent but misplaced; the image can."""
+    max_spread_fs: float | None = Field(2.0, ge=0)
+    """Self-consistency gate of the crop model (reason ``inconsistent``): the
+    readings of its perturbed crops may deviate from their median by at most this
+    (% of the sweep); None measures the spread without refusing."""
 
 
 DEFAULT_PARAMS = ValidityParams()

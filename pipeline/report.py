@@ -41,6 +41,7 @@ def reading_to_json(reading: Reading, **extra: Any) -> dict[str, Any]:
         "needle_source": reading.needle_source,
         "flags": list(reading.flags),
         "spec": reading.spec_id,
+        "spread_fs": _finite_or_none(reading.spread_fs),
     }
     if reading.skeleton is not None:
         out["keypoints"] = {

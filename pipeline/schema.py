@@ -264,6 +264,10 @@ class Reason(StrEnum):
     NEEDLE_NOT_CONFIRMED = "needle_not_confirmed"
     DIAL_NOT_FOUND = "dial_not_found"
     """The dial refinement (pipeline.refine) could not find the registered scale."""
+    INCONSISTENT = "inconsistent"
+    """The crop model reads the gauge differently under small turns, scalings and
+    shifts of its crop (``Reading.spread_fs`` over ``ValidityParams.max_spread_fs``),
+    or most perturbed crops give no reading: it has not learnt this gauge."""
 
 
 class Method(StrEnum):
@@ -306,6 +310,11 @@ class Reading(_Frozen):
     needle_source: Literal["keypoint", "refined"] | None = None
     flags: tuple[str, ...] = ()
     spec_id: str | None = None
+    spread_fs: float | None = Field(
+        default=None,
+        description="largest deviation of the readings of the crop model's perturbed crops from "
+        "their median, % of the sweep (self-consistency; None without a crop model)",
+    )
 
     @property
     def ok(self) -> bool:
