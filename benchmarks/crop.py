@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.gate import print_gate_calibration, reading_rates
 from benchmarks.model import direction_err_deg as _direction_err_deg
 from datasets.crop_model import box_holding
 from pipeline.detector import CropKeypointModel, PoseModel
@@ -174,7 +175,7 @@ def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: lis
             gated.append((err, float("inf") if r.spread_fs is None else r.spread_fs))
     out = {"n": n, "found": found, "no_layout": {}, "gated": gated}
     for name, rs in readings.items():
-        out["no_layout"][name] = _reading_rates(rs)
+        out["no_layout"][name] = reading_rates(rs)
     for name, e in errs.items():
         a = np.array(e).reshape(-1, 5)
         out[name] = {
@@ -183,36 +184,6 @@ def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: lis
             "within_10": (np.mean(a <= 10, axis=0) * 100).tolist() if len(a) else [float("nan")] * 5,
         }
     return out
-
-
-def _reading_rates(errors: list[float | None]) -> dict:
-    """Unavailable %, median and p90 error (% FS) of the read ones, confidently wrong
-    (> 5 % FS) as a share of all."""
-    ok = np.array([e for e in errors if e is not None])
-    return {
-        "unavailable": (1 - len(ok) / max(len(errors), 1)) * 100,
-        "median": float(np.median(ok)) if len(ok) else float("nan"),
-        "p90": float(np.percentile(ok, 90)) if len(ok) else float("nan"),
-        "wrong": float(np.sum(ok > 5) / max(len(errors), 1) * 100),
-    }
-
-
-def print_gate_calibration(gated: list[tuple[float | None, float]], default: float | None) -> None:
-    """What refusing readings whose perturbed crops spread more than a threshold
-    (``ValidityParams.max_spread_fs``) does to the readings without a layout."""
-    print(
-        "\nSelf-consistency gate: refuse when the 7 perturbed crops' readings deviate from their "
-        f"median by more than (% of the sweep; default {default})"
-    )
-    print("| refuse spread above | unavailable | median % FS | p90 % FS | confidently wrong (> 5 % FS) |")
-    print("|---|---|---|---|---|")
-    for tau in (0.5, 1.0, 1.5, 2.0, 3.0, 5.0, None):
-        rates = _reading_rates([e if tau is None or s <= tau else None for e, s in gated])
-        label = "no gate" if tau is None else f"{tau:g} %"
-        print(
-            f"| {label} | {rates['unavailable']:.1f} % | {rates['median']:.2f} | {rates['p90']:.2f} "
-            f"| {rates['wrong']:.1f} % |"
-        )
 
 
 def print_spread_calibration(pairs: list[tuple[float, float]]) -> None:

@@ -25,17 +25,19 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.gate import WRONG_FS, print_gate_calibration
+from benchmarks.speed import bare_ms
 from datasets.training import KPT_OKS_SIGMAS
 from pipeline.compat import require_our_datasets
-from pipeline.detector import PoseModel, letterbox_image, to_blob
+from pipeline.detector import CropKeypointModel, PoseModel, letterbox_image, to_blob
 from pipeline.inference import read_image
+from pipeline.reader import DEFAULT_PARAMS
 from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Reason
 
 TILT_BANDS = ((0, 20), (20, 40), (40, 60), (60, 71))
 RADIUS_BANDS = ((0, 30), (30, 45), (45, 60), (60, 90), (90, float("inf")))
 """Tick-arc radius bands (pixels in the image) of the by-size table."""
 SIGMAS = np.array(KPT_OKS_SIGMAS)
-WRONG_FS = 5.0
 
 
 @dataclass
@@ -96,7 +98,19 @@ def oks_ap(per_image: list[tuple[list, list]]) -> float:
     return float(np.mean(aps))
 
 
-def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool, refine: bool = False) -> dict:
+def evaluate_synthetic(
+    model: PoseModel,
+    scenes: list,
+    *,
+    two_pass: bool,
+    refine: bool = False,
+    crop: CropKeypointModel | None = None,
+) -> dict:
+    """Detection, keypoints, readings (each gauge with its registered type) and time
+    of the reader on ``scenes``; with ``crop`` the second stage places the keypoints
+    (as ``gauge read`` does by default), its bare inference timed with the detector's,
+    and each matched gauge is also read without its layout with the self-consistency
+    gate measuring, not refusing (``gated``: error % FS or None, ``spread_fs``)."""
     matches: list[Match] = []
     n_gt = n_det = 0
     ap_input = []
@@ -107,13 +121,21 @@ def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool, refine
         img = scene.image
         t0 = time.perf_counter()
         results = read_image(
-            img, model, [gts[0].spec] if gts else [GaugeSpec()], two_pass=two_pass, refine=refine
+            img,
+            model,
+            [gts[0].spec] if gts else [GaugeSpec()],
+            two_pass=two_pass,
+            refine=refine,
+            crop_model=crop,
         )
         t_reader.append(time.perf_counter() - t0)
-        blob = to_blob(letterbox_image(img, model.input_hw)[0])
-        t1 = time.perf_counter()
-        model.infer(blob)
-        t_bare.append(time.perf_counter() - t1)
+        if two_pass or crop is None:
+            blob = to_blob(letterbox_image(img, model.input_hw)[0])
+            t1 = time.perf_counter()
+            model.infer(blob)
+            t_bare.append(time.perf_counter() - t1)
+        else:
+            t_bare.append(bare_ms(model, crop, img, 0.25) / 1000)
         n_det += len(results)
         used: set[int] = set()
         for res in sorted(results, key=lambda r: -r.detection.score):
@@ -137,11 +159,17 @@ def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool, refine
     from pipeline.inference import read_detection
     from pipeline.reader import DEFAULT_PARAMS
 
-    rows = []
+    rows, gated = [], []
+    measure = DEFAULT_PARAMS.model_copy(update={"max_spread_fs": None})
     for m in matches:
         r = m.reading
         if r is None:
             r = read_detection(m.image, m.det, m.gt.spec, "auto", DEFAULT_PARAMS, refine, None)
+        if m.det.keypoints_perturbed_xy is not None:
+            spec = m.gt.spec.model_copy(update={"layout": None})
+            rn = read_detection(m.image, m.det, spec, "auto", measure, refine, None)
+            err = abs(rn.value - m.gt.value) / (spec.max_value - spec.min_value) * 100 if rn.ok else None
+            gated.append((err, float("inf") if rn.spread_fs is None else rn.spread_fs))
         fs = m.gt.spec.max_value - m.gt.spec.min_value
         err = abs(r.value - m.gt.value) / fs * 100.0 if r.ok else None
         radius = float(np.mean(np.linalg.norm(m.gt.keypoints[:3] - m.gt.keypoints[3], axis=1)))
@@ -170,6 +198,7 @@ def evaluate_synthetic(model: PoseModel, scenes: list, *, two_pass: bool, refine
         "rows": rows,
         "t_reader_ms": 1000 * float(np.median(t_reader)),
         "t_bare_ms": 1000 * float(np.median(t_bare)),
+        "gated": gated,
     }
 
 
@@ -306,6 +335,8 @@ def print_synthetic(name: str, res: dict) -> dict:
         f"time per image: reader {res['t_reader_ms']:.1f} ms, bare inference {res['t_bare_ms']:.1f} ms "
         f"(ratio {res['t_reader_ms'] / max(res['t_bare_ms'], 1e-9):.2f})"
     )
+    if res["gated"]:
+        print_gate_calibration(res["gated"], DEFAULT_PARAMS.max_spread_fs)
     e, un, wrong = _rates([r for r in rows if r["tilt"] < 61])
     return {
         "recall": res["recall"],
@@ -357,9 +388,13 @@ def main(
     threads: int = 2,
     modes: tuple[tuple[bool, bool], ...] = ((False, False), (False, True), (True, False)),
     at_rest: bool = False,
+    crop_path: Path | None = None,
 ) -> int:
     """``modes``: (two_pass, dial refinement) pairs to measure.  ``at_rest``: a third
-    set whose needles rest on the start or end mark (seed + 2, both families)."""
+    set whose needles rest on the start or end mark (seed + 2, both families).
+    ``crop_path``: the second stage (the reader's default), or None for the
+    detector's own keypoints; with it the speed table (:mod:`benchmarks.speed`)
+    ends the report."""
     require_our_datasets()
     from datasets.real_needles import load_split
     from datasets.scene import SceneParams, render_scene
@@ -387,13 +422,15 @@ def main(
                 real += load_split(real_root / sub, split)
     summary: dict = {}
     by_tilt: dict[str, list] = {}
+    crop = None if crop_path is None else CropKeypointModel(crop_path, threads=threads)
     for path in models:
         model = PoseModel(path, threads=threads)
         for two_pass, refine in modes:
             mode = ("two-pass" if two_pass else "one-pass") + (" + dial refinement" if refine else "")
+            mode += "" if crop is None else f" + {crop_path.stem}"
             key = f"{path.name} {mode} @{model.input_hw[0]}"
             for set_name, scenes in sets.items():
-                res = evaluate_synthetic(model, scenes, two_pass=two_pass, refine=refine)
+                res = evaluate_synthetic(model, scenes, two_pass=two_pass, refine=refine, crop=crop)
                 summary[f"{key} / {set_name}"] = print_synthetic(f"{key} / {set_name}", res)
                 by_tilt.setdefault(set_name, []).append((f"{path.stem} {mode}", res["rows"]))
             if real:
@@ -414,6 +451,10 @@ def main(
                     f"needle direction within 3° of the label: {rr['direction_within_3']:.1f} % of needles, "
                     f"within 10°: {rr['direction_within_10']:.1f} % (median {med}° of those found)"
                 )
+    if crop is not None:
+        from benchmarks.speed import measure, print_table
+
+        print_table(measure(PoseModel(models[0], threads=threads), crop), threads)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "model_bench.json").write_text(json.dumps(summary, indent=1))
     _plot_error_vs_tilt(by_tilt, out_dir / "model_error_vs_tilt.png")

@@ -329,7 +329,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             modes = tuple(names[m] for m in args.modes.split(","))
         except KeyError as e:
             raise UsageError(f"--modes: unknown mode {e}; choose from {', '.join(names)}") from None
+        crop_path = None if args.no_crop_model else Path(args.crop_model or DEFAULT_CROP_MODEL)
+        if crop_path is not None and not crop_path.is_file():
+            raise UsageError(f"crop model file not found: {crop_path}")
         return bench_model(
+            crop_path=crop_path,
             models=models,
             out_dir=Path(args.out),
             n=args.n,
@@ -353,6 +357,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             n=args.n if args.n != 200 else 60,
             seed=args.seed + 20_000,
         )
+    if args.what == "speed":
+        from benchmarks.speed import main as bench_speed
+
+        detector = Path(args.model[0]) if args.model else DEFAULT_MODEL
+        crop = Path(args.crop_model) if args.crop_model else DEFAULT_CROP_MODEL
+        for f in (detector, crop):
+            if not f.is_file():
+                raise UsageError(f"model file not found: {f}")
+        return bench_speed(detector_path=detector, crop_path=crop, count=args.n if args.n != 200 else 8)
     if args.what == "arch":
         from benchmarks.arch import main as bench_arch
 
@@ -887,8 +900,15 @@ def build_parser() -> argparse.ArgumentParser:
     tc.set_defaults(func=_cmd_train_crop)
 
     bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")
-    bn.add_argument("what", choices=["geometry", "model", "augment", "clone", "arch", "crop"])
-    bn.add_argument("--crop-model", help="'crop': the crop keypoint ONNX model (default: the bundled one)")
+    bn.add_argument("what", choices=["geometry", "model", "augment", "clone", "arch", "crop", "speed"])
+    bn.add_argument(
+        "--crop-model", help="'crop', 'model', 'speed': the crop keypoint ONNX model (default: bundled)"
+    )
+    bn.add_argument(
+        "--no-crop-model",
+        action="store_true",
+        help="'model': read with the detector's own keypoints (no second stage)",
+    )
     bn.add_argument(
         "--modes",
         default="one,refine,two",

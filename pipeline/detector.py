@@ -447,7 +447,9 @@ class CropKeypointModel:
         xy, spread, vis = self.session.run(None, {self.input_name: crops_to_input(crops_bgr)})
         return xy.astype(np.float64), spread.astype(np.float64), vis.astype(np.float64)
 
-    def _affine(self, box_xyxy: np.ndarray, rotation_deg=0.0, scale=1.0, shift_xy=(0.0, 0.0)) -> np.ndarray:
+    def affine(self, box_xyxy: np.ndarray, rotation_deg=0.0, scale=1.0, shift_xy=(0.0, 0.0)) -> np.ndarray:
+        """Image → crop pixels (2, 3) of this model's crop of ``box_xyxy``, turned, scaled
+        and shifted (:func:`pipeline.crop.crop_affine`)."""
         from .crop import crop_affine
 
         return crop_affine(
@@ -484,7 +486,7 @@ class CropKeypointModel:
         perturbation (rotation_deg, scale, (shift_x, shift_y)) of its crop, in one
         batch: their spread measures how far the model can be trusted on this crop."""
         perts = PERTURBATIONS if perturbations is None else perturbations
-        found = self.read_crops(image_bgr, [self._affine(box_xyxy, r, k, sh) for r, k, sh in perts])
+        found = self.read_crops(image_bgr, [self.affine(box_xyxy, r, k, sh) for r, k, sh in perts])
         return np.stack([ck.keypoints_xy for ck in found])
 
     def refine_detections(
@@ -506,7 +508,7 @@ class CropKeypointModel:
         usable, affines = [], []
         for i, d in enumerate(detections):
             try:
-                affines += [self._affine(d.box_xyxy, r, k, sh) for r, k, sh in perts]
+                affines += [self.affine(d.box_xyxy, r, k, sh) for r, k, sh in perts]
             except GeometryError:
                 continue
             usable.append(i)
@@ -538,4 +540,4 @@ class CropKeypointModel:
         """Keypoints of each box (N, 4) in ``image_bgr``, from one batch of crops; the crop
         may be turned, scaled and shifted.  Raises GeometryError for an empty box."""
         boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
-        return self.read_crops(image_bgr, [self._affine(b, rotation_deg, scale, shift_xy) for b in boxes])
+        return self.read_crops(image_bgr, [self.affine(b, rotation_deg, scale, shift_xy) for b in boxes])
