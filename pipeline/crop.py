@@ -79,18 +79,31 @@ def crop_to_image_xy(A: np.ndarray, xy: np.ndarray) -> np.ndarray:
 
 def crop_pixels(image: np.ndarray, A: np.ndarray, size_px: int) -> np.ndarray:
     """The crop (size_px, size_px, 3) of a BGR ``image`` under ``A``; area-averaged
-    when the crop shrinks the image by more than two (no aliasing of fine marks)."""
+    when the crop shrinks the image by more than two (no aliasing of fine marks).
+    Only the part of the image under the crop (and a few pixels round it) is
+    shrunk: on a 1280 × 960 photo, shrinking all of it for each of the seven
+    perturbed crops took most of the reader's time."""
     A = np.asarray(A, dtype=np.float64)
     k = float(np.sqrt(abs(np.linalg.det(A[:, :2]))))
     if k < 0.5:
-        # Shrink first with INTER_AREA to about twice the crop's scale, then warp.
         h, w = image.shape[:2]
-        small = cv2.resize(
-            image, (max(1, round(w * 2 * k)), max(1, round(h * 2 * k))), interpolation=cv2.INTER_AREA
+        # The crop's footprint in the image, padded by the area filter's reach.
+        corners = crop_to_image_xy(
+            A, np.array([[0, 0], [size_px, 0], [0, size_px], [size_px, size_px]]) - 0.5
         )
-        fx, fy = small.shape[1] / w, small.shape[0] / h
-        # Pixel centres: small u = fx (x + 0.5) - 0.5, so x = (u + 0.5) / fx - 0.5.
-        to_image = np.array([[1 / fx, 0, 0.5 / fx - 0.5], [0, 1 / fy, 0.5 / fy - 0.5], [0, 0, 1.0]])
+        pad = 2.0 / k
+        x0, y0 = (int(np.clip(np.floor(v - pad), 0, m)) for v, m in zip(corners.min(0), (w, h), strict=True))
+        x1, y1 = (int(np.clip(np.ceil(v + pad), 0, m)) for v, m in zip(corners.max(0), (w, h), strict=True))
+        if x1 - x0 < 1 or y1 - y0 < 1:  # entirely outside the image: all fill
+            return np.full((size_px, size_px, 3), CROP_FILL, dtype=image.dtype)
+        roi = image[y0:y1, x0:x1]
+        rw, rh = x1 - x0, y1 - y0
+        small = cv2.resize(
+            roi, (max(1, round(rw * 2 * k)), max(1, round(rh * 2 * k))), interpolation=cv2.INTER_AREA
+        )
+        fx, fy = small.shape[1] / rw, small.shape[0] / rh
+        # Pixel centres: small u = fx (x - x0 + 0.5) - 0.5, so x = (u + 0.5) / fx - 0.5 + x0.
+        to_image = np.array([[1 / fx, 0, 0.5 / fx - 0.5 + x0], [0, 1 / fy, 0.5 / fy - 0.5 + y0], [0, 0, 1.0]])
         A = A @ to_image
         image = small
     return cv2.warpAffine(

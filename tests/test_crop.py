@@ -3,6 +3,7 @@ says, and bad boxes (at the edge, tiny, larger than the image, not finite)."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -70,6 +71,24 @@ def test_a_box_at_the_image_edge_or_larger_than_the_image_is_cropped_with_fill()
         crop = crop_pixels(img, A, 64)
         assert crop.shape == (64, 64, 3)
         assert tuple(crop[0, 0]) == CROP_FILL and (crop == 200).all(axis=2).any()
+
+
+def test_a_shrunk_crop_reads_only_the_part_under_it_and_matches_the_whole_image():
+    # The area filter runs on the crop's footprint only; away from its edges the
+    # crop is the one the whole image shrunk would give (a smooth image: equal to
+    # within the resampling phase), and a crop wholly outside the image is all fill.
+    yy, xx = np.mgrid[:960, :1280]
+    img = np.dstack([(127 + 100 * np.sin(xx / 40.0) * np.cos(yy / 55.0)).astype(np.uint8)] * 3)
+    A = crop_affine(np.array([300.0, 200.0, 1100.0, 1000.0]), size_px=192, margin=0.25, rotation_deg=10)
+    k = np.sqrt(abs(np.linalg.det(A[:, :2])))
+    small = cv2.resize(img, (round(1280 * 2 * k), round(960 * 2 * k)), interpolation=cv2.INTER_AREA)
+    fx, fy = small.shape[1] / 1280, small.shape[0] / 960
+    to_image = np.array([[1 / fx, 0, 0.5 / fx - 0.5], [0, 1 / fy, 0.5 / fy - 0.5], [0, 0, 1.0]])
+    whole = cv2.warpAffine(small, A @ to_image, (192, 192), flags=cv2.INTER_LINEAR, borderValue=CROP_FILL)
+    diff = np.abs(crop_pixels(img, A, 192).astype(int) - whole.astype(int))
+    assert diff.mean() < 1.0 and diff.max() <= 4
+    away = crop_affine(np.array([5000.0, 5000.0, 6000.0, 6000.0]), size_px=192, margin=0.25)
+    assert (crop_pixels(img, away, 192) == CROP_FILL).all()
 
 
 @pytest.mark.parametrize(
