@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,16 @@ from pydantic import ValidationError
 from .errors import AnnotationFileError, GaugeError, ImageFileError, ModelFileError
 from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
 from .report import reading_to_json
-from .schema import KEYPOINT_NAMES, DialLayout, Direction, GaugeSpec, Method, Reason, Skeleton, unavailable
+from .schema import (
+    KEYPOINT_NAMES,
+    DialLayout,
+    Direction,
+    GaugeSpec,
+    Method,
+    Reason,
+    Skeleton,
+    unavailable,
+)
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 DEFAULT_MODEL = STATIC_DIR / "models" / "gauge-pose.onnx"
@@ -38,7 +48,46 @@ class UsageError(GaugeError):
     """A command-line mistake: printed and exit status 2."""
 
 
-def _spec_from_args(args: argparse.Namespace) -> list[GaugeSpec]:
+NO_SCALE_FLAG = "no_scale"
+"""Flag of readings made with no scale given: the value is the needle's position 0-1."""
+
+NO_SCALE_HINT = (
+    "no scale given: values are the needle's position on the sweep (0-1); for a value give "
+    "--min and --max (and --unit, --sweep DEG for the dial's layout) or --spec FILE.json"
+)
+
+
+@dataclass(frozen=True)
+class SpecChoice:
+    """The gauge specs of a ``gauge read``: ``by_image`` (file name → specs) from a
+    per-image spec file, ``specs`` for every other image; ``given`` False when
+    ``specs`` holds no scale anyone gave (readings from it carry :data:`NO_SCALE_FLAG`)."""
+
+    specs: list[GaugeSpec]
+    by_image: dict[str, list[GaugeSpec]]
+    given: bool
+
+    def for_image(self, path: Path) -> list[GaugeSpec]:
+        return self.by_image.get(path.name, self.specs)
+
+    def scaled(self, path: Path) -> bool:
+        return path.name in self.by_image or self.given
+
+
+def _validated_specs(data: Any, where: str) -> list[GaugeSpec]:
+    items = data if isinstance(data, list) else [data]
+    if not items:
+        raise UsageError(f"{where} holds an empty list: give at least one gauge spec")
+    try:
+        return [GaugeSpec.model_validate(item) for item in items]
+    except ValidationError as e:
+        raise UsageError(f"invalid spec in {where}: {e}") from e
+
+
+def _spec_from_args(args: argparse.Namespace) -> SpecChoice:
+    """The specs of the command line: ``--spec FILE`` (a spec, a list matched to the
+    model's class names, or ``{"images": {file name: spec or list}, "default": spec}``
+    for a spec per image), else one spec from ``--min/--max/--unit/--sweep``."""
     if args.spec and (args.min is not None or args.max is not None or args.sweep is not None):
         raise UsageError("give either --spec FILE or --min/--max/--sweep, not both")
     if args.spec:
@@ -49,31 +98,35 @@ def _spec_from_args(args: argparse.Namespace) -> list[GaugeSpec]:
             raise UsageError(f"cannot read spec file {str(path)!r}: {e}") from e
         except RecursionError as e:
             raise UsageError(f"cannot read spec file {str(path)!r}: JSON nested too deeply") from e
-        items = data if isinstance(data, list) else [data]
-        if not items:
-            raise UsageError(f"spec file {str(path)!r} holds an empty list: give at least one gauge spec")
-        try:
-            return [GaugeSpec.model_validate(item) for item in items]
-        except ValidationError as e:
-            raise UsageError(f"invalid spec in {str(path)!r}: {e}") from e
+        if isinstance(data, dict) and "images" in data:
+            if not isinstance(data["images"], dict) or not data["images"]:
+                raise UsageError(f"spec file {str(path)!r}: 'images' must map image file names to specs")
+            by_image = {
+                str(name): _validated_specs(item, f"{str(path)!r} (image {name!r})")
+                for name, item in data["images"].items()
+            }
+            default = data.get("default")
+            if default is None:
+                return SpecChoice([GaugeSpec()], by_image, given=False)
+            return SpecChoice(_validated_specs(default, f"{str(path)!r} (default)"), by_image, given=True)
+        return SpecChoice(_validated_specs(data, f"spec file {str(path)!r}"), {}, given=True)
     if (args.min is None) != (args.max is None):
         raise UsageError("--min and --max go together")
     direction = Direction(args.direction)
     try:
         layout = None if args.sweep is None else DialLayout.symmetric(args.sweep, direction)
-        return [
-            GaugeSpec(
-                id=args.name,
-                name=args.name or "gauge",
-                unit=args.unit or "",
-                min_value=0.0 if args.min is None else args.min,
-                max_value=1.0 if args.max is None else args.max,
-                direction=direction,
-                layout=layout,
-            )
-        ]
+        spec = GaugeSpec(
+            id=args.name,
+            name=args.name or "gauge",
+            unit=args.unit or "",
+            min_value=0.0 if args.min is None else args.min,
+            max_value=1.0 if args.max is None else args.max,
+            direction=direction,
+            layout=layout,
+        )
     except (ValidationError, ValueError) as e:
         raise UsageError(f"invalid scale options: {e}") from e
+    return SpecChoice([spec], {}, given=args.min is not None)
 
 
 def _params(args: argparse.Namespace) -> ValidityParams:
@@ -106,7 +159,7 @@ def _emit(obj: dict[str, Any], args: argparse.Namespace) -> None:
             print(f"    aruco: {a['reason']}", flush=True)
 
 
-def _read_keypoints_file(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
+def _read_keypoints_file(args: argparse.Namespace, choice: SpecChoice) -> int:
     path = Path(args.keypoints)
     params = _params(args)
     bad = 0
@@ -134,7 +187,7 @@ def _read_keypoints_file(args: argparse.Namespace, specs: list[GaugeSpec]) -> in
                 skel = Skeleton.from_dict(rec["keypoints"])
                 size = rec.get("image_size")
                 image_wh = None if size is None else (int(size[0]), int(size[1]))
-                spec = GaugeSpec.model_validate(rec["spec"]) if rec.get("spec") else specs[0]
+                spec = GaugeSpec.model_validate(rec["spec"]) if rec.get("spec") else choice.specs[0]
             except (KeyError, ValueError, TypeError, IndexError, ValidationError) as e:
                 bad += 1
                 msg = f"{path}:{lineno}: {type(e).__name__}: {e}".replace("\n", " ")
@@ -163,7 +216,7 @@ def _crop_model(args: argparse.Namespace):
         raise UsageError(str(e)) from e
 
 
-def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
+def _read_images(args: argparse.Namespace, choice: SpecChoice) -> int:
     from .detector import PoseModel
     from .images import iter_image_paths, load_image
     from .inference import read_image
@@ -183,7 +236,7 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
     paths = iter_image_paths(args.paths)
     if not paths:
         raise UsageError(f"no images found in {args.paths}")
-    bad = 0
+    bad = unscaled = 0
     for n, path in enumerate(paths, 1):
         if not args.json and len(paths) > 1:
             print(f"[{n}/{len(paths)}] {path}", file=sys.stderr, flush=True)
@@ -194,6 +247,7 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
             _emit(reading_to_json(unavailable(Reason.BAD_IMAGE, str(e)), image=str(path)), args)
             continue
         h, w = image.shape[:2]
+        specs = choice.for_image(path)
         results = read_image(
             image,
             model,
@@ -226,21 +280,27 @@ def _read_images(args: argparse.Namespace, specs: list[GaugeSpec]) -> int:
             }
             if res.aruco is not None:
                 extra["aruco"] = res.aruco.to_json()
-            _emit(reading_to_json(res.reading, **extra), args)
+            reading = res.reading
+            if not choice.scaled(path):
+                unscaled += 1
+                reading = reading.model_copy(update={"flags": (*reading.flags, NO_SCALE_FLAG)})
+            _emit(reading_to_json(reading, **extra), args)
+    if unscaled and not args.json:
+        print(NO_SCALE_HINT, file=sys.stderr, flush=True)
     return 1 if bad else 0
 
 
 def _cmd_read(args: argparse.Namespace) -> int:
     if args.store:
         return _read_workspace(args)
-    specs = _spec_from_args(args)
+    choice = _spec_from_args(args)
     if args.keypoints:
         if args.paths:
             raise UsageError("give image PATHs or --keypoints FILE, not both")
-        return _read_keypoints_file(args, specs)
+        return _read_keypoints_file(args, choice)
     if not args.paths:
         raise UsageError("nothing to read: give image files or folders, or --keypoints FILE.jsonl")
-    return _read_images(args, specs)
+    return _read_images(args, choice)
 
 
 def _read_workspace(args: argparse.Namespace) -> int:
@@ -714,7 +774,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--keypoints", metavar="FILE.jsonl", help="read skeletons from JSON lines, no model or image"
     )
     rd.add_argument("--model", metavar="FILE.onnx", help="YOLO-pose ONNX export (default: the bundled model)")
-    rd.add_argument("--spec", metavar="FILE.json", help="gauge spec JSON (one object, or a list per class)")
+    rd.add_argument(
+        "--spec",
+        metavar="FILE.json",
+        help="gauge spec JSON: one object, a list matched to the model's class names, or "
+        '{"images": {"photo.jpg": spec, ...}, "default": spec} for a spec per image '
+        "(static/samples/specs.json)",
+    )
     rd.add_argument("--min", type=float, help="scale minimum (default 0)")
     rd.add_argument("--max", type=float, help="scale maximum (default 1)")
     rd.add_argument("--unit", help="unit of the scale, e.g. bar")
@@ -725,12 +791,32 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DEG",
         help="register a symmetric layout: start and end DEG apart, mid halfway",
     )
-    rd.add_argument("--direction", choices=[d.value for d in Direction], default=Direction.CLOCKWISE.value)
-    rd.add_argument("--method", choices=[m.value for m in Method if m != Method.ARUCO], default="auto")
+    rd.add_argument(
+        "--direction",
+        choices=[d.value for d in Direction],
+        default=Direction.CLOCKWISE.value,
+        help="which way the values grow round the dial (default: %(default)s)",
+    )
+    rd.add_argument(
+        "--method",
+        choices=[m.value for m in Method if m != Method.ARUCO],
+        default="auto",
+        help="rectification: layout (the registered dial layout), virtual_points (the published "
+        "method), virtual_points_sweep (virtual points placed by the registered sweep), raw (angles in the image); auto picks layout, else virtual "
+        "points, else raw (default: %(default)s)",
+    )
     rd.add_argument("--aruco", action="store_true", help="also read through the nearest ArUco marker")
-    rd.add_argument("--aruco-dict", default="DICT_ARUCO_ORIGINAL")
-    rd.add_argument("--marker-mm", type=float, default=30.0, help="ArUco marker side (mm)")
-    rd.add_argument("--conf", type=float, default=0.25, help="detection confidence threshold")
+    rd.add_argument(
+        "--aruco-dict",
+        default="DICT_ARUCO_ORIGINAL",
+        help="OpenCV ArUco dictionary of the markers (default: %(default)s)",
+    )
+    rd.add_argument(
+        "--marker-mm", type=float, default=30.0, help="ArUco marker side in mm (default: %(default)s)"
+    )
+    rd.add_argument(
+        "--conf", type=float, default=0.25, help="detection confidence threshold (default: %(default)s)"
+    )
     rd.add_argument("--no-refine", action="store_true", help="skip needle refinement in the image")
     rd.add_argument(
         "--no-dial-refine",

@@ -213,3 +213,63 @@ def test_odd_spec_and_keypoints_files_are_messages_not_tracebacks(tmp_path):
     assert "not UTF-8" in rows[1]["message"] and rows[2]["reason"] == "bad_input"
     rc, _, err = gauge("export", tmp_path / "no-such-workspace", tmp_path / "out")
     assert rc == 2 and "no workspace" in err and "Traceback" not in err
+
+
+def test_a_spec_per_image_reads_each_sample_with_its_own_scale(tmp_path):
+    """Issue 18 §3: the README's first example reads every shipped sample with its own
+    spec (static/samples/specs.json); an image the file does not name, with no
+    default, reads as a position with flag no_scale and the hint says how to give one."""
+    specs = json.loads((ROOT / "static/samples/specs.json").read_text())["images"]
+    truth = {t["image"]: t for t in json.loads((ROOT / "static/samples/truth.json").read_text())}
+    rc, out, _ = gauge(
+        "read",
+        "static/samples/synthetic-0.jpg",
+        "static/samples/real-1.jpg",
+        "--spec",
+        "static/samples/specs.json",
+        "--json",
+    )
+    assert rc == 0
+    rows = {Path(r["image"]).name: r for r in json_lines(out) if r["gauge_index"] == 0}
+    assert (
+        rows["real-1.jpg"]["unit"] == "psi"
+        and rows["synthetic-0.jpg"]["unit"] == specs["synthetic-0.jpg"]["unit"]
+    )
+    assert rows["synthetic-0.jpg"]["value"] == pytest.approx(
+        truth["synthetic-0.jpg"]["gauges"][0]["value"], abs=0.05
+    )
+    assert not any("no_scale" in r["flags"] for r in rows.values())
+    only_one = tmp_path / "one.json"
+    only_one.write_text(json.dumps({"images": {"real-1.jpg": specs["real-1.jpg"]}}))
+    rc, out, err = gauge("read", "static/samples/real-0.jpg", "static/samples/real-1.jpg", "--spec", only_one)
+    assert rc == 0 and "real-1.jpg #0" in out and "psi" in out.split("real-1.jpg #0")[1].splitlines()[0]
+    assert "no scale given" in err and "--min and --max" in err
+    rc, out, _ = gauge("read", "static/samples/real-0.jpg", "--spec", only_one, "--json")
+    assert "no_scale" in json_lines(out)[0]["flags"]
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"images": {"real-0.jpg": {"min_value": 5, "max_value": 1}}}))
+    rc, _, err = gauge("read", "static/samples/real-0.jpg", "--spec", bad)
+    assert rc == 2 and "real-0.jpg" in err and "Traceback" not in err
+
+
+def test_read_help_explains_every_option_and_shows_defaults():
+    rc, out, _ = gauge("read", "--help")
+    assert rc == 0
+    for text in (
+        "--direction",
+        "--method",
+        "--aruco-dict",
+        "default: 0.25",
+        "default: 30.0",
+        "DICT_ARUCO_ORIGINAL",
+    ):
+        assert text in out
+    import argparse
+
+    from pipeline.cli import build_parser
+
+    read = next(a for a in build_parser()._subparsers._group_actions[0].choices.items() if a[0] == "read")[1]
+    undocumented = [
+        a.option_strings for a in read._actions if not isinstance(a, argparse._HelpAction) and not a.help
+    ]
+    assert not undocumented
