@@ -28,6 +28,11 @@ from .markup import md_text
 RENDER_WIDTH = 2.0
 FOV_DEG = 20.0
 KP_COLOURS = ((66, 135, 245), (250, 200, 30), (235, 64, 52), (40, 200, 200), (220, 60, 220))
+MARKER_RADIUS = 0.005
+"""Keypoint marker radius as a share of the photo's width, at marker size 1 (was 0.008,
+which hid thin needles and numerals)."""
+LINE_THICKNESS = 1.5
+"""Skeleton line thickness, screen pixels."""
 VIS_NAMES = {2: "visible", 1: "occluded", 0: "not labelled"}
 MAX_DISPLAY_SIDE = 2048
 GUI_FREE_FRACTION = 0.72
@@ -261,11 +266,17 @@ class ClientSession:
             ops.on_click(lambda e: self._gauge_op(e.target.value))
             view = gui.add_button_group("View", options=("Fit image", "Zoom to gauge"))
             view.on_click(lambda e: self._view(e.target.value))
+            # Markers small enough to leave the needle and numerals readable; the lines
+            # can be hidden altogether.
+            self.marker_size = gui.add_slider("Marker size", min=0.3, max=2.0, step=0.1, initial_value=1.0)
+            self.show_lines = gui.add_checkbox("Skeleton lines", initial_value=True)
+            for control in (self.marker_size, self.show_lines):
+                control.on_update(lambda _: self._redraw_locked())
             pre = gui.add_button("Pre-label with the model")
             pre.on_click(lambda _: self._prelabel())
         with self._fold("Gauge types", expand=False):
             self.reg_pick = gui.add_dropdown(
-                "Edit", options=("(new)", *self._type_options()[1:]), initial_value="(new)"
+                "Type to edit", options=("(new)", *self._type_options()[1:]), initial_value="(new)"
             )
             self.reg_pick.on_update(lambda _: self._fill_type_form())
             self.reg_name = gui.add_text("Name", initial_value="")
@@ -348,6 +359,8 @@ class ClientSession:
                 cmd = gui.add_command(label, hotkey=key)
                 cmd.on_trigger(lambda _e, mode=mode, fn=fn: self._in_mode(mode, fn))
         self.skeleton_handle = None
+        self.next_handle = None
+        self.next_text = ""
         self._camera_fixed = False
         client.camera.on_update(self._first_camera_report)
         self.open_image(0)
@@ -648,7 +661,11 @@ class ClientSession:
         tid = self._reg_type_id()
         self._estimate = None
         self.reg_use_est.value = False
-        if tid is None:
+        if tid is None:  # "(new)": an empty form, not the last type's values
+            self.reg_name.value, self.reg_unit.value = "", ""
+            self.reg_min.value, self.reg_max.value = 0.0, 10.0
+            self.reg_dir.value, self.reg_sweep.value, self.reg_ticks.value = "clockwise", 270.0, ""
+            self.reg_info.content = "new type: fill in the form and save"
             return
         spec = self.app.ws.gauge_types()[tid]
         self.reg_name.value, self.reg_unit.value = spec.name, spec.unit
@@ -827,6 +844,10 @@ class ClientSession:
         )
 
     # -- drawing --------------------------------------------------------------------------------
+    def _redraw_locked(self) -> None:
+        with self.lock:
+            self._redraw()
+
     def _redraw(self) -> None:
         self._redrawing = True
         try:
@@ -847,7 +868,10 @@ class ClientSession:
         if self.skeleton_handle is not None:
             self.skeleton_handle.remove()
             self.skeleton_handle = None
-        radius = 0.008 * RENDER_WIDTH
+        if self.next_handle is not None:
+            self.next_handle.remove()
+            self.next_handle = None
+        radius = MARKER_RADIUS * RENDER_WIDTH * float(self.marker_size.value)
         segs, cols = [], []
         for gi, g in enumerate(s.gauges):
             active = gi == s.active
@@ -886,9 +910,13 @@ class ClientSession:
                         ]
                     )
                     cols.append([KP_COLOURS[k] if active else (160, 160, 160)] * 2)
-        if segs:
+        if segs and self.show_lines.value:
             self.skeleton_handle = scene.add_line_segments(
-                "/skeleton", np.array(segs), np.array(cols, np.uint8), thickness=3.0, thickness_units="screen"
+                "/skeleton",
+                np.array(segs),
+                np.array(cols, np.uint8),
+                thickness=LINE_THICKNESS,
+                thickness_units="screen",
             )
         options = ("none",) + tuple(f"gauge {i + 1}" for i in range(len(s.gauges)))
         self.gauge_pick.options = options
@@ -910,6 +938,15 @@ class ClientSession:
         else:
             k = s.cursor if not g.labelled()[s.cursor] else st.next_cursor(g, s.cursor)
             nxt = f"Next click places **{KEYPOINT_NAMES[k]}** ({VIS_NAMES[int(g.keypoints[k, 2])]})"
+        # The same on the photo itself, at its top-right corner (viser's notices take the
+        # top-left of the view).
+        self.next_handle = scene.add_label(
+            "/next_click",
+            nxt.replace("**", ""),
+            position=world_from_pixel(self.image_wh[0] - 8.0, 8.0, self.image_wh, z=-0.003),
+            anchor="top-right",
+        )
+        self.next_text = nxt.replace("**", "")
         self.reading.content = nxt + "\n\n" + live_reading_text(s, self.app.ws.gauge_types(), self.image)
 
 

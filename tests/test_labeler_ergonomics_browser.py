@@ -1,0 +1,70 @@
+"""Labeler ergonomics in a real browser (issue 18 §2): the next click's slot shown on
+the photo itself, thin markers and lines that can be hidden, and "(new)" in the
+gauge-type editor giving an empty form."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from test_labeler_browser import _screen, _wait, app_in_browser
+from test_labeler_integrity_browser import _ready
+
+from labeler import app as app_module
+from labeler.app import world_from_pixel
+from labeler.demo import open_demo_workspace
+
+
+def _pixels(page, clip: dict) -> np.ndarray:
+    png = page.screenshot(clip=clip)
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE).astype(float)
+
+
+def test_the_next_slot_is_on_the_photo_and_lines_can_be_hidden(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    with app_in_browser(root) as (_app, _browser, page, sess):
+        _ready(page, sess)
+        sess.go("Next unlabelled")
+        _wait(lambda: sess.next_text.startswith("Next click starts a gauge with start"), what="the next slot")
+        # Scene labels are drawn in WebGL, not in the page: the photo's top-right corner,
+        # where the label stands, changes when the next slot does.
+        page.wait_for_timeout(2000)
+        x, y = _screen(sess.client.camera, world_from_pixel(sess.image_wh[0] - 8.0, 8.0, sess.image_wh))
+        clip = {"x": x - 320, "y": y - 4, "width": 324, "height": 40}
+        before = _pixels(page, clip)
+        page.evaluate("document.activeElement && document.activeElement.blur()")
+        page.keyboard.press("4")
+        _wait(lambda: "center" in sess.next_text, what="the slot following the key")
+        _wait(lambda: np.abs(_pixels(page, clip) - before).mean() > 2.0, what="the label redrawn")
+        with sess.lock:
+            sess.open_image(0)  # back to a labelled image: lines are drawn
+        _wait(lambda: sess.skeleton_handle is not None, what="the skeleton lines")
+        page.get_by_label("Skeleton lines").click()
+        _wait(lambda: sess.skeleton_handle is None and not sess.show_lines.value, what="the lines hidden")
+        assert any(h is not None for h in sess.point_handles)  # the markers stay
+        page.get_by_label("Skeleton lines").click()
+        _wait(lambda: sess.skeleton_handle is not None, what="the lines back")
+        assert app_module.MARKER_RADIUS <= 0.005
+
+
+def test_new_in_the_type_editor_clears_the_form(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    with app_in_browser(root) as (_app, _browser, page, sess):
+        _ready(page, sess)
+        page.get_by_text("Gauge types").first.click()
+        option = next(o for o in sess.reg_pick.options if o.endswith("Boiler pressure"))
+        page.get_by_label("Type to edit").first.click()
+        page.get_by_role("option", name=option).click()
+        _wait(lambda: sess.reg_info.content.startswith("layout"), what="the type's values in the form")
+        assert sess.reg_name.value == "Boiler pressure" and sess.reg_unit.value == "bar"
+        _wait(lambda: page.get_by_label("Max", exact=True).input_value() == "16", what="the page's maximum")
+        page.get_by_label("Type to edit").first.click()
+        page.get_by_role("option", name="(new)").click()
+        _wait(lambda: sess.reg_info.content.startswith("new type"), what="an empty form")
+        assert (sess.reg_unit.value, sess.reg_min.value, sess.reg_max.value, sess.reg_ticks.value) == (
+            "",
+            0.0,
+            10.0,
+            "",
+        )
+        # viser's text fields carry no label; the number fields do.
+        _wait(lambda: page.get_by_label("Max", exact=True).input_value() == "10", what="the page's form")
