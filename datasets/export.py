@@ -35,11 +35,12 @@ import numpy as np
 
 from pipeline.errors import AnnotationFileError, ImageFileError
 from pipeline.images import IMAGE_SUFFIXES, load_image
+from pipeline.layout import HOUSING_MARGIN
 from pipeline.schema import KEYPOINT_NAMES
 
 from .augment import augment
 from .history import csv_cell
-from .store import Workspace
+from .store import Workspace, derive_box
 from .training import data_yaml_text
 from .yolo_pose import PoseLabel, format_pose_line, read_label_file
 
@@ -129,10 +130,16 @@ def export_workspace(
     seed: int = 0,
     progress: Progress | None = None,
     include_unverified: bool = False,
+    box_margin: float = HOUSING_MARGIN,
 ) -> dict[str, int]:
     """Write the labelled images of ``ws`` to ``out`` (a fresh folder, or an earlier
     export's: :func:`prepare_export_folder`); returns images written per split.
-    Unconfirmed model proposals are left out unless ``include_unverified``."""
+    Unconfirmed model proposals are left out unless ``include_unverified``.  Boxes
+    drawn by hand are written as they are; the others are derived again from the
+    keypoints with the housing margin ``box_margin`` (:func:`datasets.store.derive_box`:
+    the tick arc's ellipse where start, mid, end and centre are labelled)."""
+    if not 0 <= box_margin <= 2:
+        raise ValueError(f"box margin must be within 0-2 (share of the tick arc's extent), got {box_margin}")
     if fmt not in ("yolo-pose", "coco"):
         raise ValueError(f"format must be 'yolo-pose' or 'coco', got {fmt!r}")
     class_of, names = _classes(ws)
@@ -164,7 +171,7 @@ def export_workspace(
         labels = [
             PoseLabel(
                 class_of.get(i.gauge_type_id, 0),
-                i.box_xyxy,
+                i.box_xyxy if i.box_manual else derive_box(i.keypoints, row, housing=box_margin),
                 i.keypoints[:, :2],
                 i.keypoints[:, 2].astype(int),
             )

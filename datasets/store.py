@@ -655,14 +655,40 @@ def _split_sql(script: str) -> list[str]:
     return [s.strip() for s in script.split(";") if s.strip()]
 
 
-def derive_box(keypoints: np.ndarray, image: ImageRow, *, margin: float = 0.35) -> np.ndarray:
-    """A gauge box from the labelled keypoints: their bounds grown by ``margin`` of the
-    larger side (the housing lies outside the tick arc), clipped to the image."""
+def derive_box(keypoints: np.ndarray, image: ImageRow, *, housing: float | None = None) -> np.ndarray:
+    """A gauge box from the labelled keypoints, clipped to the image.  With start, mid,
+    end and centre labelled: the bounds of the tick arc's ellipse (through the three
+    marks and their point reflections about the centre, as the virtual points do),
+    grown by ``housing`` of its half-extents (default
+    :data:`pipeline.layout.HOUSING_MARGIN`).  Otherwise, or where no ellipse fits:
+    the labelled points' bounds grown by 0.35 of their larger side."""
+    from pipeline.errors import GeometryError
+    from pipeline.layout import HOUSING_MARGIN, ellipse_about_centre
+
+    kp = np.asarray(keypoints, float)
+    clip = [image.width, image.height, image.width, image.height]
+    housing = HOUSING_MARGIN if housing is None else housing
+    if np.all(kp[:4, 2] > 0):
+        try:
+            _, evals, evecs = ellipse_about_centre(kp[:4, :2])
+        except GeometryError:
+            pass
+        else:
+            # Half-extents of {x : x^T Q x = 1} are sqrt of Q^-1's diagonal.
+            half = np.sqrt(np.diag(evecs @ np.diag(1.0 / evals) @ evecs.T)) * (1.0 + housing)
+            c = kp[3, :2]
+            return np.clip(np.concatenate([c - half, c + half]), 0, clip)
+    return points_box(kp, image)
+
+
+def points_box(keypoints: np.ndarray, image: ImageRow) -> np.ndarray:
+    """The labelled points' bounds grown by 0.35 of their larger side, clipped to the
+    image (the whole image when none is labelled)."""
     kp = np.asarray(keypoints, float)
     pts = kp[kp[:, 2] > 0, :2]
     if len(pts) == 0:
         return np.array([0.0, 0.0, float(image.width), float(image.height)])
     lo, hi = pts.min(0), pts.max(0)
-    pad = margin * max(float(np.max(hi - lo)), 8.0)
+    pad = 0.35 * max(float(np.max(hi - lo)), 8.0)
     box = np.array([lo[0] - pad, lo[1] - pad, hi[0] + pad, hi[1] + pad])
     return np.clip(box, 0, [image.width, image.height, image.width, image.height])

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from datasets.store import InstanceWrite, StaleWriteError, Workspace
+from pipeline.layout import HOUSING_MARGIN
 from pipeline.reader import read_skeleton
 from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Skeleton
 
@@ -317,6 +318,9 @@ class ClientSession:
                 "Augmented copies per image", initial_value=0, min=0, max=100, step=1
             )
             self.ex_split = gui.add_text("Split train,val,test", initial_value="0.7,0.15,0.15")
+            self.ex_margin = gui.add_number(
+                "Housing margin of the boxes", initial_value=HOUSING_MARGIN, min=0.0, max=2.0, step=0.05
+            )
             ex_btn = gui.add_button("Export")
             ex_btn.on_click(lambda _: self._export())
             self.ex_bar = gui.add_progress_bar(0.0, visible=False)
@@ -753,14 +757,16 @@ class ClientSession:
         self._exporting = True
         self.ex_bar.value, self.ex_bar.visible = 0.0, True
         self.ex_info.content = f"exporting to {md_text(out)} …"
-        fmt, n_aug = self.ex_format.value, int(self.ex_augment.value)
+        fmt, n_aug, margin = self.ex_format.value, int(self.ex_augment.value), float(self.ex_margin.value)
 
         def progress(done: int, total: int, elapsed: str) -> None:
             self.ex_bar.value = 100.0 * done / max(total, 1)
             self.ex_info.content = f"exporting to {md_text(out)}: {done} / {total} images ({elapsed})"
 
         def work(ws: Workspace) -> str:
-            counts = export_workspace(ws, out, fmt=fmt, augment_n=n_aug, split=fractions, progress=progress)
+            counts = export_workspace(
+                ws, out, fmt=fmt, augment_n=n_aug, split=fractions, progress=progress, box_margin=margin
+            )
             return f"exported to {md_text(out)}: " + ", ".join(f"{k} {v}" for k, v in counts.items())
 
         self._background(work, self.ex_bar, self.ex_info, "_exporting", failed="Export failed")

@@ -25,6 +25,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from .errors import AnnotationFileError, GaugeError, ImageFileError, ModelFileError
+from .layout import HOUSING_MARGIN
 from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
 from .report import reading_to_json
 from .schema import (
@@ -417,6 +418,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             n=args.n if args.n != 200 else 60,
             seed=args.seed + 20_000,
         )
+    if args.what == "boxes":
+        from benchmarks.boxes import main as bench_boxes
+
+        return bench_boxes(n=args.n if args.n != 200 else 80)
     if args.what == "speed":
         from benchmarks.speed import main as bench_speed
 
@@ -578,6 +583,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
                 seed=args.seed,
                 progress=progress,
                 include_unverified=args.include_unverified,
+                box_margin=args.box_margin,
             )
         except ValueError as e:
             raise UsageError(str(e)) from e
@@ -802,8 +808,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices=[m.value for m in Method if m != Method.ARUCO],
         default="auto",
         help="rectification: layout (the registered dial layout), virtual_points (the published "
-        "method), virtual_points_sweep (virtual points placed by the registered sweep), raw (angles in the image); auto picks layout, else virtual "
-        "points, else raw (default: %(default)s)",
+        "method), virtual_points_sweep (virtual points placed by the registered sweep), raw "
+        "(angles in the image); auto picks layout, else virtual points, else raw (default: %(default)s)",
     )
     rd.add_argument("--aruco", action="store_true", help="also read through the nearest ArUco marker")
     rd.add_argument(
@@ -900,6 +906,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also export model pre-labels nobody has confirmed (left out by default)",
     )
+    ex.add_argument(
+        "--box-margin",
+        type=float,
+        default=HOUSING_MARGIN,
+        help="housing margin of the boxes derived from the keypoints: the tick arc's ellipse grown by "
+        "this share of its extent (default: %(default)s; boxes drawn by hand are kept)",
+    )
     ex.set_defaults(func=_cmd_export)
 
     il = sub.add_parser("import-labels", help="read a YOLO-pose or COCO keypoint set into a workspace")
@@ -986,7 +999,9 @@ def build_parser() -> argparse.ArgumentParser:
     tc.set_defaults(func=_cmd_train_crop)
 
     bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")
-    bn.add_argument("what", choices=["geometry", "model", "augment", "clone", "arch", "crop", "speed"])
+    bn.add_argument(
+        "what", choices=["geometry", "model", "augment", "clone", "arch", "crop", "speed", "boxes"]
+    )
     bn.add_argument(
         "--crop-model", help="'crop', 'model', 'speed': the crop keypoint ONNX model (default: bundled)"
     )

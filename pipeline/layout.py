@@ -72,7 +72,16 @@ class LayoutEstimate:
         return self.uncertainty_deg > MAX_TRUSTED_UNCERTAINTY_DEG
 
 
-def _ellipse_about_centre(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+HOUSING_MARGIN = 0.3
+"""Default housing margin of a derived box: the tick arc's half-extents grown by this
+share.  Measured against the synthetic renderer's gauge boxes (160 scenes, 271 fully
+visible gauges): box IoU median 0.94 (p10 0.82) at 0.3, against 0.70 (p10 0.52) for
+the keypoints' bounds grown by 0.35 of their side; the worst corner 2.8 px off in
+the median (p90 17.8) against 16.9 (p90 42.9); ``gauge bench boxes``.  Real housings
+differ: exports take a ``--box-margin``."""
+
+
+def ellipse_about_centre(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The ellipse through S, M, E (rows 0–2) and their point reflections about C (row
     3): the points about C (3, 2), and the eigenvalues (ascending) and eigenvectors of
     its quadratic form.  Raises GeometryError if no ellipse fits."""
@@ -91,7 +100,7 @@ def _ellipse_about_centre(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
 def _affine_rectify(xy: np.ndarray) -> np.ndarray:
     """Map S, M, E, C (rows 0–3) so the ellipse through S, M, E and their point
     reflections becomes a circle about C.  Raises GeometryError if no ellipse fits."""
-    d, evals, evecs = _ellipse_about_centre(xy)
+    d, evals, evecs = ellipse_about_centre(xy)
     # Symmetric square root: Q = M^T M with M = V sqrt(L) V^T, no reflection.
     M = evecs @ np.diag(np.sqrt(evals)) @ evecs.T
     return np.vstack([(M @ d.T).T, np.zeros((1, 2))])
@@ -100,7 +109,7 @@ def _affine_rectify(xy: np.ndarray) -> np.ndarray:
 def _view_tilt_deg(xy: np.ndarray) -> float:
     """Tilt of the dial plane from the axis ratio of that ellipse (0 for a circle);
     affine reading of a (4, 2) skeleton."""
-    _, evals, _ = _ellipse_about_centre(xy)
+    _, evals, _ = ellipse_about_centre(xy)
     return float(np.degrees(np.arccos(np.clip(np.sqrt(evals[0] / evals[1]), 0.0, 1.0))))
 
 

@@ -306,3 +306,60 @@ def test_a_good_coco_set_imports(tmp_path):
         assert import_labels(ws, root)["instances"] == 1
         (inst,) = ws.instances()
         assert inst.keypoints[3].tolist() == [50, 50, 2] and inst.gauge_type_id is None
+
+
+def _boxes(out: Path) -> list[list[float]]:
+    rows = []
+    for f in sorted((out / "labels").rglob("*.txt")):
+        rows += [[float(v) for v in line.split()[1:5]] for line in f.read_text().splitlines()]
+    return rows
+
+
+def test_boxes_come_from_the_tick_arc_ellipse_with_the_chosen_housing_margin(tmp_path):
+    """Issue 18 §2: on a tilted synthetic dial the derived box fits the true gauge box
+    (IoU > 0.85) where the keypoints' bounds do not; the export's --box-margin grows
+    the derived boxes and leaves boxes drawn by hand as they were."""
+    from datasets.scene import SceneParams, render_scene
+    from datasets.store import ImageRow, derive_box, points_box
+
+    tilted = None
+    for i in range(40):
+        sc = render_scene(np.random.default_rng([4242, i]), SceneParams(max_tilt_deg=70))
+        tilted = next((g for g in sc.gauges if np.all(g.visibility > 0) and g.camera["tilt_deg"] > 45), None)
+        if tilted is not None:
+            break
+    h, w = sc.image.shape[:2]
+    image = ImageRow(id=0, sha256="", file="", original_path="", width=w, height=h)
+    kp = np.column_stack([tilted.keypoints, np.full(5, 2.0)])
+
+    def iou(a, b):
+        iw = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+        ih = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+        return iw * ih / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - iw * ih)
+
+    assert iou(derive_box(kp, image), tilted.box_xyxy) > 0.85
+    assert iou(derive_box(kp, image), tilted.box_xyxy) > iou(points_box(kp, image), tilted.box_xyxy) + 0.05
+    no_mid = kp.copy()
+    no_mid[1, 2] = 0
+    assert np.array_equal(derive_box(no_mid, image), points_box(no_mid, image))
+
+    root = open_demo_workspace(tmp_path / "home")
+    with Workspace(root) as ws:
+        first = ws.instances()[0]
+        hand = np.array([10.0, 20.0, 300.0, 330.0])
+        ws.save_instance(first.image_id, first.keypoints, box_xyxy=hand, instance_id=first.id)
+        other = next(i for i in ws.images() if i.id != first.image_id)
+        ws.save_instance(other.id, first.keypoints)
+        wide, tight = tmp_path / "wide", tmp_path / "tight"
+        export_workspace(ws, wide, box_margin=0.6, split=(1, 0, 0))
+        export_workspace(ws, tight, box_margin=0.1, split=(1, 0, 0))
+        img = ws.image(first.image_id)
+    hand_norm = [(hand[0] + hand[2]) / 2 / img.width, (hand[1] + hand[3]) / 2 / img.height]
+    hand_norm += [(hand[2] - hand[0]) / img.width, (hand[3] - hand[1]) / img.height]
+    b_wide, b_tight = _boxes(wide), _boxes(tight)
+    kept = [b for b in b_wide if np.allclose(b, hand_norm, atol=1e-5)]
+    assert len(kept) == 1 and kept[0] in b_tight
+    derived = [(a, b) for a, b in zip(b_wide, b_tight, strict=True) if a != kept[0]]
+    assert derived and all(a[2] > b[2] * 1.2 and a[3] > b[3] * 1.2 for a, b in derived)
+    rc = run_gauge("export", root, tmp_path / "bad", "--box-margin", "-1")
+    assert rc.returncode == 2 and "box margin" in rc.stderr
