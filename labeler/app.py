@@ -23,6 +23,7 @@ from pipeline.layout import HOUSING_MARGIN
 from pipeline.reader import read_skeleton
 from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Skeleton
 
+from . import image_list
 from . import state as st
 from .markup import md_text
 
@@ -36,6 +37,7 @@ LINE_THICKNESS = 1.5
 """Skeleton line thickness, screen pixels."""
 VIS_NAMES = {2: "visible", 1: "occluded", 0: "not labelled"}
 MAX_DISPLAY_SIDE = 2048
+PICK_IMAGE = "(pick an image)"
 GUI_FREE_FRACTION = 0.72
 """Share of the view's width left of the control panel (viser's large control width)."""
 
@@ -245,6 +247,16 @@ class ClientSession:
         with self._fold("Image"):
             row = gui.add_button_group("Go", options=("Previous", "Next", "Next unlabelled"))
             row.on_click(lambda e: self.go(e.target.value))
+            self.list_filter = gui.add_dropdown(
+                "Show images", options=image_list.FILTERS, initial_value="all"
+            )
+            self.list_filter.on_update(lambda _: self._refresh_image_list())
+            self.image_list = gui.add_dropdown("Jump to", options=(PICK_IMAGE,), initial_value=PICK_IMAGE)
+            self.image_list.on_update(lambda _: self._jump())
+            self.list_filter.options = image_list.filter_options(
+                {i: spec.name for i, spec in app.ws.gauge_types().items()}
+            )
+            self._refresh_image_list()
         with self._fold("Keypoints"):
             self.cursor = gui.add_dropdown("Next click places", options=KEYPOINT_NAMES, initial_value="start")
             self.cursor.on_update(
@@ -535,6 +547,24 @@ class ClientSession:
             else:
                 self._face_on_camera()
 
+    def _refresh_image_list(self) -> None:
+        """The *Jump to* list: the images the *Show images* filter keeps, by original
+        name, under a "(pick an image)" entry that does nothing (so that setting the
+        list from here never moves the tab to another image)."""
+        ws = self.app.ws
+        images = [ws.image(i) for i in self.image_ids]
+        keep = image_list.shown(images, ws.instances(), self.list_filter.value)
+        self.image_list.options = (PICK_IMAGE, *(image_list.label(i, images[i]) for i in keep))
+        self.image_list.value = PICK_IMAGE
+
+    def _jump(self) -> None:
+        if self.image_list.value == PICK_IMAGE:
+            return
+        index = int(self.image_list.value.split(":")[0]) - 1
+        if index != self.index:
+            with self.lock:
+                self.open_image(index)
+
     def go(self, where: str) -> None:
         with self.lock:
             if where == "Previous":
@@ -725,6 +755,9 @@ class ClientSession:
         options = ("(new)", *self._type_options()[1:])
         self.reg_pick.options = options
         self.reg_pick.value = next(o for o in options if o.startswith(f"{tid}:"))
+        self.list_filter.options = image_list.filter_options(
+            {i: spec.name for i, spec in self.app.ws.gauge_types().items()}
+        )
         self.reg_info.content = f"saved: {md_text(spec.name)}"
         with self.lock:
             self._redraw()

@@ -68,3 +68,32 @@ def test_new_in_the_type_editor_clears_the_form(tmp_path):
         )
         # viser's text fields carry no label; the number fields do.
         _wait(lambda: page.get_by_label("Max", exact=True).input_value() == "10", what="the page's form")
+
+
+def test_the_image_list_filters_and_jumps_by_original_name(tmp_path):
+    from datasets.store import Workspace
+    from labeler import image_list
+
+    root = open_demo_workspace(tmp_path)
+    with Workspace(root) as ws:
+        images, instances = ws.images(), ws.instances()
+        labelled = {i.image_id for i in instances}
+        assert image_list.shown(images, instances, "unlabelled") == [
+            k for k, im in enumerate(images) if im.id not in labelled
+        ]
+        assert image_list.shown(images, instances, "unverified") == []
+    with app_in_browser(root) as (_app, _browser, page, sess):
+        _ready(page, sess)
+        page.get_by_label("Show images").first.click()
+        page.get_by_role("option", name="unlabelled").click()
+        _wait(
+            lambda: len(sess.image_list.options) == 1 + len(images) - len(labelled), what="the filtered list"
+        )
+        target = sess.image_list.options[-1]
+        assert target.split(": ", 1)[1] in {im.original_path.rsplit("/", 1)[-1] for im in images}
+        page.get_by_label("Jump to").first.click()
+        page.get_by_role("option", name=target).click()
+        index = int(target.split(":")[0]) - 1
+        _wait(lambda: sess.index == index, what="the image jumped to")
+        page.wait_for_timeout(1500)
+        assert sess.index == index and f"Image {index + 1} / {len(images)}" in sess.title.content
