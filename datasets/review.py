@@ -79,10 +79,12 @@ def flag_reading(reading: dict, *, previous_normalized: float | None, settings: 
 
 # -- the review queue and decisions ------------------------------------------------------------
 
-ACTIONS = ("accept", "correct", "manual", "reject")
+ACTIONS = ("accept", "correct", "manual", "reject", "retype")
 """accept: the model's reading stands; correct: keypoints were corrected and the engine
 read them again (the corrected skeleton becomes a training label); manual: a person
-typed the value; reject: no value (e.g. not a gauge, unreadable)."""
+typed the value; reject: no value (e.g. not a gauge, unreadable); retype: the gauge is
+of another registered type, and the engine read its keypoints again with that type's
+scale (the reading, and its gauge instance, move to the type)."""
 SORTS = ("priority", "newest", "oldest", "confidence", "flags")
 FLAG_PRIORITY = ("unavailable", "aruco_disagrees", "low_confidence", "jump", "low_quality", "preview_model")
 """Flags by how much a reading carrying them needs a person, most first."""
@@ -107,6 +109,10 @@ class Decision:
     """(5, 3) corrected x, y, visibility, for ``correct``."""
     author: str
     created_at: str
+    from_gauge_type_id: int | None = None
+    """For ``retype``: the type the reading was read with before."""
+    to_gauge_type_id: int | None = None
+    """For ``retype``: the type it moved to."""
 
 
 @dataclass(frozen=True)
@@ -175,13 +181,23 @@ class ReviewItem:
                 "correct": "corrected",
                 "manual": "manual",
                 "reject": "rejected",
+                "retype": "retyped",
             }[self.decision.action]
         )
 
 
 def _decision(row) -> Decision:
     kp = None if row["keypoints_json"] is None else np.array(json.loads(row["keypoints_json"]), np.float64)
-    return Decision(row["id"], row["action"], row["value"], kp, row["author"], row["created_at"])
+    return Decision(
+        row["id"],
+        row["action"],
+        row["value"],
+        kp,
+        row["author"],
+        row["created_at"],
+        row["from_gauge_type_id"],
+        row["to_gauge_type_id"],
+    )
 
 
 def reading_items(
@@ -290,13 +306,20 @@ def spec_for_type(specs: dict[int, GaugeSpec], type_id: int | None) -> GaugeSpec
 
 
 def reread(
-    ws, it: ReviewItem, keypoints: np.ndarray, *, image: np.ndarray | None = None, method: str = "auto"
+    ws,
+    it: ReviewItem,
+    keypoints: np.ndarray,
+    *,
+    image: np.ndarray | None = None,
+    method: str = "auto",
+    gauge_type_id: int | None = None,
 ):
     """The engine's reading of corrected ``keypoints`` (5, 3) on the item's image with its
-    gauge type (``method``: ``auto``, or ``raw`` for the angles in the image unrectified)."""
+    gauge type, or ``gauge_type_id``'s (``method``: ``auto``, or ``raw`` for the angles
+    in the image unrectified)."""
     from pipeline.reader import read_skeleton
 
-    spec = spec_for_type(ws.gauge_types(), it.gauge_type_id)
+    spec = spec_for_type(ws.gauge_types(), it.gauge_type_id if gauge_type_id is None else gauge_type_id)
     img = ws.load(it.image_id) if image is None else image
     kp = np.asarray(keypoints, np.float64).reshape(5, 3)
     sk = Skeleton.from_xy(kp[:, :2], visibility=kp[:, 2])
@@ -312,18 +335,36 @@ def decide(
     author: str = "",
     value: float | None = None,
     keypoints: np.ndarray | None = None,
+    gauge_type_id: int | None = None,
 ) -> Decision:
     """Store a review decision with who and when.  ``correct`` needs ``keypoints``: the
     engine reads them again for the value (a skeleton that is still unavailable is
     refused with its reason), and they are saved as a gauge instance of the image
     (source ``review``), so the next training export carries them.
-    ``manual`` needs a finite ``value``."""
+    ``manual`` needs a finite ``value``.  ``retype`` needs ``gauge_type_id``, a
+    registered type other than the reading's: the reviewed keypoints (``keypoints``,
+    else the corrected or the model's) are read again with its scale — the value, or
+    unavailable with its reason — and the reading and its gauge instance move to it."""
     if action not in ACTIONS:
         raise ReviewError(f"action must be one of {ACTIONS}, got {action!r}")
     it = item(ws, reading_id)
     kp_json = None
     instance_id = None
-    if action == "manual":
+    moved = (None, None)
+    if action == "retype":
+        types = ws.gauge_types()
+        if gauge_type_id not in types:
+            raise ReviewError(f"retype: no registered gauge type with id {gauge_type_id}")
+        if gauge_type_id == it.gauge_type_id:
+            raise ReviewError(f"retype: the reading is already of type {types[gauge_type_id].name!r}")
+        kp = it.keypoints if keypoints is None else np.asarray(keypoints, np.float64).reshape(5, 3)
+        if kp is None or not np.all(np.isfinite(kp)):
+            raise ReviewError("retype: the reading has no keypoints to read again")
+        r = reread(ws, it, kp, gauge_type_id=gauge_type_id)
+        value = r.value if r.ok else None
+        kp_json = json.dumps([[float(x), float(y), int(v)] for x, y, v in kp])
+        moved = (it.gauge_type_id, gauge_type_id)
+    elif action == "manual":
         if value is None or not math.isfinite(value):
             raise ReviewError("manual: type a finite value")
     elif action == "correct":
@@ -358,11 +399,18 @@ def decide(
         value = None
     with ws.transaction() as c:
         cur = c.execute(
-            "INSERT INTO review_decisions (reading_id, action, value, keypoints_json, author, created_at) "
-            "VALUES (?, ?, ?, ?, ?, ?)",
-            (reading_id, action, value, kp_json, author, _now()),
+            "INSERT INTO review_decisions (reading_id, action, value, keypoints_json, author, created_at, "
+            "from_gauge_type_id, to_gauge_type_id) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+            (reading_id, action, value, kp_json, author, _now(), *moved),
         )
         if instance_id is not None:
             c.execute("UPDATE readings SET instance_id = ? WHERE id = ?", (instance_id, reading_id))
+        if action == "retype":
+            c.execute("UPDATE readings SET gauge_type_id = ? WHERE id = ?", (gauge_type_id, reading_id))
+            c.execute(
+                "UPDATE gauge_instances SET gauge_type_id = ?, version = version + 1 WHERE id = "
+                "(SELECT instance_id FROM readings WHERE id = ?)",
+                (gauge_type_id, reading_id),
+            )
         row = c.execute("SELECT * FROM review_decisions WHERE id = ?", (cur.lastrowid,)).fetchone()
     return _decision(row)

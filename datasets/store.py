@@ -137,6 +137,11 @@ MIGRATIONS: tuple[str, ...] = (
         PRIMARY KEY (image_id, model_id)
     );
     """,
+    # 7: a review decision that moves a reading to another gauge type keeps both types.
+    """
+    ALTER TABLE review_decisions ADD COLUMN from_gauge_type_id INTEGER;
+    ALTER TABLE review_decisions ADD COLUMN to_gauge_type_id INTEGER;
+    """,
 )
 CLAIM_LEASE_S = 900.0
 """A claim by a process on another machine lapses after this long without a reading."""

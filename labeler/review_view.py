@@ -113,6 +113,10 @@ class ReviewView:
             self.manual = gui.add_number("Manual value", initial_value=0.0)
             man = gui.add_button("Save manual value")
             man.on_click(lambda _: self.act("Manual"))
+            # A reading read with the wrong type: move it (and its gauge) to another one.
+            self.move_to = gui.add_dropdown("Move to type", options=self._type_options()[1:] or ("-",))
+            move = gui.add_button("Move reading to this type")
+            move.on_click(lambda _: self.act("Retype"))
         with self._folder("History", expand=False):
             self.hist_of = gui.add_dropdown(
                 "Of", options=self._history_options(), initial_value="all readings"
@@ -230,6 +234,11 @@ class ReviewView:
                         d = decide(self.ws, rid, "accept", author=author)
                 elif what == "Reject":
                     d = decide(self.ws, rid, "reject", author=author)
+                elif what == "Retype":
+                    if self.move_to.value == "-":
+                        raise ReviewError("move: no gauge type is registered")
+                    tid = int(self.move_to.value.split(":")[0])
+                    d = decide(self.ws, rid, "retype", gauge_type_id=tid, keypoints=self.kp, author=author)
                 else:
                     d = decide(self.ws, rid, "manual", value=float(self.manual.value), author=author)
             except ReviewError as e:

@@ -41,7 +41,7 @@ def test_thresholds_come_from_the_workspace_and_migrations_upgrade_old_files(tmp
     (tmp_path / "old").mkdir()
     (tmp_path / "old.sqlite").rename(tmp_path / "old" / "workspace.sqlite")
     with Workspace(tmp_path / "old") as ws:
-        assert ws.schema_version() == SCHEMA_VERSION == 6
+        assert ws.schema_version() == SCHEMA_VERSION == 7
         cols = [r[1] for r in ws.conn.execute("PRAGMA table_info(readings)")]
         assert "flags_json" in cols and "gauge_type_id" in cols
 
@@ -259,3 +259,37 @@ def test_csv_cells_that_would_run_as_formulas_are_made_inert():
         and csv_cell("ok") == "ok"
         and csv_cell(None) is None
     )
+
+
+def test_a_reading_moves_to_another_gauge_type_and_is_read_with_its_scale(tmp_path):
+    """Issue 18 §2: a reading read with the wrong type moves to another registered type;
+    the engine reads its keypoints again with that scale, the reading and its gauge
+    instance carry the new type, and the decision keeps both types."""
+    manifest = json.loads((DEMO_DIR / "demo.json").read_text())
+    truth = {m["file"]: m for m in manifest["images"]}
+    with _patrolled(tmp_path) as ws:
+        files = {im.id: im.original_path for im in ws.images()}
+        it = next(q for q in reading_items(ws) if Path(files[q.image_id]).name == "boiler-0.jpg")
+        old = ws.gauge_types()[it.gauge_type_id]
+        # The same dial's layout, another scale: 0-160 psi instead of 0-16 bar.
+        other = ws.add_gauge_type(
+            old.model_copy(update={"id": None, "name": "psi dial", "unit": "psi", "max_value": 160.0})
+        )
+        kp = np.array(truth["boiler-0.jpg"]["keypoints"], float)
+        with pytest.raises(ReviewError, match="already"):
+            decide(ws, it.reading_id, "retype", gauge_type_id=it.gauge_type_id, keypoints=kp)
+        with pytest.raises(ReviewError, match="no registered"):
+            decide(ws, it.reading_id, "retype", gauge_type_id=9999, keypoints=kp)
+        d = decide(ws, it.reading_id, "retype", gauge_type_id=other, keypoints=kp, author="ana")
+        before = reread(ws, it, kp)
+        assert d.value == pytest.approx(before.value * 10, rel=1e-6)
+        assert (d.from_gauge_type_id, d.to_gauge_type_id) == (it.gauge_type_id, other)
+        moved = item(ws, it.reading_id)
+        assert moved.gauge_type_id == other and moved.gauge_type == "psi dial" and moved.source == "retyped"
+        assert moved.final_value == pytest.approx(d.value) and moved.final_status == "ok"
+        linked = ws.conn.execute(
+            "SELECT instance_id FROM readings WHERE id = ?", (it.reading_id,)
+        ).fetchone()[0]
+        if linked is not None:
+            assert next(i for i in ws.instances(it.image_id) if i.id == linked).gauge_type_id == other
+        assert [h["gauge_type"] for h in history(ws) if h["reading_id"] == it.reading_id] == ["psi dial"]

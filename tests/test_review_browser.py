@@ -94,3 +94,37 @@ def test_correct_one_keypoint_and_accept(tmp_path):
             line = (tmp_path / "export" / "labels" / "train" / f"{im.sha256[:16]}.txt").read_text().split()
             assert float(line[5 + 12]) * im.width == pytest.approx(tip[0], abs=1.0)
             assert float(line[5 + 13]) * im.height == pytest.approx(tip[1], abs=1.0)
+
+
+def test_move_a_reading_to_another_gauge_type(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    rid, _image_id, _kp, _true_value = _flagged_reading(root)
+    with Workspace(root) as ws:
+        spec = next(iter(ws.gauge_types().values()))
+        other = ws.add_gauge_type(spec.model_copy(update={"id": None, "name": "Steam psi", "unit": "psi"}))
+    with app_in_browser(root, author="reviewer-2") as (_app, _browser, page, sess):
+        _wait(lambda: sess._camera_fixed, what="the browser's first camera report")
+        page.get_by_role("button", name="Review", exact=True).click()
+        _wait(lambda: sess.mode == "Review" and sess.review.current is not None, what="the review tab")
+        assert sess.review.current.reading_id == rid
+        option = next(o for o in sess.review.move_to.options if o.endswith("Steam psi"))
+        page.get_by_label("Move to type").first.click()
+        page.get_by_role("option", name=option).click()
+        _wait(lambda: sess.review.move_to.value == option, what="the type picked")
+        page.get_by_role("button", name="Move reading to this type").click()
+        with Workspace(root) as ws:
+            row = _wait(
+                lambda: ws.conn.execute(
+                    "SELECT * FROM review_decisions WHERE reading_id = ?", (rid,)
+                ).fetchone(),
+                what="the stored decision",
+            )
+            assert (
+                row["action"] == "retype"
+                and row["to_gauge_type_id"] == other
+                and row["author"] == "reviewer-2"
+            )
+            assert (
+                ws.conn.execute("SELECT gauge_type_id FROM readings WHERE id = ?", (rid,)).fetchone()[0]
+                == other
+            )
