@@ -172,7 +172,7 @@ class ReviewItem:
 
     @property
     def source(self) -> str:
-        """Where the final value comes from: model, accepted, corrected, manual, rejected."""
+        """Where the final value comes from: model, accepted, corrected, manual, rejected, retyped."""
         return (
             "model"
             if self.decision is None

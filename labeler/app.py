@@ -13,12 +13,13 @@ move viser's camera.
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from datasets.store import InstanceWrite, StaleWriteError, Workspace
+from datasets.store import InstanceWrite, StaleWriteError, Workspace, derive_box
 from pipeline.layout import HOUSING_MARGIN
 from pipeline.reader import read_skeleton
 from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Skeleton
@@ -238,6 +239,11 @@ class ClientSession:
         self.image_handle = None
         self.point_handles: list = []
         client.scene.set_up_direction("-y")
+        # Left-drag never orbits: on the photo it pans (the image's own drag handler),
+        # beside it it draws a box to zoom to.
+        self._pan_from = None
+        self._panned_at = -1e9
+        client.scene.on_rect_select()(self._on_box)
         gui = client.gui
         self.mode = "Label"
         modes = gui.add_button_group("Mode", options=("Label", "Review"))
@@ -496,6 +502,7 @@ class ClientSession:
             "/image", rgb, render_width=RENDER_WIDTH, render_height=rh, format="jpeg"
         )
         self.image_handle.on_click(self._on_click)
+        self.image_handle.on_drag("left")(self._on_pan)
         self._face_on_camera()
         name = Path(self.app.ws.image(image_id).original_path).name
         self.title.content = (
@@ -503,9 +510,10 @@ class ClientSession:
         )
         self._redraw()
 
-    def _face_on_camera(self, box_xyxy: np.ndarray | None = None) -> None:
+    def _face_on_camera(self, box_xyxy: np.ndarray | None = None, *, fill: float = 1.15) -> None:
         """Look at the image plane face-on with a narrow field of view (nearly
-        orthographic), framing the whole image or ``box_xyxy`` (pixels)."""
+        orthographic), framing the whole image or ``box_xyxy`` (pixels) with ``fill``
+        times its size in view."""
         w, h = self.image_wh
         box = np.array([0.0, 0.0, w, h]) if box_xyxy is None else np.asarray(box_xyxy, float)
         cx, cy, _ = world_from_pixel((box[0] + box[2]) / 2, (box[1] + box[3]) / 2, self.image_wh)
@@ -520,8 +528,8 @@ class ClientSession:
         box_w = (box[2] - box[0]) / w * RENDER_WIDTH
         box_h = (box[3] - box[1]) / w * RENDER_WIDTH
         half_h = max(box_h / 2, box_w / 2 / (aspect * free))
-        d = (half_h * 1.15) / np.tan(np.radians(FOV_DEG / 2))
-        cx += (1 - free) / 2 * 2 * half_h * 1.15 * aspect
+        d = (half_h * fill) / np.tan(np.radians(FOV_DEG / 2))
+        cx += (1 - free) / 2 * 2 * half_h * fill * aspect
         # Order matters: position moves look_at, and up last keeps the view unrolled.
         cam.fov = np.radians(FOV_DEG)
         cam.position = (cx, cy, -d)
@@ -531,11 +539,56 @@ class ClientSession:
     def _view(self, what: str) -> None:
         g = self.state.active_gauge if self.state is not None else None
         if what == "Zoom to gauge" and g is not None and g.labelled().any():
-            pts = g.keypoints[g.labelled(), :2]
-            pad = max(20.0, 0.35 * float(np.ptp(pts, axis=0).max()))
-            self._face_on_camera(np.array([*(pts.min(0) - pad), *(pts.max(0) + pad)]))
+            # The dial itself (its tick arc's ellipse and a little housing), not the
+            # points' bounds, so that it fills the view.
+            row = self.app.ws.image(self.state.image_id)
+            self._face_on_camera(derive_box(g.keypoints, row, housing=0.12), fill=1.02)
         else:
             self._face_on_camera()
+
+    def _on_pan(self, event) -> None:
+        """Left-drag on the photo pans it (the photo follows the pointer, never tilts):
+        the camera moves opposite to the pointer's travel on the screen since the drag
+        started, at the scale of the camera it started with."""
+        cam = self.client.camera
+        if event.phase == "start":
+            self._pan_from = (np.array(cam.position), np.array(cam.look_at), tuple(event.end_screen_pos))
+            self._panned_at = time.monotonic()
+            return
+        if self._pan_from is None:
+            return
+        pos0, look0, s0 = self._pan_from
+        dist = float(np.linalg.norm(look0 - pos0))
+        view_h = 2.0 * dist * np.tan(float(cam.fov) / 2.0)
+        dx, dy = (event.end_screen_pos[0] - s0[0]), (event.end_screen_pos[1] - s0[1])
+        shift = np.array([dx * view_h * float(cam.aspect), dy * view_h, 0.0])
+        cam.position = tuple(pos0 - shift)
+        cam.look_at = tuple(look0 - shift)
+        cam.up_direction = (0.0, -1.0, 0.0)
+        self._panned_at = time.monotonic()
+        if event.phase == "end":
+            self._pan_from = None
+
+    def _on_box(self, event) -> None:
+        """A left-drag that starts beside the photo draws a box: zoom to it.  (A drag on
+        the photo pans; viser reports it here too, so a drag that just panned is not a box.)"""
+        if time.monotonic() - self._panned_at < 1.0 or self.mode != "Label":
+            return
+        u0, v0 = self._screen_to_pixel(*event.screen_min)
+        u1, v1 = self._screen_to_pixel(*event.screen_max)
+        if abs(u1 - u0) < 4 or abs(v1 - v0) < 4:
+            return
+        self._face_on_camera(np.array([min(u0, u1), min(v0, v1), max(u0, u1), max(v0, v1)]), fill=1.0)
+
+    def _screen_to_pixel(self, sx: float, sy: float) -> tuple[float, float]:
+        """Image pixel under the normalised screen point (sx, sy) (0-1, OpenCV axes)."""
+        cam = self.client.camera
+        pos, look = np.array(cam.position), np.array(cam.look_at)
+        dist = float(np.linalg.norm(look - pos))
+        view_h = 2.0 * dist * np.tan(float(cam.fov) / 2.0)
+        x = look[0] + (sx - 0.5) * view_h * float(cam.aspect)
+        y = look[1] + (sy - 0.5) * view_h
+        return pixel_from_world(x, y, self.image_wh)
 
     def _first_camera_report(self, _camera) -> None:
         # The browser reports its own initial camera once it is up; that report can

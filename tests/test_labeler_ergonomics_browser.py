@@ -97,3 +97,57 @@ def test_the_image_list_filters_and_jumps_by_original_name(tmp_path):
         _wait(lambda: sess.index == index, what="the image jumped to")
         page.wait_for_timeout(1500)
         assert sess.index == index and f"Image {index + 1} / {len(images)}" in sess.title.content
+
+
+def test_left_drag_pans_the_photo_and_a_box_beside_it_zooms(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    with app_in_browser(root) as (_app, _browser, page, sess):
+        _ready(page, sess)
+        cam = sess.client.camera
+        look0, wxyz0 = np.array(cam.look_at), np.array(cam.wxyz)
+        # Drag from a photo pixel away from every marker, 120 px right and 60 px down.
+        x, y = _screen(cam, world_from_pixel(150.0, 650.0, sess.image_wh))
+        page.mouse.move(x, y)
+        page.mouse.down()
+        for k in range(1, 11):
+            page.mouse.move(x + 12 * k, y + 6 * k)
+            page.wait_for_timeout(60)
+        page.mouse.up()
+        _wait(lambda: np.array(cam.look_at)[0] < look0[0] - 0.05, what="the camera panned")
+        page.wait_for_timeout(800)
+        # The photo followed the pointer: the grabbed pixel is under it now, and nothing tilted.
+        gx, gy = _page_xy(page, cam, world_from_pixel(150.0, 650.0, sess.image_wh))
+        assert abs(gx - (x + 120)) < 25 and abs(gy - (y + 60)) < 25, (gx, gy, x + 120, y + 60)
+        assert np.allclose(np.array(cam.wxyz), wxyz0, atol=1e-3)
+        assert len(_instances_of(root)) == 3  # a pan places nothing
+        # A box drawn from beside the photo zooms to it.
+        sess._face_on_camera()
+        page.wait_for_timeout(1500)
+        d0 = float(np.linalg.norm(np.array(cam.position) - np.array(cam.look_at)))
+        bx, by = _page_xy(page, cam, world_from_pixel(40.0, sess.image_wh[1] + 0.0, sess.image_wh))
+        page.mouse.move(bx, by + 20)
+        page.mouse.down()
+        for k in range(1, 11):
+            page.mouse.move(bx + 25 * k, by + 20 - 20 * k)
+            page.wait_for_timeout(60)
+        page.mouse.up()
+        _wait(
+            lambda: float(np.linalg.norm(np.array(cam.position) - np.array(cam.look_at))) < 0.7 * d0,
+            what="the zoom to the box",
+        )
+        assert np.allclose(np.array(cam.wxyz), wxyz0, atol=1e-3)
+
+
+def _page_xy(page, camera, world) -> tuple[float, float]:
+    """Page position of a world point: the camera reports its render size, which viser's
+    adaptive pixel ratio shrinks after an interaction, so scale to the page's."""
+    x, y = _screen(camera, world)
+    vp = page.viewport_size
+    return x * vp["width"] / camera.image_width, y * vp["height"] / camera.image_height
+
+
+def _instances_of(root):
+    from datasets.store import Workspace
+
+    with Workspace(root) as ws:
+        return ws.instances()
