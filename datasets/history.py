@@ -145,18 +145,20 @@ def trend_plot(
         y = int(top + (1 - k / 4) * (h - top - bottom))
         cv2.line(img, (left, y), (w - right, y), (225, 225, 225), 1)
         cv2.putText(img, f"{v:.4g}", (6, y + 4), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    for frac, label in ((0.0, rows[0]["time"]), (1.0, rows[-1]["time"])):
+    # Dates under the axis: five across a time span (one per reading when they share
+    # a time), each "YYYY-MM-DD HH:MM" in the plot's own scale, none cut at the edges.
+    scale = max(0.38, min(0.6, w / 2000))
+    if t_hi > t_lo:
+        tz = datetime.fromisoformat(rows[0]["time"]).tzinfo  # as parsed: same zone back
+        ticks = [(k / 4, datetime.fromtimestamp(t_lo + (t_hi - t_lo) * k / 4, tz=tz)) for k in range(5)]
+        labels = [(frac, d.strftime("%Y-%m-%d %H:%M")) for frac, d in ticks]
+    else:
+        labels = [(0.5, rows[0]["time"][:16].replace("T", " "))]
+    for frac, label in labels:
+        (tw, _), _ = cv2.getTextSize(label, font, scale, 1)
         x = int(left + 10 + frac * (w - left - right - 20))
-        cv2.putText(
-            img,
-            label[:16].replace("T", " "),
-            (max(0, x - 60), h - bottom + 18),
-            font,
-            0.38,
-            (0, 0, 0),
-            1,
-            cv2.LINE_AA,
-        )
+        x = min(max(0, x - tw // 2), w - tw - 2)
+        cv2.putText(img, label, (x, h - bottom + 22), font, scale, (0, 0, 0), 1, cv2.LINE_AA)
     unit = next((r["unit"] for r in rows if r["unit"]), "")
     cv2.putText(img, unit, (6, top - 8), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     pts = np.stack([fx[ok], fy[ok]], axis=1).round().astype(np.int32)

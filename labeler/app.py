@@ -570,9 +570,10 @@ class ClientSession:
             self._pan_from = None
 
     def _on_box(self, event) -> None:
-        """A left-drag that starts beside the photo draws a box: zoom to it.  (A drag on
-        the photo pans; viser reports it here too, so a drag that just panned is not a box.)"""
-        if time.monotonic() - self._panned_at < 1.0 or self.mode != "Label":
+        """A left-drag that starts beside the photo (or the review panels) draws a box:
+        zoom to it.  (A drag on them pans; viser reports it here too, so a drag that just
+        panned is not a box.)"""
+        if time.monotonic() - self._panned_at < 1.0:
             return
         u0, v0 = self._screen_to_pixel(*event.screen_min)
         u1, v1 = self._screen_to_pixel(*event.screen_max)

@@ -123,6 +123,8 @@ class ReviewView:
             )
             self.hist_of.on_update(lambda _: self.draw_history())
             self.hist_img = gui.add_image(np.full((10, 10, 3), 255, np.uint8), label="trend")
+            wide = gui.add_button("Show the trend full width")
+            wide.on_click(lambda _: self.show_trend())
             dl = gui.add_button_group("Download", options=("CSV", "JSON"))
             dl.on_click(lambda e: self.download(e.target.value))
         self.set_visible(False)
@@ -323,6 +325,7 @@ class ReviewView:
             format="jpeg",
         )
         raw.on_click(self.s._on_click)
+        raw.on_drag("left")(self.s._on_pan)
         self._set("raw", raw)
 
     def draw(self, *, frame: bool = False) -> None:
@@ -370,6 +373,7 @@ class ReviewView:
                 format="jpeg",
                 position=(px, 0.0, 0.0),
             )
+            hnd.on_drag("left")(self.s._on_pan)
             self._set(name, hnd)
         for hnd in self.handles:
             if hnd is not None:
@@ -477,6 +481,35 @@ class ReviewView:
     def draw_history(self) -> None:
         rows, title, rng = self._history_rows()
         self.hist_img.image = trend_plot(rows, title=title, value_range=rng)[:, :, ::-1]
+
+    def show_trend(self) -> None:
+        """The trend plot as wide as the three panels, under them in the view, framed."""
+        from .app import RENDER_WIDTH
+
+        with self.s.lock:
+            rows, title, rng = self._history_rows()
+            h, w = (3, 4) if self.image is None else self.image.shape[:2]
+            total = RENDER_WIDTH + 2 * (RENDER_WIDTH * h / w + PANEL_GAP)
+            plot = trend_plot(rows, title=title, value_range=rng, wh=(1800, 520))
+            height = total * plot.shape[0] / plot.shape[1]
+            top = RENDER_WIDTH * h / w / 2 + PANEL_GAP  # below the panels
+            hnd = self.s.client.scene.add_image(
+                "/review/trend",
+                plot[:, :, ::-1].copy(),
+                render_width=total,
+                render_height=height,
+                format="png",
+                position=(total / 2 - RENDER_WIDTH / 2, top + height / 2, 0.0),
+            )
+            hnd.on_drag("left")(self.s._on_pan)
+            self._set("trend", hnd)
+            # Frame it: pixel coordinates of the photo's frame, extended.
+            px_per_world = w / RENDER_WIDTH
+            x0 = 0.0
+            y0 = (top + RENDER_WIDTH * h / w / 2) * px_per_world
+            self.s._face_on_camera(
+                np.array([x0, y0, x0 + total * px_per_world, y0 + height * px_per_world]), fill=1.02
+            )
 
     def download(self, fmt: str) -> None:
         rows, title, _ = self._history_rows()

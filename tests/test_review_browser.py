@@ -128,3 +128,21 @@ def test_move_a_reading_to_another_gauge_type(tmp_path):
                 ws.conn.execute("SELECT gauge_type_id FROM readings WHERE id = ?", (rid,)).fetchone()[0]
                 == other
             )
+
+
+def test_the_trend_plot_shows_full_width_under_the_panels(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    _flagged_reading(root)
+    with app_in_browser(root) as (_app, _browser, page, sess):
+        _wait(lambda: sess._camera_fixed, what="the browser's first camera report")
+        page.get_by_role("button", name="Review", exact=True).click()
+        _wait(lambda: sess.mode == "Review" and sess.review.current is not None, what="the review tab")
+        page.get_by_text("History").first.click()
+        page.get_by_role("button", name="Show the trend full width").click()
+        _wait(lambda: "trend" in sess.review.nodes, what="the wide trend plot")
+        trend = sess.review.nodes["trend"]
+        # As wide as the photo and its two rectified panels together, below them.
+        assert trend.render_width > 4.0 and trend.position[1] > 0
+        page.wait_for_timeout(1500)
+        look = np.array(sess.client.camera.look_at)
+        assert abs(look[1] - trend.position[1]) < 0.2 * trend.render_height + 0.05
