@@ -418,6 +418,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             n=args.n if args.n != 200 else 60,
             seed=args.seed + 20_000,
         )
+    if args.what == "click":
+        from benchmarks.click import main as bench_click
+
+        return bench_click(images=args.n if args.n != 200 else 3)
     if args.what == "boxes":
         from benchmarks.boxes import main as bench_boxes
 
@@ -1000,7 +1004,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")
     bn.add_argument(
-        "what", choices=["geometry", "model", "augment", "clone", "arch", "crop", "speed", "boxes"]
+        "what", choices=["geometry", "model", "augment", "clone", "arch", "crop", "speed", "boxes", "click"]
     )
     bn.add_argument(
         "--crop-model", help="'crop', 'model', 'speed': the crop keypoint ONNX model (default: bundled)"
