@@ -38,6 +38,7 @@ FIELDS = (
     "decided_by",
     "decided_at",
     "time_source",
+    "original_file",
 )
 """Columns of the CSV / keys of the JSON export (a contract: add, never rename or drop)."""
 
@@ -48,6 +49,7 @@ def history_row(it: ReviewItem) -> dict:
         "reading_id": it.reading_id,
         "time": it.image_time,
         "image": it.image_file,
+        "original_file": it.original_file,
         "gauge_type": it.gauge_type,
         "inspection_point": it.point,
         "status": it.final_status,

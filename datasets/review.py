@@ -27,6 +27,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -120,6 +121,7 @@ class ReviewItem:
     reading_id: int
     image_id: int
     image_file: str
+    """The stored file (named by content hash, in the workspace's images/)."""
     image_time: str
     """When the photo was taken (EXIF), else when it was imported."""
     status: str
@@ -139,6 +141,8 @@ class ReviewItem:
     """The latest decision, if any (earlier ones stay in the database)."""
     time_source: str = "import"
     """``exif`` (capture time) or ``import``."""
+    original_file: str = ""
+    """The photo's own file name when it was imported (what people know it by)."""
 
     @property
     def keypoints(self) -> np.ndarray | None:
@@ -223,7 +227,8 @@ def reading_items(
     ):
         latest[r["reading_id"]] = _decision(r)
     sql = (
-        "SELECT r.*, i.file AS image_file, COALESCE(i.captured_at, i.imported_at) AS image_time, "
+        "SELECT r.*, i.file AS image_file, i.original_path AS original_path, "
+        "COALESCE(i.captured_at, i.imported_at) AS image_time, "
         "i.captured_at IS NOT NULL AS captured FROM readings r "
         "JOIN images i ON i.id = r.image_id WHERE 1 = 1"
     )
@@ -253,6 +258,7 @@ def reading_items(
                 reading_id=r["id"],
                 image_id=r["image_id"],
                 image_file=r["image_file"],
+                original_file=Path(r["original_path"] or r["image_file"]).name,
                 image_time=r["image_time"],
                 time_source="exif" if r["captured"] else "import",
                 status=r["status"],

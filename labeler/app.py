@@ -413,7 +413,7 @@ class ClientSession:
             if hnd is not None:
                 hnd.remove()
         self.point_handles = []
-        for attr in ("image_handle", "skeleton_handle"):
+        for attr in ("image_handle", "skeleton_handle", "next_handle"):
             hnd = getattr(self, attr)
             if hnd is not None:
                 hnd.remove()

@@ -169,7 +169,7 @@ class ReviewView:
 
     def _label(self, it) -> str:
         done = f" [{it.decision.action}]" if it.decision else ""
-        return f"#{it.reading_id} {it.image_file[:24]} — {', '.join(it.flags)}{done}"
+        return f"#{it.reading_id} {it.original_file[:32]} — {', '.join(it.flags)}{done}"
 
     def _open(self, idx: int | None) -> None:
         self.s._redrawing = True
@@ -350,7 +350,8 @@ class ReviewView:
             r_kp = r_ar = r_raw = None
         if frame:
             self._show_photo(it, img)
-        # Rectified panels, each as tall as the photo, to its right.
+        # Rectified panels, each as tall as the photo, stacked to its right (the three
+        # fill the view's height rather than a strip across it).
         side = rh
         x = RENDER_WIDTH / 2 + PANEL_GAP + side / 2
         kp_img = (
@@ -364,14 +365,17 @@ class ReviewView:
             ar_img = _message_panel("ArUco\nno marker in this photo")
         else:
             ar_img = rectified_panel(img, r_ar.reading, f"ArUco #{r_ar.marker.id}", spec.unit)
-        for name, pimg, px in (("kp", kp_img, x), ("aruco", ar_img, x + side + PANEL_GAP)):
+        for name, pimg, py in (
+            ("kp", kp_img, -(side + PANEL_GAP) / 2),
+            ("aruco", ar_img, (side + PANEL_GAP) / 2),
+        ):
             hnd = scene.add_image(
                 f"/review/{name}",
                 pimg[:, :, ::-1].copy(),
                 render_width=side,
                 render_height=side,
                 format="jpeg",
-                position=(px, 0.0, 0.0),
+                position=(x, py, 0.0),
             )
             hnd.on_drag("left")(self.s._on_pan)
             self._set(name, hnd)
@@ -440,7 +444,7 @@ class ReviewView:
             f"at {it.decision.created_at}"
         )
         self.panels_md.content = (
-            f"**Reading #{it.reading_id}** — {md_text(it.image_file)}, {md_text(spec.name)}; "
+            f"**Reading #{it.reading_id}** — {md_text(it.original_file)}, {md_text(spec.name)}; "
             f"flags: {', '.join(it.flags) or 'none'}\n\n"
             f"| panel | method | reading | vs keypoint-rectified |\n|---|---|---|---|\n"
             f"| raw | raw: angles in the image{edited} | {raw_line} | {vs_kp(r_raw)} |\n"
@@ -455,15 +459,23 @@ class ReviewView:
         self.s.redraws += 1
 
     def frame(self) -> None:
-        """Frame the three panels."""
+        """Frame the photo and the two panels stacked beside it."""
         if self.image is None:
             return
+        x0, y0, x1, y1 = self._extent()
+        self.s._face_on_camera(np.array([x0, y0, x1, y1]), fill=1.03)
+
+    def _extent(self) -> tuple[float, float, float, float]:
+        """The photo and its panels, in the photo's pixel coordinates (beyond the photo
+        where the panels are)."""
         from .app import RENDER_WIDTH
 
         h, w = self.image.shape[:2]
         rh = RENDER_WIDTH * h / w
-        total = RENDER_WIDTH + 2 * (rh + PANEL_GAP)
-        self.s._face_on_camera(np.array([0.0, 0.0, total / RENDER_WIDTH * w, h]))
+        ppw = w / RENDER_WIDTH  # pixels per world unit
+        width = RENDER_WIDTH + PANEL_GAP + rh
+        half_height = rh + PANEL_GAP / 2
+        return 0.0, h / 2 - half_height * ppw, width * ppw, h / 2 + half_height * ppw
 
     # -- history ------------------------------------------------------------------------------------------
     def _history_rows(self) -> tuple[list[dict], str, tuple[float, float] | None]:
@@ -488,11 +500,15 @@ class ReviewView:
 
         with self.s.lock:
             rows, title, rng = self._history_rows()
-            h, w = (3, 4) if self.image is None else self.image.shape[:2]
-            total = RENDER_WIDTH + 2 * (RENDER_WIDTH * h / w + PANEL_GAP)
+            if self.image is None:
+                return
+            h, w = self.image.shape[:2]
+            ppw = w / RENDER_WIDTH
+            x0, _, x1, y1 = self._extent()
+            total = (x1 - x0) / ppw
             plot = trend_plot(rows, title=title, value_range=rng, wh=(1800, 520))
             height = total * plot.shape[0] / plot.shape[1]
-            top = RENDER_WIDTH * h / w / 2 + PANEL_GAP  # below the panels
+            top = (y1 - h / 2) / ppw + PANEL_GAP  # world y of the plot's top edge: below the panels
             hnd = self.s.client.scene.add_image(
                 "/review/trend",
                 plot[:, :, ::-1].copy(),
@@ -503,13 +519,8 @@ class ReviewView:
             )
             hnd.on_drag("left")(self.s._on_pan)
             self._set("trend", hnd)
-            # Frame it: pixel coordinates of the photo's frame, extended.
-            px_per_world = w / RENDER_WIDTH
-            x0 = 0.0
-            y0 = (top + RENDER_WIDTH * h / w / 2) * px_per_world
-            self.s._face_on_camera(
-                np.array([x0, y0, x0 + total * px_per_world, y0 + height * px_per_world]), fill=1.02
-            )
+            y_top = h / 2 + top * ppw
+            self.s._face_on_camera(np.array([x0, y_top, x1, y_top + height * ppw]), fill=1.02)
 
     def download(self, fmt: str) -> None:
         rows, title, _ = self._history_rows()

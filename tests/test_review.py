@@ -286,6 +286,8 @@ def test_a_reading_moves_to_another_gauge_type_and_is_read_with_its_scale(tmp_pa
         assert (d.from_gauge_type_id, d.to_gauge_type_id) == (it.gauge_type_id, other)
         moved = item(ws, it.reading_id)
         assert moved.gauge_type_id == other and moved.gauge_type == "psi dial" and moved.source == "retyped"
+        # People know the photo by its own name, not the stored content hash.
+        assert moved.original_file == "boiler-0.jpg" != moved.image_file
         assert moved.final_value == pytest.approx(d.value) and moved.final_status == "ok"
         linked = ws.conn.execute(
             "SELECT instance_id FROM readings WHERE id = ?", (it.reading_id,)

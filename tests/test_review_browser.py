@@ -141,8 +141,8 @@ def test_the_trend_plot_shows_full_width_under_the_panels(tmp_path):
         page.get_by_role("button", name="Show the trend full width").click()
         _wait(lambda: "trend" in sess.review.nodes, what="the wide trend plot")
         trend = sess.review.nodes["trend"]
-        # As wide as the photo and its two rectified panels together, below them.
-        assert trend.render_width > 4.0 and trend.position[1] > 0
+        # As wide as the photo and the rectified panels beside it, below them all.
+        assert trend.render_width > 3.0 and trend.position[1] > 1.5
         page.wait_for_timeout(1500)
         look = np.array(sess.client.camera.look_at)
         assert abs(look[1] - trend.position[1]) < 0.2 * trend.render_height + 0.05
