@@ -207,6 +207,8 @@ class InstanceWrite:
     unverified: tuple[int, ...] = ()
     instance_id: int | None = None
     expected_version: int | None = None
+    box_xyxy: np.ndarray | None = None
+    """A box drawn by hand; None derives it from the keypoints."""
 
 
 @dataclass(frozen=True)
@@ -519,13 +521,13 @@ class Workspace:
             for w in writes:
                 kp = np.asarray(w.keypoints, dtype=np.float64).reshape(5, 3)
                 fields = dict(
-                    manual=False,
+                    manual=w.box_xyxy is not None,
                     gauge_type_id=w.gauge_type_id,
                     source=w.source,
                     author=w.author,
                     unverified=w.unverified,
                 )
-                box = derive_box(kp, image)
+                box = derive_box(kp, image) if w.box_xyxy is None else _checked_box(w.box_xyxy, image)
                 if w.instance_id is None:
                     out.append((self._insert_instance(c, image_id, kp, box, **fields), 1))
                     continue
@@ -658,6 +660,14 @@ def _pid_alive(pid: int) -> bool:
 
 def _split_sql(script: str) -> list[str]:
     return [s.strip() for s in script.split(";") if s.strip()]
+
+
+def _checked_box(box_xyxy, image: ImageRow) -> np.ndarray:
+    """A hand-drawn box clipped to the image; WorkspaceError if it is empty or not finite."""
+    box = np.clip(np.asarray(box_xyxy, float).reshape(4), 0, [image.width, image.height] * 2)
+    if not np.all(np.isfinite(box)) or box[2] - box[0] < 1 or box[3] - box[1] < 1:
+        raise WorkspaceError(f"a gauge box must be at least 1 px inside the image, got {list(box_xyxy)}")
+    return box
 
 
 def derive_box(keypoints: np.ndarray, image: ImageRow, *, housing: float | None = None) -> np.ndarray:

@@ -93,6 +93,7 @@ def drafts_from_db(ws: Workspace, image_id: int) -> tuple[tuple[st.GaugeDraft, .
             source=row.source,
             author=row.author,
             unverified=frozenset(row.unverified),
+            box=tuple(float(v) for v in row.box_xyxy) if row.box_manual else None,
         )
         for row in rows
     )
@@ -132,6 +133,7 @@ def save_state(
                 unverified=tuple(sorted(g.unverified)),
                 instance_id=g.instance_id if held else None,
                 expected_version=versions[g.instance_id] if held else None,
+                box_xyxy=None if g.box is None else np.array(g.box),
             )
         )
         slots.append(i)
@@ -243,6 +245,8 @@ class ClientSession:
         # beside it it draws a box to zoom to.
         self._pan_from = None
         self._panned_at = -1e9
+        self._box_armed = False
+        self.box_handle = None
         client.scene.on_rect_select()(self._on_box)
         gui = client.gui
         self.mode = "Label"
@@ -283,6 +287,8 @@ class ClientSession:
             self.type_pick.on_update(lambda _: self._set_type())
             ops = gui.add_button_group("Edit", options=("New gauge", "Delete gauge", "Copy previous image"))
             ops.on_click(lambda e: self._gauge_op(e.target.value))
+            box_ops = gui.add_button_group("Box", options=("Draw box", "Derive box"))
+            box_ops.on_click(lambda e: self._box_op(e.target.value))
             view = gui.add_button_group("View", options=("Fit image", "Zoom to gauge"))
             view.on_click(lambda e: self._view(e.target.value))
             # Markers small enough to leave the needle and numerals readable; the lines
@@ -413,7 +419,7 @@ class ClientSession:
             if hnd is not None:
                 hnd.remove()
         self.point_handles = []
-        for attr in ("image_handle", "skeleton_handle", "next_handle"):
+        for attr in ("image_handle", "skeleton_handle", "next_handle", "box_handle"):
             hnd = getattr(self, attr)
             if hnd is not None:
                 hnd.remove()
@@ -551,6 +557,8 @@ class ClientSession:
         the camera moves opposite to the pointer's travel on the screen since the drag
         started, at the scale of the camera it started with."""
         cam = self.client.camera
+        if self._box_armed:  # the drag draws the gauge's box instead
+            return
         if event.phase == "start":
             self._pan_from = (np.array(cam.position), np.array(cam.look_at), tuple(event.end_screen_pos))
             self._panned_at = time.monotonic()
@@ -578,6 +586,12 @@ class ClientSession:
         u0, v0 = self._screen_to_pixel(*event.screen_min)
         u1, v1 = self._screen_to_pixel(*event.screen_max)
         if abs(u1 - u0) < 4 or abs(v1 - v0) < 4:
+            return
+        if self._box_armed and self.mode == "Label":
+            self._box_armed = False
+            w, h = self.image_wh
+            box = (max(0.0, min(u0, u1)), max(0.0, min(v0, v1)), min(w, max(u0, u1)), min(h, max(v0, v1)))
+            self._do(lambda s: st.set_box(s, box))
             return
         self._face_on_camera(np.array([min(u0, u1), min(v0, v1), max(u0, u1), max(v0, v1)]), fill=1.0)
 
@@ -816,6 +830,21 @@ class ClientSession:
         with self.lock:
             self._redraw()
 
+    def _box_op(self, op: str) -> None:
+        """Draw box: the next drag (on the photo or beside it) is the active gauge's box,
+        kept as drawn (exports keep it); Derive box: back to the box from its keypoints."""
+        if self.state is None or self.state.active_gauge is None:
+            self.client.add_notification("No gauge", "Select or start a gauge first.", auto_close_seconds=3.0)
+            return
+        if op == "Draw box":
+            self._box_armed = True
+            self.client.add_notification(
+                "Draw the box", "Drag a box round the gauge's housing.", auto_close_seconds=4.0
+            )
+        else:
+            self._box_armed = False
+            self._do(lambda s: st.set_box(s, None))
+
     def _gauge_op(self, op: str) -> None:
         if op == "New gauge":
             self._do(lambda s: st.new_gauge(s, gauge_type_id=self.type_default))
@@ -1003,6 +1032,30 @@ class ClientSession:
                         ]
                     )
                     cols.append([KP_COLOURS[k] if active else (160, 160, 160)] * 2)
+        if self.box_handle is not None:
+            self.box_handle.remove()
+            self.box_handle = None
+        g = s.active_gauge
+        if g is not None and (g.box is not None or g.labelled()[:4].all()):
+            # The box the export writes: drawn by hand (solid white), or derived (grey).
+            row = self.app.ws.image(s.image_id)
+            x0, y0, x1, y1 = g.box if g.box is not None else derive_box(g.keypoints, row)
+            corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+            box_segs = [
+                [
+                    world_from_pixel(*corners[i], self.image_wh, -0.001),
+                    world_from_pixel(*corners[(i + 1) % 4], self.image_wh, -0.001),
+                ]
+                for i in range(4)
+            ]
+            colour = (255, 255, 255) if g.box is not None else (150, 150, 150)
+            self.box_handle = scene.add_line_segments(
+                "/gauge_box",
+                np.array(box_segs),
+                np.array([[colour, colour]] * 4, np.uint8),
+                thickness=1.0,
+                thickness_units="screen",
+            )
         if segs and self.show_lines.value:
             self.skeleton_handle = scene.add_line_segments(
                 "/skeleton",

@@ -45,6 +45,8 @@ class GaugeDraft:
     """Who made the last change (stamped by the app; not part of equality)."""
     unverified: frozenset[int] = frozenset()
     """Keypoint indices of a model proposal that nobody has confirmed."""
+    box: tuple[float, float, float, float] | None = None
+    """A box drawn by hand (x0, y0, x1, y1); None: derived from the keypoints."""
 
     def labelled(self) -> np.ndarray:
         return self.keypoints[:, 2] > 0
@@ -68,6 +70,7 @@ class GaugeDraft:
             and self.gauge_type_id == other.gauge_type_id
             and self.source == other.source
             and self.unverified == other.unverified
+            and self.box == other.box
         )
 
     __hash__ = None  # type: ignore[assignment]
@@ -283,3 +286,17 @@ def renumber_instance(state: ImageState, old_id: int, new_id: int) -> ImageState
         undo_stack=fix_stack(state.undo_stack),
         redo_stack=fix_stack(state.redo_stack),
     )
+
+
+def set_box(state: ImageState, box: tuple[float, float, float, float] | None) -> ImageState:
+    """The active gauge's box drawn by hand (x0, y0, x1, y1, pixels, any corner order), or
+    None to derive it from the keypoints again; one undoable edit.  No active gauge:
+    unchanged."""
+    g = state.active_gauge
+    if g is None:
+        return state
+    if box is not None:
+        x0, y0, x1, y1 = (float(v) for v in box)
+        box = (min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1))
+    gauges = tuple(replace(gg, box=box) if i == state.active else gg for i, gg in enumerate(state.gauges))
+    return edit(state, gauges, active=state.active, cursor=state.cursor)

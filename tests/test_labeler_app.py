@@ -138,3 +138,32 @@ def test_prelabel_uses_the_dial_refinement_for_a_type_with_a_layout():
     assert np.all(err[:4] < 0.05), err
     assert np.all(refined[0].keypoints[:, 2] == 2)
     np.testing.assert_allclose(plain[0].keypoints[:, :2], model.predict(img)[0].keypoints_xy)
+
+
+def test_a_hand_drawn_box_is_stored_kept_and_undone(tmp_path):
+    from labeler.app import drafts_from_db
+
+    root = open_demo_workspace(tmp_path)
+    with Workspace(root) as ws:
+        image_id = ws.instances()[0].image_id
+        gauges, versions = drafts_from_db(ws, image_id)
+        s = st.ImageState(image_id=image_id, gauges=gauges, active=0)
+        derived = ws.instances(image_id)[0].box_xyxy.copy()
+        s2 = st.set_box(s, (400.0, 300.0, 100.0, 50.0))  # any corner order
+        s, versions = save_state(ws, s, s2, versions)
+        row = ws.instances(image_id)[0]
+        assert row.box_manual and row.box_xyxy.tolist() == [100.0, 50.0, 400.0, 300.0]
+        # Moving a point keeps the drawn box; reloading the image shows it.
+        s2 = st.move(s, 0, 4, float(row.keypoints[4, 0]) + 3, float(row.keypoints[4, 1]))
+        s, versions = save_state(ws, s, s2, versions)
+        assert ws.instances(image_id)[0].box_xyxy.tolist() == [100.0, 50.0, 400.0, 300.0]
+        assert drafts_from_db(ws, image_id)[0][0].box == (100.0, 50.0, 400.0, 300.0)
+        # Derive box again: back to the box from the keypoints.
+        s2 = st.set_box(s, None)
+        s, versions = save_state(ws, s, s2, versions)
+        row = ws.instances(image_id)[0]
+        assert not row.box_manual and np.abs(row.box_xyxy - derived).max() < 10
+        # An empty box is refused, and nothing is written.
+        with pytest.raises(Exception, match="box"):
+            save_state(ws, s, st.set_box(s, (5000.0, 5000.0, 6000.0, 6000.0)), versions)
+        assert not ws.instances(image_id)[0].box_manual

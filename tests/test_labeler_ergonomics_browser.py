@@ -151,3 +151,32 @@ def _instances_of(root):
 
     with Workspace(root) as ws:
         return ws.instances()
+
+
+def test_draw_a_gauges_box_by_hand(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    with app_in_browser(root) as (_app, _browser, page, sess):
+        _ready(page, sess)
+        image_id = sess.state.image_id
+        assert sess.state.active_gauge is not None and sess.box_handle is not None  # the derived box drawn
+        page.get_by_role("button", name="Draw box").click()
+        _wait(lambda: sess._box_armed, what="the box armed")
+        cam = sess.client.camera
+        (x0, y0), (x1, y1) = (
+            _page_xy(page, cam, world_from_pixel(u, v, sess.image_wh))
+            for u, v in ((200.0, 150.0), (760.0, 620.0))
+        )
+        page.mouse.move(x0, y0)
+        page.mouse.down()
+        for k in range(1, 11):
+            page.mouse.move(x0 + (x1 - x0) * k / 10, y0 + (y1 - y0) * k / 10)
+            page.wait_for_timeout(60)
+        page.mouse.up()
+
+        def stored():
+            rows = [r for r in _instances_of(root) if r.image_id == image_id]
+            return rows[0] if rows and rows[0].box_manual else None
+
+        row = _wait(stored, what="the drawn box stored")
+        assert np.abs(row.box_xyxy - [200.0, 150.0, 760.0, 620.0]).max() < 12, row.box_xyxy
+        assert np.allclose(np.array(cam.wxyz), [1, 0, 0, 0], atol=1e-3)  # no pan, no tilt
