@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.crop import crop_pixels
+from pipeline.crop import crops_pixels
 from pipeline.detector import PERTURBATIONS, CropKeypointModel, PoseModel, letterbox_image, to_blob
 from pipeline.errors import GeometryError
 from pipeline.inference import read_image
@@ -50,10 +50,8 @@ def bare_ms(detector: PoseModel, crop: CropKeypointModel, image: np.ndarray, con
     crops = []
     for d in detector.predict(image, conf=conf):
         try:
-            crops += [
-                crop_pixels(image, crop.affine(d.box_xyxy, r, k, sh), crop.input_size)
-                for r, k, sh in PERTURBATIONS
-            ]
+            affines = [crop.affine(d.box_xyxy, r, k, sh) for r, k, sh in PERTURBATIONS]
+            crops += crops_pixels(image, affines, crop.input_size)
         except GeometryError:
             continue
     t0 = time.perf_counter()

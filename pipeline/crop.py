@@ -79,33 +79,44 @@ def crop_to_image_xy(A: np.ndarray, xy: np.ndarray) -> np.ndarray:
 
 def crop_pixels(image: np.ndarray, A: np.ndarray, size_px: int) -> np.ndarray:
     """The crop (size_px, size_px, 3) of a BGR ``image`` under ``A``; area-averaged
-    when the crop shrinks the image by more than two (no aliasing of fine marks).
-    Only the part of the image under the crop (and a few pixels round it) is
-    shrunk: on a 1280 × 960 photo, shrinking all of it for each of the seven
-    perturbed crops took most of the reader's time."""
-    A = np.asarray(A, dtype=np.float64)
-    k = float(np.sqrt(abs(np.linalg.det(A[:, :2]))))
-    if k < 0.5:
-        h, w = image.shape[:2]
-        # The crop's footprint in the image, padded by the area filter's reach.
-        corners = crop_to_image_xy(
-            A, np.array([[0, 0], [size_px, 0], [0, size_px], [size_px, size_px]]) - 0.5
-        )
-        pad = 2.0 / k
-        x0, y0 = (int(np.clip(np.floor(v - pad), 0, m)) for v, m in zip(corners.min(0), (w, h), strict=True))
-        x1, y1 = (int(np.clip(np.ceil(v + pad), 0, m)) for v, m in zip(corners.max(0), (w, h), strict=True))
-        if x1 - x0 < 1 or y1 - y0 < 1:  # entirely outside the image: all fill
-            return np.full((size_px, size_px, 3), CROP_FILL, dtype=image.dtype)
-        roi = image[y0:y1, x0:x1]
-        rw, rh = x1 - x0, y1 - y0
-        small = cv2.resize(
-            roi, (max(1, round(rw * 2 * k)), max(1, round(rh * 2 * k))), interpolation=cv2.INTER_AREA
-        )
-        fx, fy = small.shape[1] / rw, small.shape[0] / rh
-        # Pixel centres: small u = fx (x - x0 + 0.5) - 0.5, so x = (u + 0.5) / fx - 0.5 + x0.
-        to_image = np.array([[1 / fx, 0, 0.5 / fx - 0.5 + x0], [0, 1 / fy, 0.5 / fy - 0.5 + y0], [0, 0, 1.0]])
-        A = A @ to_image
-        image = small
+    when the crop shrinks the image by more than two (no aliasing of fine marks)."""
+    return crops_pixels(image, [A], size_px)[0]
+
+
+def crops_pixels(image: np.ndarray, affines: list[np.ndarray], size_px: int) -> list[np.ndarray]:
+    """The crops of ``image`` under each of ``affines`` (image → crop, (2, 3)), e.g. the
+    perturbed crops of one box.  Where they shrink the image by more than two, the
+    part of the image under all of them (and a few pixels round it) is area-averaged
+    once, to twice the finest crop's scale, and each crop is cut from that: shrinking
+    the whole of a 1280 × 960 photo once per crop took most of the reader's time."""
+    As = [np.asarray(A, dtype=np.float64) for A in affines]
+    ks = [float(np.sqrt(abs(np.linalg.det(A[:, :2])))) for A in As]
+    if not As:
+        return []
+    k = max(ks)
+    if k >= 0.5:
+        return [_warp(image, A, size_px) for A in As]
+    h, w = image.shape[:2]
+    square = np.array([[0, 0], [size_px, 0], [0, size_px], [size_px, size_px]], float) - 0.5
+    corners = np.vstack([crop_to_image_xy(A, square) for A in As])
+    pad = 2.0 / k  # the area filter's reach
+    x0, y0 = (int(np.clip(np.floor(v - pad), 0, m)) for v, m in zip(corners.min(0), (w, h), strict=True))
+    x1, y1 = (int(np.clip(np.ceil(v + pad), 0, m)) for v, m in zip(corners.max(0), (w, h), strict=True))
+    if x1 - x0 < 1 or y1 - y0 < 1:  # wholly outside the image: all fill
+        return [np.full((size_px, size_px, 3), CROP_FILL, dtype=image.dtype) for _ in As]
+    rw, rh = x1 - x0, y1 - y0
+    small = cv2.resize(
+        image[y0:y1, x0:x1],
+        (max(1, round(rw * 2 * k)), max(1, round(rh * 2 * k))),
+        interpolation=cv2.INTER_AREA,
+    )
+    fx, fy = small.shape[1] / rw, small.shape[0] / rh
+    # Pixel centres: small u = fx (x - x0 + 0.5) - 0.5, so x = (u + 0.5) / fx - 0.5 + x0.
+    to_image = np.array([[1 / fx, 0, 0.5 / fx - 0.5 + x0], [0, 1 / fy, 0.5 / fy - 0.5 + y0], [0, 0, 1.0]])
+    return [_warp(small, A @ to_image, size_px) for A in As]
+
+
+def _warp(image: np.ndarray, A: np.ndarray, size_px: int) -> np.ndarray:
     return cv2.warpAffine(
         image,
         A,

@@ -461,14 +461,20 @@ class CropKeypointModel:
             shift_xy=shift_xy,
         )
 
-    def read_crops(self, image_bgr: np.ndarray, affines: list[np.ndarray]) -> list[CropKeypoints]:
+    def read_crops(
+        self, image_bgr: np.ndarray, affines: list[np.ndarray], *, group: int = 1
+    ) -> list[CropKeypoints]:
         """Keypoints in image pixels of the crops ``affines`` (image → crop, (2, 3) each)
-        of ``image_bgr``, in one batch."""
-        from .crop import crop_pixels, crop_to_image_xy
+        of ``image_bgr``, in one batch.  Each run of ``group`` affines (the perturbed
+        crops of one box) is cut from one shrunk copy of the image under them."""
+        from .crop import crop_to_image_xy, crops_pixels
 
         if not affines:
             return []
-        xy, spread, vis = self.infer(np.stack([crop_pixels(image_bgr, A, self.input_size) for A in affines]))
+        crops = []
+        for a in range(0, len(affines), group):
+            crops += crops_pixels(image_bgr, affines[a : a + group], self.input_size)
+        xy, spread, vis = self.infer(np.stack(crops))
         out = []
         for A, k, s, v in zip(affines, xy, spread, vis, strict=True):
             px_per_crop = 1.0 / float(np.sqrt(abs(np.linalg.det(A[:, :2]))))
@@ -486,7 +492,9 @@ class CropKeypointModel:
         perturbation (rotation_deg, scale, (shift_x, shift_y)) of its crop, in one
         batch: their spread measures how far the model can be trusted on this crop."""
         perts = PERTURBATIONS if perturbations is None else perturbations
-        found = self.read_crops(image_bgr, [self.affine(box_xyxy, r, k, sh) for r, k, sh in perts])
+        found = self.read_crops(
+            image_bgr, [self.affine(box_xyxy, r, k, sh) for r, k, sh in perts], group=len(perts)
+        )
         return np.stack([ck.keypoints_xy for ck in found])
 
     def refine_detections(
@@ -512,7 +520,7 @@ class CropKeypointModel:
             except GeometryError:
                 continue
             usable.append(i)
-        found = self.read_crops(image_bgr, affines)
+        found = self.read_crops(image_bgr, affines, group=len(perts))
         out = list(detections)
         for j, i in enumerate(usable):
             group = found[j * len(perts) : (j + 1) * len(perts)]
