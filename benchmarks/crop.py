@@ -44,7 +44,10 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     and ``crop_label_box`` (on the label's box, reference): centre / tip errors in % of
     the needle length and direction errors, over every labelled needle."""
     from pipeline.images import load_image
+    from pipeline.inference import read_detection
+    from pipeline.reader import ValidityParams
     from pipeline.refine import find_needle
+    from pipeline.schema import GaugeSpec, Method
 
     names = (
         "detector",
@@ -57,6 +60,8 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     )
     rows: dict[str, dict[str, list]] = {k: {"c": [], "t": [], "d": []} for k in names}
     spread_vs_err: list[tuple[float, float]] = []
+    gate_vs_err: list[tuple[float, float]] = []
+    measure = ValidityParams(max_spread_fs=None)
     n = 0
     for smp in samples:
         img = load_image(smp.image_path)
@@ -69,10 +74,20 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
             cands = [("crop_label_box", ref[3], ref[4])]
             d = box_holding(dets, c)
             if d is not None:
-                perturbed = crop.predict_perturbed(img, d.box_xyxy)
+                (rd,) = crop.refine_detections(img, [d])
+                perturbed = rd.keypoints_perturbed_xy
                 k = perturbed[0]  # PERTURBATIONS[0] is the crop itself
                 spread_vs_err.append((_direction_spread_deg(perturbed), _direction_err_deg(k[3], k[4], c, t)))
-                med = np.median(perturbed, axis=0)
+                # The reader's own gate on this gauge, with a nominal 0-1 scale and no
+                # layout (the sources give no scale): its spread against the direction error.
+                r = read_detection(img, rd, GaugeSpec(), Method.AUTO, measure, True, None)
+                gate_vs_err.append(
+                    (
+                        float("inf") if r.spread_fs is None else r.spread_fs,
+                        _direction_err_deg(rd.keypoints_xy[3], rd.keypoints_xy[4], c, t),
+                    )
+                )
+                med = rd.keypoints_xy
                 cands += [("detector", d.keypoints_xy[3], d.keypoints_xy[4]), ("crop", k[3], k[4])]
                 cands.append(("crop_median", med[3], med[4]))
             # The dial refinement's needle line (found over all directions), seeded by
@@ -114,6 +129,7 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
             "direction_median": float(np.median(de)) if de.size else float("nan"),
         }
     out["spread_vs_error"] = spread_vs_err
+    out["gate_vs_error"] = gate_vs_err
     return out
 
 
@@ -184,6 +200,32 @@ def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: lis
             "within_10": (np.mean(a <= 10, axis=0) * 100).tolist() if len(a) else [float("nan")] * 5,
         }
     return out
+
+
+def print_real_gate(pairs: list[tuple[float, float]], default: float | None) -> None:
+    """The reader's gate on the real development set: read with a nominal scale and no
+    layout, the perturbed readings' spread (``spread_fs``) against the needle direction's
+    error (a needle 1 % of a 270° sweep off is 2.7° off)."""
+    a = np.array(pairs, float).reshape(-1, 2)
+    spread, err = a[:, 0], a[:, 1]
+    read = np.isfinite(spread)
+    print(
+        f"\nThe reader's gate on the real set (nominal 0-1 scale, no layout; default {default} %): "
+        f"{read.sum()} of {len(a)} needles give a reading at all"
+    )
+    print("| refuse spread above | kept | kept direction ≤ 3° | kept > 10° (wrong) |")
+    print("|---|---|---|---|")
+    for tau in (0.5, 1.0, 2.0, 3.0, 5.0, None):
+        keep = read if tau is None else read & (spread <= tau)
+        kept = err[keep]
+        label = "no gate" if tau is None else f"{tau:g} %"
+        if not kept.size:
+            print(f"| {label} | 0 % | – | – |")
+            continue
+        print(
+            f"| {label} | {keep.sum() / max(len(a), 1) * 100:.0f} % | {np.mean(kept <= 3) * 100:.0f} % "
+            f"| {np.mean(kept > 10) * 100:.0f} % |"
+        )
 
 
 def print_spread_calibration(pairs: list[tuple[float, float]]) -> None:
@@ -270,6 +312,7 @@ def main(
                 f"| {r['centre_median']:.1f} / {r['tip_median']:.1f} | {r['direction_median']:.1f} |"
             )
         print_spread_calibration(res["spread_vs_error"])
+        print_real_gate(res["gate_vs_error"], DEFAULT_PARAMS.max_spread_fs)
     for family in ("train", "heldout") if n > 0 else ():
         scenes = [render_scene(np.random.default_rng(seed + i), SceneParams(family=family)) for i in range(n)]
         res = evaluate_synthetic(detector, crop, scenes, conf=conf)

@@ -105,6 +105,7 @@ def evaluate_synthetic(
     two_pass: bool,
     refine: bool = False,
     crop: CropKeypointModel | None = None,
+    refine_seed: str = "detector",
 ) -> dict:
     """Detection, keypoints, readings (each gauge with its registered type) and time
     of the reader on ``scenes``; with ``crop`` the second stage places the keypoints
@@ -127,6 +128,7 @@ def evaluate_synthetic(
             two_pass=two_pass,
             refine=refine,
             crop_model=crop,
+            refine_seed=refine_seed,
         )
         t_reader.append(time.perf_counter() - t0)
         if two_pass or crop is None:
@@ -164,7 +166,9 @@ def evaluate_synthetic(
     for m in matches:
         r = m.reading
         if r is None:
-            r = read_detection(m.image, m.det, m.gt.spec, "auto", DEFAULT_PARAMS, refine, None)
+            r = read_detection(
+                m.image, m.det, m.gt.spec, "auto", DEFAULT_PARAMS, refine, None, refine_seed=refine_seed
+            )
         if m.det.keypoints_perturbed_xy is not None:
             spec = m.gt.spec.model_copy(update={"layout": None})
             rn = read_detection(m.image, m.det, spec, "auto", measure, refine, None)
@@ -389,6 +393,7 @@ def main(
     modes: tuple[tuple[bool, bool], ...] = ((False, False), (False, True), (True, False)),
     at_rest: bool = False,
     crop_path: Path | None = None,
+    refine_seed: str = "detector",
 ) -> int:
     """``modes``: (two_pass, dial refinement) pairs to measure.  ``at_rest``: a third
     set whose needles rest on the start or end mark (seed + 2, both families).
@@ -428,9 +433,14 @@ def main(
         for two_pass, refine in modes:
             mode = ("two-pass" if two_pass else "one-pass") + (" + dial refinement" if refine else "")
             mode += "" if crop is None else f" + {crop_path.stem}"
+            mode += (
+                f" (refinement seeded by the {refine_seed}'s centre)" if refine and crop is not None else ""
+            )
             key = f"{path.name} {mode} @{model.input_hw[0]}"
             for set_name, scenes in sets.items():
-                res = evaluate_synthetic(model, scenes, two_pass=two_pass, refine=refine, crop=crop)
+                res = evaluate_synthetic(
+                    model, scenes, two_pass=two_pass, refine=refine, crop=crop, refine_seed=refine_seed
+                )
                 summary[f"{key} / {set_name}"] = print_synthetic(f"{key} / {set_name}", res)
                 by_tilt.setdefault(set_name, []).append((f"{path.stem} {mode}", res["rows"]))
             if real:

@@ -395,6 +395,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             raise UsageError(f"crop model file not found: {crop_path}")
         return bench_model(
             crop_path=crop_path,
+            refine_seed=args.refine_seed,
             models=models,
             out_dir=Path(args.out),
             n=args.n,
@@ -1008,6 +1009,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bn.add_argument(
         "--crop-model", help="'crop', 'model', 'speed': the crop keypoint ONNX model (default: bundled)"
+    )
+    bn.add_argument(
+        "--refine-seed",
+        choices=["detector", "crop"],
+        default="detector",
+        help="'model': seed the dial refinement with the detector's centre or the crop model's",
     )
     bn.add_argument(
         "--no-crop-model",

@@ -52,6 +52,7 @@ def read_image(
     refine: bool = True,
     refine_params: RefineParams | None = None,
     crop_model: CropKeypointModel | None = None,
+    refine_seed: str = "detector",
 ) -> list[GaugeResult]:
     """Every gauge the model finds in ``image`` (BGR), read and validated.
 
@@ -64,8 +65,8 @@ def read_image(
 
     With ``crop_model`` the five keypoints of each detection come from the
     second-stage crop keypoint model (:class:`~pipeline.detector.CropKeypointModel`);
-    the dial refinement is still seeded by the detector's own centre, the seed it
-    was measured with."""
+    the dial refinement is seeded by the detector's own centre (the seed it was
+    measured with), or with ``refine_seed="crop"`` by the crop model's."""
     t0 = time.perf_counter()
     detections = model.predict_two_pass(image, conf=conf) if two_pass else model.predict(image, conf=conf)
     if crop_model is not None:
@@ -78,7 +79,9 @@ def read_image(
         box_center = (det.box_xyxy[:2] + det.box_xyxy[2:]) / 2
         near = nearest_marker(markers, box_center)
         spec = pick_spec(specs, det.class_name, None if near is None else near.id)
-        reading = read_detection(image, det, spec, method, params, refine, refine_params)
+        reading = read_detection(
+            image, det, spec, method, params, refine, refine_params, refine_seed=refine_seed
+        )
         if model.status == "preview" or (crop_model is not None and crop_model.status == "preview"):
             reading = reading.model_copy(update={"flags": (*reading.flags, "preview_model")})
         ref = None
@@ -107,13 +110,18 @@ def read_detection(
     params: ValidityParams,
     refine: bool,
     refine_params: RefineParams | None,
+    *,
+    refine_seed: str = "detector",
 ) -> Reading:
     """One detection read with ``spec``: from the dial refinement's skeleton when
     ``refine`` and the spec has a layout (see :func:`read_image`), else the model's."""
     h, w = image.shape[:2]
     skeleton, flags = det.skeleton(), ()
     if refine and spec.layout is not None and Method(method) in (Method.AUTO, Method.LAYOUT):
-        ref = refine_skeleton(image, det.box_xyxy, det.stage1_keypoints_xy[3], spec, refine_params)
+        if refine_seed not in ("detector", "crop"):
+            raise ValueError(f"refine_seed must be 'detector' or 'crop', got {refine_seed!r}")
+        seed = det.stage1_keypoints_xy[3] if refine_seed == "detector" else det.keypoints_xy[3]
+        ref = refine_skeleton(image, det.box_xyxy, seed, spec, refine_params)
         if ref.skeleton_xy is None:
             return unavailable(
                 Reason.DIAL_NOT_FOUND,
