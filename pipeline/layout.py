@@ -90,7 +90,10 @@ def ellipse_about_centre(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     A = np.column_stack([d[:, 0] ** 2, d[:, 0] * d[:, 1], d[:, 1] ** 2])
     if abs(np.linalg.det(A)) < 1e-12 * np.abs(A).max() ** 3:
         raise GeometryError("start, mid and end do not fix an ellipse about the center")
-    a, b, c = np.linalg.solve(A, np.ones(3))
+    try:
+        a, b, c = np.linalg.solve(A, np.ones(3))
+    except np.linalg.LinAlgError as e:  # exactly singular (e.g. a point on the centre)
+        raise GeometryError("start, mid and end do not fix an ellipse about the center") from e
     evals, evecs = np.linalg.eigh(np.array([[a, b / 2], [b / 2, c]]))
     if np.any(evals <= 0):
         raise GeometryError("start, mid and end about the center fit a hyperbola, not an ellipse")

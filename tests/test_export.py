@@ -363,3 +363,19 @@ def test_boxes_come_from_the_tick_arc_ellipse_with_the_chosen_housing_margin(tmp
     assert derived and all(a[2] > b[2] * 1.2 and a[3] > b[3] * 1.2 for a, b in derived)
     rc = run_gauge("export", root, tmp_path / "bad", "--box-margin", "-1")
     assert rc.returncode == 2 and "box margin" in rc.stderr
+
+
+@pytest.mark.parametrize(
+    "kp",
+    [
+        [[50, 50, 2]] * 5,  # every point on one pixel
+        [[10, 10, 2], [20, 20, 2], [30, 30, 2], [40, 40, 2], [45, 45, 2]],  # all on a line
+        [[10, 10, 2], [50, 5, 2], [90, 10, 2], [50, 60, 2], [np.nan, 0, 0]],
+    ],
+)
+def test_degenerate_keypoints_still_give_a_box_inside_the_image(kp):
+    from datasets.store import ImageRow, derive_box
+
+    image = ImageRow(id=0, sha256="", file="", original_path="", width=100, height=80)
+    box = derive_box(np.array(kp, float), image)
+    assert np.all(np.isfinite(box)) and 0 <= box[0] <= box[2] <= 100 and 0 <= box[1] <= box[3] <= 80
