@@ -109,10 +109,14 @@ class ValidityParams(BaseModel):
     """With an image: no number unless the needle is found in the image along the
     tip keypoint's direction (refinement succeeded and agrees).  Geometry cannot
     catch a skeleton that is consistent but misplaced; the image can."""
-    max_spread_fs: float | None = Field(2.0, ge=0)
+    max_spread_fs: float | None = Field(1.5, ge=0)
     """Self-consistency gate of the crop model (reason ``inconsistent``): the
     readings of its perturbed crops may deviate from their median by at most this
-    (% of the sweep); None measures the spread without refusing."""
+    (% of the sweep); None measures the spread without refusing.  Calibrated on
+    synthetic scenes no benchmark reports (``gauge bench crop --n 60 --seed 20000``,
+    seeds 40000-40059, read without a layout): the largest threshold that left at
+    most 1 % of gauges confidently wrong (> 5 % FS) in both styles — 0 % at 1.5
+    (unavailable 62 / 76 %), 0.9 / 1.8 % at 2 (CROP_MODEL_CARD.md)."""
 
 
 DEFAULT_PARAMS = ValidityParams()
