@@ -22,25 +22,6 @@ ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-net
 TARGETS = [(330.0, 430.0), (470.0, 250.0), (610.0, 430.0), (470.0, 380.0), (540.0, 300.0)]
 
 
-def _screen(camera, world, page) -> tuple[float, float]:
-    """Page position of a world point (the camera's render size scaled to the page)."""
-    w, x, y, z = camera.wxyz
-    R = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-    pc = R.T @ (np.asarray(world, float) - np.asarray(camera.position, float))
-    f = camera.image_height / 2 / np.tan(camera.fov / 2)
-    vp = page.viewport_size
-    sx, sy = vp["width"] / camera.image_width, vp["height"] / camera.image_height
-    return (camera.image_width / 2 + f * pc[0] / pc[2]) * sx, (
-        camera.image_height / 2 + f * pc[1] / pc[2]
-    ) * sy
-
-
 def _grab(page, x: float, y: float) -> np.ndarray:
     png = page.screenshot(clip={"x": x - 12, "y": y - 12, "width": 24, "height": 24})
     return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE).astype(float)
@@ -64,7 +45,7 @@ def main(*, images: int = 3) -> int:
     if not CHROMIUM.exists():
         print("needs Debian's chromium (apt-get install -y chromium)")
         return 2
-    from labeler.app import LabelerApp, world_from_pixel
+    from labeler.app import LabelerApp, page_position, world_from_pixel
     from labeler.demo import open_demo_workspace
 
     times = []
@@ -83,7 +64,9 @@ def main(*, images: int = 3) -> int:
                     sess.go("Next unlabelled")
                     page.wait_for_timeout(3000)  # the texture upload
                     for u, v in TARGETS:
-                        x, y = _screen(sess.client.camera, world_from_pixel(u, v, sess.image_wh), page)
+                        vp = page.viewport_size
+                        world = world_from_pixel(u, v, sess.image_wh)
+                        x, y = page_position(sess.client.camera, world, (vp["width"], vp["height"]))
                         before = _grab(page, x, y)
                         t0 = time.perf_counter()
                         page.mouse.click(x, y)

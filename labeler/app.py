@@ -62,6 +62,29 @@ def pixel_from_world(x: float, y: float, image_wh: tuple[int, int]) -> tuple[flo
     return float((x / RENDER_WIDTH + 0.5) * w), float((y / rh + 0.5) * h)
 
 
+def page_position(camera, world, viewport_wh: tuple[float, float] | None = None) -> tuple[float, float]:
+    """Where a world point appears in the tab's page (OpenCV camera frame): from the
+    camera the browser reported (``wxyz``, ``position``, ``fov``, render size), scaled
+    to ``viewport_wh`` (CSS px) where given — viser's adaptive pixel ratio renders
+    smaller than the page after an interaction.  For browser tests and benchmarks."""
+    w, x, y, z = camera.wxyz
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    pc = R.T @ (np.asarray(world, float) - np.asarray(camera.position, float))
+    f = camera.image_height / 2 / np.tan(camera.fov / 2)
+    sx = sy = 1.0
+    if viewport_wh is not None:
+        sx, sy = viewport_wh[0] / camera.image_width, viewport_wh[1] / camera.image_height
+    u = camera.image_width / 2 + f * pc[0] / pc[2]
+    v = camera.image_height / 2 + f * pc[1] / pc[2]
+    return u * sx, v * sy
+
+
 def world_from_pixel(
     u: float, v: float, image_wh: tuple[int, int], z: float = 0.0
 ) -> tuple[float, float, float]:

@@ -337,6 +337,17 @@ def _read_workspace(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_model_files(args: argparse.Namespace) -> tuple[Path, Path]:
+    """The detector (``--model``, first) and crop model (``--crop-model``) a bench reads,
+    the bundled ones by default; UsageError for a file that is not there."""
+    detector = Path(args.model[0]) if args.model else DEFAULT_MODEL
+    crop = Path(args.crop_model) if args.crop_model else DEFAULT_CROP_MODEL
+    for f in (detector, crop):
+        if not f.is_file():
+            raise UsageError(f"model file not found: {f}")
+    return detector, crop
+
+
 def _cmd_train_crop(args: argparse.Namespace) -> int:
     from .compat import require_our_datasets
 
@@ -407,11 +418,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "crop":
         from benchmarks.crop import main as bench_crop
 
-        detector = Path(args.model[0]) if args.model else DEFAULT_MODEL
-        crop = Path(args.crop_model) if args.crop_model else DEFAULT_CROP_MODEL
-        for f in (detector, crop):
-            if not f.is_file():
-                raise UsageError(f"model file not found: {f}")
+        detector, crop = _bench_model_files(args)
         return bench_crop(
             detector_path=detector,
             crop_path=crop,
@@ -430,11 +437,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "speed":
         from benchmarks.speed import main as bench_speed
 
-        detector = Path(args.model[0]) if args.model else DEFAULT_MODEL
-        crop = Path(args.crop_model) if args.crop_model else DEFAULT_CROP_MODEL
-        for f in (detector, crop):
-            if not f.is_file():
-                raise UsageError(f"model file not found: {f}")
+        detector, crop = _bench_model_files(args)
         return bench_speed(detector_path=detector, crop_path=crop, count=args.n if args.n != 200 else 8)
     if args.what == "arch":
         from benchmarks.arch import main as bench_arch

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from datasets.store import Workspace
-from labeler.app import LabelerApp, world_from_pixel
+from labeler.app import LabelerApp, page_position, world_from_pixel
 from labeler.demo import open_demo_workspace
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -56,18 +56,8 @@ def _wait(cond, timeout=30.0, what="condition"):
 
 
 def _screen(camera, world) -> tuple[float, float]:
-    """Page position of a world point for the tab's camera (OpenCV camera frame)."""
-    w, x, y, z = camera.wxyz
-    R = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-    pc = R.T @ (np.asarray(world, float) - np.asarray(camera.position, float))
-    f = camera.image_height / 2 / np.tan(camera.fov / 2)
-    return camera.image_width / 2 + f * pc[0] / pc[2], camera.image_height / 2 + f * pc[1] / pc[2]
+    """Page position of a world point for the tab's camera (its render size)."""
+    return page_position(camera, world)
 
 
 def _session(app, exclude=()):

@@ -10,7 +10,7 @@ from test_labeler_browser import _screen, _wait, app_in_browser
 from test_labeler_integrity_browser import _ready
 
 from labeler import app as app_module
-from labeler.app import world_from_pixel
+from labeler.app import page_position, world_from_pixel
 from labeler.demo import open_demo_workspace
 
 
@@ -139,11 +139,8 @@ def test_left_drag_pans_the_photo_and_a_box_beside_it_zooms(tmp_path):
 
 
 def _page_xy(page, camera, world) -> tuple[float, float]:
-    """Page position of a world point: the camera reports its render size, which viser's
-    adaptive pixel ratio shrinks after an interaction, so scale to the page's."""
-    x, y = _screen(camera, world)
     vp = page.viewport_size
-    return x * vp["width"] / camera.image_width, y * vp["height"] / camera.image_height
+    return page_position(camera, world, (vp["width"], vp["height"]))
 
 
 def _instances_of(root):

@@ -20,6 +20,13 @@ from pipeline.reader import read_skeleton
 from pipeline.schema import Skeleton
 
 
+def _stored_decision(ws, rid):
+    return _wait(
+        lambda: ws.conn.execute("SELECT * FROM review_decisions WHERE reading_id = ?", (rid,)).fetchone(),
+        what="the stored decision",
+    )
+
+
 def _flagged_reading(root):
     """boiler-0 read from a skeleton whose tip is on the wrong side of the dial (as a
     bad detection would give): stored through the product's own path, and flagged."""
@@ -76,12 +83,7 @@ def test_correct_one_keypoint_and_accept(tmp_path):
         assert "raw: angles in the image" in rv.panels_md.content and "% FS" in rv.panels_md.content
         page.get_by_role("button", name="Accept", exact=True).click()
         with Workspace(root) as ws:
-            row = _wait(
-                lambda: ws.conn.execute(
-                    "SELECT * FROM review_decisions WHERE reading_id = ?", (rid,)
-                ).fetchone(),
-                what="the stored decision",
-            )
+            row = _stored_decision(ws, rid)
             assert row["action"] == "correct" and row["author"] == "reviewer-1" and row["created_at"]
             assert row["value"] == pytest.approx(true_value, abs=1e-6)
             (inst,) = ws.instances(image_id)
@@ -113,12 +115,7 @@ def test_move_a_reading_to_another_gauge_type(tmp_path):
         _wait(lambda: sess.review.move_to.value == option, what="the type picked")
         page.get_by_role("button", name="Move reading to this type").click()
         with Workspace(root) as ws:
-            row = _wait(
-                lambda: ws.conn.execute(
-                    "SELECT * FROM review_decisions WHERE reading_id = ?", (rid,)
-                ).fetchone(),
-                what="the stored decision",
-            )
+            row = _stored_decision(ws, rid)
             assert (
                 row["action"] == "retype"
                 and row["to_gauge_type_id"] == other
