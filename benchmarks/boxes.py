@@ -2,7 +2,7 @@
 the synthetic renderer's true boxes (housing included), for the export's boxes.
 
 Rows: the labelled points' bounds grown by 0.35 of their side (the old derivation),
-and the tick arc's ellipse (:func:`datasets.store.derive_box`) grown by several
+and the tick arc's ellipse (:func:`pipeline.layout.derive_box`) grown by several
 housing margins.  Fully visible gauges of fresh scenes, both style families.
 """
 
@@ -10,14 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from datasets.store import ImageRow, derive_box, points_box
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    iw = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    ih = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = iw * ih
-    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+from benchmarks.model import box_iou
+from pipeline.layout import derive_box, points_box
 
 
 def main(*, n: int = 80, seed: int = 4242) -> int:
@@ -29,17 +23,16 @@ def main(*, n: int = 80, seed: int = 4242) -> int:
         for family in ("train", "heldout"):
             sc = render_scene(np.random.default_rng([seed, i]), SceneParams(family=family))
             h, w = sc.image.shape[:2]
-            image = ImageRow(id=0, sha256="", file="", original_path="", width=w, height=h)
             for g in sc.gauges:
                 if not np.all(g.visibility > 0):
                     continue
                 kp = np.column_stack([g.keypoints, np.full(5, 2.0)])
                 tilt = g.camera["tilt_deg"]
                 for name, box in (
-                    ("points", points_box(kp, image)),
-                    *((f"{m}", derive_box(kp, image, housing=m)) for m in margins),
+                    ("points", points_box(kp, (w, h))),
+                    *((f"{m}", derive_box(kp, (w, h), housing=m)) for m in margins),
                 ):
-                    rows[name].append((_iou(box, g.box_xyxy), float(np.abs(box - g.box_xyxy).max()), tilt))
+                    rows[name].append((box_iou(box, g.box_xyxy), float(np.abs(box - g.box_xyxy).max()), tilt))
     total = len(rows["points"])
     print(f"{total} fully visible gauges, {2 * n} scenes (seeds [{seed}, 0..{n - 1}], both families)")
     print("| box | IoU median | IoU p10 | worst corner px median | p90 | IoU median, tilt > 40° |")

@@ -35,12 +35,12 @@ import numpy as np
 
 from pipeline.errors import AnnotationFileError, ImageFileError
 from pipeline.images import IMAGE_SUFFIXES, load_image
-from pipeline.layout import HOUSING_MARGIN
+from pipeline.layout import HOUSING_MARGIN, derive_box
 from pipeline.schema import KEYPOINT_NAMES
 
 from .augment import augment
 from .history import csv_cell
-from .store import Workspace, derive_box
+from .store import Workspace
 from .training import data_yaml_text
 from .yolo_pose import PoseLabel, format_pose_line, read_label_file
 
@@ -136,7 +136,7 @@ def export_workspace(
     export's: :func:`prepare_export_folder`); returns images written per split.
     Unconfirmed model proposals are left out unless ``include_unverified``.  Boxes
     drawn by hand are written as they are; the others are derived again from the
-    keypoints with the housing margin ``box_margin`` (:func:`datasets.store.derive_box`:
+    keypoints with the housing margin ``box_margin`` (:func:`pipeline.layout.derive_box`:
     the tick arc's ellipse where start, mid, end and centre are labelled)."""
     if not 0 <= box_margin <= 2:
         raise ValueError(f"box margin must be within 0-2 (share of the tick arc's extent), got {box_margin}")
@@ -168,10 +168,11 @@ def export_workspace(
     for image_id in sorted(by_image):
         row = rows[image_id]
         img = ws.load(image_id)
+        wh = (row.width, row.height)
         labels = [
             PoseLabel(
                 class_of.get(i.gauge_type_id, 0),
-                i.box_xyxy if i.box_manual else derive_box(i.keypoints, row, housing=box_margin),
+                i.box_xyxy if i.box_manual else derive_box(i.keypoints, wh, housing=box_margin),
                 i.keypoints[:, :2],
                 i.keypoints[:, 2].astype(int),
             )
@@ -394,16 +395,14 @@ def import_labels(ws: Workspace, root: Path, *, author: str = "import") -> dict:
     added = {"images": 0, "instances": 0, "matched": 0, "unknown_classes": []}
     unknown: set[str] = set()
     writes: list[tuple[int, np.ndarray, np.ndarray, int | None]] = []
-    by_sha = {r.sha256: r for r in ws.images()}
     for path, gauges in found:
         digest = hashlib.sha256(path.read_bytes()).hexdigest()
-        row = by_sha.get(digest)
+        row = ws.image_with_sha256(digest)
         if row is None:
             report = ws.import_images([path])
             if report.failed:
                 raise AnnotationFileError(f"{path}: {report.failed[0][1]}")
-            by_sha = {r.sha256: r for r in ws.images()}
-            row = by_sha[digest]
+            row = ws.image_with_sha256(digest)
             added["images"] += 1
         stored = [i.keypoints for i in ws.instances(row.id)]
         for kp, box, name in gauges:

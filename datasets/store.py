@@ -34,6 +34,7 @@ import numpy as np
 
 from pipeline.errors import GaugeError, ImageFileError
 from pipeline.images import exif_capture_time, iter_image_paths, load_image
+from pipeline.layout import derive_box
 from pipeline.schema import GaugeSpec
 
 DB_NAME = "workspace.sqlite"
@@ -343,6 +344,15 @@ class Workspace:
             raise WorkspaceError(f"no image with id {image_id}")
         return ImageRow(r["id"], r["sha256"], r["file"], r["original_path"], r["width"], r["height"])
 
+    def image_with_sha256(self, digest: str) -> ImageRow | None:
+        """The image whose content has this SHA-256 (hex), or None."""
+        r = self.conn.execute("SELECT * FROM images WHERE sha256 = ?", (digest,)).fetchone()
+        return (
+            None
+            if r is None
+            else ImageRow(r["id"], r["sha256"], r["file"], r["original_path"], r["width"], r["height"])
+        )
+
     def load(self, image_id: int) -> np.ndarray:
         return load_image(self.image_path(self.image(image_id)))
 
@@ -489,7 +499,7 @@ class Workspace:
         :meth:`write_instances`)."""
         kp = np.asarray(keypoints, dtype=np.float64).reshape(5, 3)
         manual = box_xyxy is not None
-        box = np.asarray(box_xyxy, float) if manual else derive_box(kp, self.image(image_id))
+        box = np.asarray(box_xyxy, float) if manual else _derived_box(kp, self.image(image_id))
         fields = dict(manual=manual, gauge_type_id=gauge_type_id, source=source, author=author)
         with self.transaction() as c:
             if instance_id is None:
@@ -527,7 +537,7 @@ class Workspace:
                     author=w.author,
                     unverified=w.unverified,
                 )
-                box = derive_box(kp, image) if w.box_xyxy is None else _checked_box(w.box_xyxy, image)
+                box = _derived_box(kp, image) if w.box_xyxy is None else _checked_box(w.box_xyxy, image)
                 if w.instance_id is None:
                     out.append((self._insert_instance(c, image_id, kp, box, **fields), 1))
                     continue
@@ -554,7 +564,7 @@ class Workspace:
             for image_id, keypoints, box, type_id in rows:
                 kp = np.asarray(keypoints, dtype=np.float64).reshape(5, 3)
                 manual = box is not None
-                b = np.asarray(box, float) if manual else derive_box(kp, self.image(image_id))
+                b = np.asarray(box, float) if manual else _derived_box(kp, self.image(image_id))
                 out.append(
                     self._insert_instance(
                         c, image_id, kp, b, manual=manual, gauge_type_id=type_id, source=source, author=author
@@ -670,40 +680,6 @@ def _checked_box(box_xyxy, image: ImageRow) -> np.ndarray:
     return box
 
 
-def derive_box(keypoints: np.ndarray, image: ImageRow, *, housing: float | None = None) -> np.ndarray:
-    """A gauge box from the labelled keypoints, clipped to the image.  With start, mid,
-    end and centre labelled: the bounds of the tick arc's ellipse (through the three
-    marks and their point reflections about the centre, as the virtual points do),
-    grown by ``housing`` of its half-extents (default
-    :data:`pipeline.layout.HOUSING_MARGIN`).  Otherwise, or where no ellipse fits:
-    the labelled points' bounds grown by 0.35 of their larger side."""
-    from pipeline.errors import GeometryError
-    from pipeline.layout import HOUSING_MARGIN, ellipse_about_centre
-
-    kp = np.asarray(keypoints, float)
-    clip = [image.width, image.height, image.width, image.height]
-    housing = HOUSING_MARGIN if housing is None else housing
-    if np.all(kp[:4, 2] > 0):
-        try:
-            _, evals, evecs = ellipse_about_centre(kp[:4, :2])
-        except GeometryError:
-            pass
-        else:
-            # Half-extents of {x : x^T Q x = 1} are sqrt of Q^-1's diagonal.
-            half = np.sqrt(np.diag(evecs @ np.diag(1.0 / evals) @ evecs.T)) * (1.0 + housing)
-            c = kp[3, :2]
-            return np.clip(np.concatenate([c - half, c + half]), 0, clip)
-    return points_box(kp, image)
-
-
-def points_box(keypoints: np.ndarray, image: ImageRow) -> np.ndarray:
-    """The labelled points' bounds grown by 0.35 of their larger side, clipped to the
-    image (the whole image when none is labelled)."""
-    kp = np.asarray(keypoints, float)
-    pts = kp[kp[:, 2] > 0, :2]
-    if len(pts) == 0:
-        return np.array([0.0, 0.0, float(image.width), float(image.height)])
-    lo, hi = pts.min(0), pts.max(0)
-    pad = 0.35 * max(float(np.max(hi - lo)), 8.0)
-    box = np.array([lo[0] - pad, lo[1] - pad, hi[0] + pad, hi[1] + pad])
-    return np.clip(box, 0, [image.width, image.height, image.width, image.height])
+def _derived_box(keypoints: np.ndarray, image: ImageRow) -> np.ndarray:
+    """The box of a gauge nobody drew one for (:func:`pipeline.layout.derive_box`)."""
+    return derive_box(keypoints, (image.width, image.height))

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from datasets.store import InstanceWrite, StaleWriteError, Workspace, derive_box
-from pipeline.layout import HOUSING_MARGIN
+from datasets.store import InstanceWrite, StaleWriteError, Workspace
+from pipeline.layout import HOUSING_MARGIN, derive_box
 from pipeline.reader import read_skeleton
 from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Skeleton
 
@@ -83,6 +83,11 @@ def page_position(camera, world, viewport_wh: tuple[float, float] | None = None)
     u = camera.image_width / 2 + f * pc[0] / pc[2]
     v = camera.image_height / 2 + f * pc[1] / pc[2]
     return u * sx, v * sy
+
+
+def _view_height(position: np.ndarray, look_at: np.ndarray, fov: float) -> float:
+    """World height the view spans at the plane it looks at (the photo's)."""
+    return 2.0 * float(np.linalg.norm(look_at - position)) * np.tan(fov / 2.0)
 
 
 def world_from_pixel(
@@ -286,9 +291,7 @@ class ClientSession:
             self.list_filter.on_update(lambda _: self._refresh_image_list())
             self.image_list = gui.add_dropdown("Jump to", options=(PICK_IMAGE,), initial_value=PICK_IMAGE)
             self.image_list.on_update(lambda _: self._jump())
-            self.list_filter.options = image_list.filter_options(
-                {i: spec.name for i, spec in app.ws.gauge_types().items()}
-            )
+            self._refresh_filter_options()
             self._refresh_image_list()
         with self._fold("Keypoints"):
             self.cursor = gui.add_dropdown("Next click places", options=KEYPOINT_NAMES, initial_value="start")
@@ -570,8 +573,7 @@ class ClientSession:
         if what == "Zoom to gauge" and g is not None and g.labelled().any():
             # The dial itself (its tick arc's ellipse and a little housing), not the
             # points' bounds, so that it fills the view.
-            row = self.app.ws.image(self.state.image_id)
-            self._face_on_camera(derive_box(g.keypoints, row, housing=0.12), fill=1.02)
+            self._face_on_camera(derive_box(g.keypoints, self.image_wh, housing=0.12), fill=1.02)
         else:
             self._face_on_camera()
 
@@ -589,8 +591,7 @@ class ClientSession:
         if self._pan_from is None:
             return
         pos0, look0, s0 = self._pan_from
-        dist = float(np.linalg.norm(look0 - pos0))
-        view_h = 2.0 * dist * np.tan(float(cam.fov) / 2.0)
+        view_h = _view_height(pos0, look0, float(cam.fov))
         dx, dy = (event.end_screen_pos[0] - s0[0]), (event.end_screen_pos[1] - s0[1])
         shift = np.array([dx * view_h * float(cam.aspect), dy * view_h, 0.0])
         cam.position = tuple(pos0 - shift)
@@ -621,9 +622,8 @@ class ClientSession:
     def _screen_to_pixel(self, sx: float, sy: float) -> tuple[float, float]:
         """Image pixel under the normalised screen point (sx, sy) (0-1, OpenCV axes)."""
         cam = self.client.camera
-        pos, look = np.array(cam.position), np.array(cam.look_at)
-        dist = float(np.linalg.norm(look - pos))
-        view_h = 2.0 * dist * np.tan(float(cam.fov) / 2.0)
+        look = np.array(cam.look_at)
+        view_h = _view_height(np.array(cam.position), look, float(cam.fov))
         x = look[0] + (sx - 0.5) * view_h * float(cam.aspect)
         y = look[1] + (sy - 0.5) * view_h
         return pixel_from_world(x, y, self.image_wh)
@@ -638,12 +638,18 @@ class ClientSession:
             else:
                 self._face_on_camera()
 
+    def _refresh_filter_options(self) -> None:
+        """*Show images* offers the fixed filters and every registered gauge type."""
+        types = self.app.ws.gauge_types()
+        self.list_filter.options = image_list.filter_options({i: spec.name for i, spec in types.items()})
+
     def _refresh_image_list(self) -> None:
         """The *Jump to* list: the images the *Show images* filter keeps, by original
         name, under a "(pick an image)" entry that does nothing (so that setting the
         list from here never moves the tab to another image)."""
         ws = self.app.ws
-        images = [ws.image(i) for i in self.image_ids]
+        rows = {im.id: im for im in ws.images()}
+        images = [rows[i] for i in self.image_ids]
         keep = image_list.shown(images, ws.instances(), self.list_filter.value)
         self.image_list.options = (PICK_IMAGE, *(image_list.label(i, images[i]) for i in keep))
         self.image_list.value = PICK_IMAGE
@@ -846,9 +852,7 @@ class ClientSession:
         options = ("(new)", *self._type_options()[1:])
         self.reg_pick.options = options
         self.reg_pick.value = next(o for o in options if o.startswith(f"{tid}:"))
-        self.list_filter.options = image_list.filter_options(
-            {i: spec.name for i, spec in self.app.ws.gauge_types().items()}
-        )
+        self._refresh_filter_options()
         self.reg_info.content = f"saved: {md_text(spec.name)}"
         with self.lock:
             self._redraw()
@@ -1061,8 +1065,7 @@ class ClientSession:
         g = s.active_gauge
         if g is not None and (g.box is not None or g.labelled()[:4].all()):
             # The box the export writes: drawn by hand (solid white), or derived (grey).
-            row = self.app.ws.image(s.image_id)
-            x0, y0, x1, y1 = g.box if g.box is not None else derive_box(g.keypoints, row)
+            x0, y0, x1, y1 = g.box if g.box is not None else derive_box(g.keypoints, self.image_wh)
             corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
             box_segs = [
                 [

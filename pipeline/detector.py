@@ -485,18 +485,6 @@ class CropKeypointModel:
             )
         return out
 
-    def predict_perturbed(
-        self, image_bgr: np.ndarray, box_xyxy: np.ndarray, perturbations=None
-    ) -> np.ndarray:
-        """The keypoints (P, 5, 2) in image pixels of one box read under each
-        perturbation (rotation_deg, scale, (shift_x, shift_y)) of its crop, in one
-        batch: their spread measures how far the model can be trusted on this crop."""
-        perts = PERTURBATIONS if perturbations is None else perturbations
-        found = self.read_crops(
-            image_bgr, [self.affine(box_xyxy, r, k, sh) for r, k, sh in perts], group=len(perts)
-        )
-        return np.stack([ck.keypoints_xy for ck in found])
-
     def refine_detections(
         self, image_bgr: np.ndarray, detections: list[Detection], perturbations=PERTURBATIONS
     ) -> list[Detection]:

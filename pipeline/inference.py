@@ -12,7 +12,7 @@ from .aruco import ArucoResult, Marker, detect_markers, nearest_marker, read_wit
 from .detector import CropKeypointModel, Detection, PoseModel
 from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
 from .refine import RefineParams, refine_skeleton
-from .schema import GaugeSpec, Method, Reading, Reason, Skeleton, unavailable
+from .schema import GaugeSpec, Method, Reading, Reason, Skeleton, Status, unavailable
 
 
 @dataclass(frozen=True)
@@ -178,28 +178,28 @@ def consistency_gate(
             positions.append(r.position)
     n = len(det.keypoints_perturbed_xy)
     if len(positions) * 2 <= n:
-        return unavailable(
-            Reason.INCONSISTENT,
-            f"only {len(positions)} of {n} perturbed crops give a reading",
-            **_kept(reading),
-        )
+        return _refused(reading, f"only {len(positions)} of {n} perturbed crops give a reading", None)
     p = np.array(positions)
     spread = float(np.abs(p - np.median(p)).max() * 100)
     if params.max_spread_fs is not None and spread > params.max_spread_fs:
-        return unavailable(
-            Reason.INCONSISTENT,
-            f"the perturbed crops' readings spread {spread:.1f} % of the sweep > {params.max_spread_fs}",
-            spread_fs=spread,
-            **_kept(reading),
-        )
+        msg = f"the perturbed crops' readings spread {spread:.1f} % of the sweep > {params.max_spread_fs}"
+        return _refused(reading, msg, spread)
     return reading.model_copy(update={"spread_fs": spread})
 
 
-def _kept(reading: Reading) -> dict:
-    """What an unavailable reading keeps of the ok one it replaces: its geometry, not its value."""
-    keep = ("unit", "confidence", "quality", "method", "requested_method", "skeleton", "rectified_skeleton")
-    keep += ("homography", "needle_angle_deg", "needle_source", "flags", "spec_id")
-    return {k: getattr(reading, k) for k in keep}
+def _refused(reading: Reading, message: str, spread_fs: float | None) -> Reading:
+    """``reading`` made unavailable (``inconsistent``): its geometry kept, its value gone."""
+    return reading.model_copy(
+        update={
+            "status": Status.UNAVAILABLE,
+            "reason": Reason.INCONSISTENT,
+            "message": message,
+            "value": None,
+            "normalized": None,
+            "position": None,
+            "spread_fs": spread_fs,
+        }
+    )
 
 
 def _any_marker(specs: list[GaugeSpec]) -> bool:

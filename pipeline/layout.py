@@ -100,6 +100,42 @@ def ellipse_about_centre(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     return d, evals, evecs
 
 
+def derive_box(
+    keypoints: np.ndarray, image_wh: tuple[int, int], *, housing: float = HOUSING_MARGIN
+) -> np.ndarray:
+    """A gauge box (xyxy) from labelled keypoints (5, 3: x, y, visibility), clipped to the
+    ``image_wh`` image.  With start, mid, end and centre labelled: the bounds of the
+    tick arc's ellipse (through the three marks and their point reflections about the
+    centre, as the virtual points do), grown by ``housing`` of its half-extents.
+    Otherwise, or where no ellipse fits: :func:`points_box`."""
+    kp = np.asarray(keypoints, float)
+    w, h = image_wh
+    if np.all(kp[:4, 2] > 0):
+        try:
+            _, evals, evecs = ellipse_about_centre(kp[:4, :2])
+        except GeometryError:
+            pass
+        else:
+            # Half-extents of {x : x^T Q x = 1} are sqrt of Q^-1's diagonal.
+            half = np.sqrt(np.diag(evecs @ np.diag(1.0 / evals) @ evecs.T)) * (1.0 + housing)
+            c = kp[3, :2]
+            return np.clip(np.concatenate([c - half, c + half]), 0, [w, h, w, h])
+    return points_box(kp, image_wh)
+
+
+def points_box(keypoints: np.ndarray, image_wh: tuple[int, int]) -> np.ndarray:
+    """The labelled points' bounds grown by 0.35 of their larger side, clipped to the
+    image (the whole image when none is labelled)."""
+    kp = np.asarray(keypoints, float)
+    w, h = image_wh
+    pts = kp[kp[:, 2] > 0, :2]
+    if len(pts) == 0:
+        return np.array([0.0, 0.0, float(w), float(h)])
+    lo, hi = pts.min(0), pts.max(0)
+    pad = 0.35 * max(float(np.max(hi - lo)), 8.0)
+    return np.clip(np.array([lo[0] - pad, lo[1] - pad, hi[0] + pad, hi[1] + pad]), 0, [w, h, w, h])
+
+
 def _affine_rectify(xy: np.ndarray) -> np.ndarray:
     """Map S, M, E, C (rows 0–3) so the ellipse through S, M, E and their point
     reflections becomes a circle about C.  Raises GeometryError if no ellipse fits."""

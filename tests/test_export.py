@@ -320,7 +320,7 @@ def test_boxes_come_from_the_tick_arc_ellipse_with_the_chosen_housing_margin(tmp
     (IoU > 0.85) where the keypoints' bounds do not; the export's --box-margin grows
     the derived boxes and leaves boxes drawn by hand as they were."""
     from datasets.scene import SceneParams, render_scene
-    from datasets.store import ImageRow, derive_box, points_box
+    from pipeline.layout import derive_box, points_box
 
     tilted = None
     for i in range(40):
@@ -329,7 +329,7 @@ def test_boxes_come_from_the_tick_arc_ellipse_with_the_chosen_housing_margin(tmp
         if tilted is not None:
             break
     h, w = sc.image.shape[:2]
-    image = ImageRow(id=0, sha256="", file="", original_path="", width=w, height=h)
+    image = (w, h)
     kp = np.column_stack([tilted.keypoints, np.full(5, 2.0)])
 
     def iou(a, b):
@@ -374,8 +374,8 @@ def test_boxes_come_from_the_tick_arc_ellipse_with_the_chosen_housing_margin(tmp
     ],
 )
 def test_degenerate_keypoints_still_give_a_box_inside_the_image(kp):
-    from datasets.store import ImageRow, derive_box
+    from pipeline.layout import derive_box
 
-    image = ImageRow(id=0, sha256="", file="", original_path="", width=100, height=80)
+    image = (100, 80)
     box = derive_box(np.array(kp, float), image)
     assert np.all(np.isfinite(box)) and 0 <= box[0] <= box[2] <= 100 and 0 <= box[1] <= box[3] <= 80
