@@ -362,6 +362,38 @@ def _load_shards(paths: list[Path]) -> Pool:
     return Pool.concat([Pool.load(p) for p in paths])
 
 
+def _produce(pools, seed: int, batch: int, real_fraction: float, queue) -> None:
+    """Worker body: cut and colour batches into ``queue`` until killed."""
+    cv2.setNumThreads(1)
+    rng = np.random.default_rng(seed)
+    while True:
+        queue.put(_batch(pools, rng, batch, real_fraction))
+
+
+class BatchProducer:
+    """Cuts batches in a forked process while the network trains on the previous
+    ones: jitter, colour and JPEG of a batch took 0.25 s beside a 0.94 s step here
+    (2 cores), a fifth of every step when done in line.  The pools reach the
+    process by fork (shared, not copied)."""
+
+    def __init__(self, pools, seed: int, batch: int, real_fraction: float, depth: int = 3) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork")
+        self.queue = ctx.Queue(maxsize=depth)
+        self.proc = ctx.Process(
+            target=_produce, args=(pools, seed, batch, real_fraction, self.queue), daemon=True
+        )
+        self.proc.start()
+
+    def next(self):
+        return self.queue.get(timeout=600)
+
+    def close(self) -> None:
+        self.proc.kill()
+        self.proc.join()
+
+
 def train(
     out: Path,
     *,
@@ -412,37 +444,46 @@ def train(
         step, history, trained_s = state["step"], state["history"], state.get("seconds", 0.0)
         log(f"resumed at step {step} ({trained_s / 60:.0f} min trained)")
     budget_s = trained_s + minutes * 60
-    rng = np.random.default_rng(seed + step)
+    # channels_last: 0.94 against 1.06 s a step of 32 crops on these CPUs
+    # (torch.compile measured no faster, after 70 s of compiling).
+    net = net.to(memory_format=torch.channels_last)
+    producer = BatchProducer((syn, rp), seed + step, batch, real_fraction)
     t0 = time.perf_counter()
     seen0 = step
     net.train()
-    while time.perf_counter() - t0 < minutes * 60:
-        x, kp, mask, vis = _batch((syn, rp), rng, batch, real_fraction)
-        x, kp, mask, vis = (torch.from_numpy(a).float() for a in (x, kp, mask, vis))
-        done = (trained_s + time.perf_counter() - t0) / budget_s
-        for g in opt.param_groups:
-            warm = min(1.0, (step + 1) / 200)
-            g["lr"] = lr * warm * 0.5 * (1 + np.cos(np.pi * min(done, 1.0)))
-        logits, vis_logits = net(x)
-        l1, ce, bce = loss_terms(logits, vis_logits, kp, mask, vis)
-        loss = l1 * 10 + ce * 0.1 + bce * 0.1
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        step += 1
-        history.append([step, l1.item() * CROP_SIZE, ce.item(), bce.item()])
-        if step % checkpoint_every == 0:
-            _save(ckpt, net, opt, step, history, trained_s + time.perf_counter() - t0)
-            if shard_paths() != shards:
-                shards = shard_paths()
-                syn = _load_shards(shards)
-                log(f"synthetic pool: {len(syn)} crops from {len(shards)} shard(s)")
-            rate = (step - seen0) * batch / (time.perf_counter() - t0)
-            recent = np.array(history[-checkpoint_every:])
-            log(
-                f"step {step} ({done * 100:.0f} % of the schedule): coordinate error "
-                f"{recent[:, 1].mean():.2f} crop px, heatmap CE {recent[:, 2].mean():.3f}, {rate:.1f} crops/s"
-            )
+    try:
+        while time.perf_counter() - t0 < minutes * 60:
+            x, kp, mask, vis = (torch.from_numpy(a).float() for a in producer.next())
+            x = x.contiguous(memory_format=torch.channels_last)
+            done = (trained_s + time.perf_counter() - t0) / budget_s
+            for g in opt.param_groups:
+                warm = min(1.0, (step + 1) / 200)
+                g["lr"] = lr * warm * 0.5 * (1 + np.cos(np.pi * min(done, 1.0)))
+            logits, vis_logits = net(x)
+            l1, ce, bce = loss_terms(logits, vis_logits, kp, mask, vis)
+            loss = l1 * 10 + ce * 0.1 + bce * 0.1
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            step += 1
+            history.append([step, l1.item() * CROP_SIZE, ce.item(), bce.item()])
+            if step % checkpoint_every == 0:
+                _save(ckpt, net, opt, step, history, trained_s + time.perf_counter() - t0)
+                if shard_paths() != shards:
+                    shards = shard_paths()
+                    syn = _load_shards(shards)
+                    log(f"synthetic pool: {len(syn)} crops from {len(shards)} shard(s)")
+                    producer.close()
+                    producer = BatchProducer((syn, rp), seed + step, batch, real_fraction)
+                rate = (step - seen0) * batch / (time.perf_counter() - t0)
+                recent = np.array(history[-checkpoint_every:])
+                log(
+                    f"step {step} ({done * 100:.0f} % of the schedule): coordinate error "
+                    f"{recent[:, 1].mean():.2f} crop px, heatmap CE {recent[:, 2].mean():.3f}, "
+                    f"{rate:.1f} crops/s"
+                )
+    finally:
+        producer.close()
     _save(ckpt, net, opt, step, history, trained_s + time.perf_counter() - t0)
     return ckpt
 
