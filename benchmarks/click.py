@@ -45,8 +45,9 @@ def main(*, images: int = 3) -> int:
     if not CHROMIUM.exists():
         print("needs Debian's chromium (apt-get install -y chromium)")
         return 2
-    from labeler.app import LabelerApp, page_position, world_from_pixel
+    from labeler.app import LabelerApp
     from labeler.demo import open_demo_workspace
+    from labeler.model import page_position, world_from_pixel
 
     times = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -1,5 +1,7 @@
-"""Dataset code of the gauge reader: synthetic gauges (and, later, the store,
-augmentation and export).
+"""The gauge reader's second floor, above the reading engine (:mod:`pipeline`): the
+workspace database (:mod:`datasets.store`), batch reading, review and history,
+labelled-set export and import, augmentation, synthetic gauges and scenes, and
+the training recipes (the ``train`` extra).
 
 This package shares its import name with the Hugging Face ``datasets``
 distribution.  The gauge reader installs into its own virtual environment; code

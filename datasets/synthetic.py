@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 
 from pipeline.camera import look_at_homography
+from pipeline.config import ARUCO_DICTIONARY
 from pipeline.geometry import dial_point, warp_points
 from pipeline.schema import DialLayout, GaugeSpec
 
@@ -310,7 +311,7 @@ def add_glare(face: Face, rng: np.random.Generator, strength: float = 0.5) -> Fa
 
 
 def add_marker_beside(
-    face: Face, *, marker_id: int = 7, side_frac: float = 0.5, dictionary: str = "DICT_ARUCO_ORIGINAL"
+    face: Face, *, marker_id: int = 7, side_frac: float = 0.5, dictionary: str = ARUCO_DICTIONARY
 ) -> Face:
     """Widen the face's canvas with a white panel holding an ArUco marker to the
     right of the dial, on the same plane.  ``side_frac``: marker side over dial size."""

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from datasets.store import Workspace
+from pipeline.config import DEMO_DIR
 from pipeline.schema import GaugeSpec
 
-DEMO_DIR = Path(__file__).resolve().parent.parent / "static" / "demo"
 DEFAULT_HOME = Path.home() / ".local" / "share" / "gauge-reader"
 
 

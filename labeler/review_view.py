@@ -23,6 +23,7 @@ from pipeline.rectify import FRAME_CENTER_PX, FRAME_RADIUS_PX, FRAME_SIZE_PX, wa
 from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Reading, Skeleton
 
 from .markup import md_text
+from .model import KP_COLOURS, MAX_DISPLAY_SIDE, RENDER_WIDTH, pixel_from_world, world_from_pixel
 
 if TYPE_CHECKING:
     from .app import ClientSession
@@ -266,7 +267,6 @@ class ReviewView:
             self.draw()
 
     def drag(self, k: int, event) -> None:
-        from .app import pixel_from_world, world_from_pixel
 
         if event.phase not in ("update", "end") or self.kp is None:
             return
@@ -309,7 +309,6 @@ class ReviewView:
     def _show_photo(self, it, img: np.ndarray) -> None:
         """The raw photo with the model's reading on it, at the origin where clicks map
         to pixels; uploaded when a reading is opened, not on every edit."""
-        from .app import MAX_DISPLAY_SIDE, RENDER_WIDTH
 
         h, w = img.shape[:2]
         scale = min(1.0, MAX_DISPLAY_SIDE / max(w, h))
@@ -331,7 +330,6 @@ class ReviewView:
     def draw(self, *, frame: bool = False) -> None:
         """Redraw the panels and skeleton for the current points; ``frame``: a reading
         was just opened, so also upload its photo and frame the view."""
-        from .app import KP_COLOURS, RENDER_WIDTH, world_from_pixel
 
         it, img = self.current, self.image
         if it is None or img is None:
@@ -468,7 +466,6 @@ class ReviewView:
     def _extent(self) -> tuple[float, float, float, float]:
         """The photo and its panels, in the photo's pixel coordinates (beyond the photo
         where the panels are)."""
-        from .app import RENDER_WIDTH
 
         h, w = self.image.shape[:2]
         rh = RENDER_WIDTH * h / w
@@ -496,7 +493,6 @@ class ReviewView:
 
     def show_trend(self) -> None:
         """The trend plot as wide as the three panels, under them in the view, framed."""
-        from .app import RENDER_WIDTH
 
         with self.s.lock:
             rows, title, rng = self._history_rows()

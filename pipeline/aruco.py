@@ -19,12 +19,13 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 from .camera import default_intrinsics
+from .config import ARUCO_DICTIONARY, MARKER_SIDE_MM
 from .geometry import find_homography_dlt
 from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
 from .schema import GaugeSpec, Method, Reading, Reason, Skeleton, unavailable
 
-DEFAULT_DICTIONARY = "DICT_ARUCO_ORIGINAL"
-DEFAULT_MARKER_SIDE_MM = 30.0
+DEFAULT_DICTIONARY = ARUCO_DICTIONARY
+DEFAULT_MARKER_SIDE_MM = MARKER_SIDE_MM
 MARKER_FRAME_SIDE_PX = 100.0
 
 

@@ -25,6 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .config import DETECTION_CONF, NMS_IOU
 from .errors import ModelFileError
 from .schema import KEYPOINT_NAMES, Skeleton, Visibility
 
@@ -250,7 +251,7 @@ class PoseModel:
         return self.session.run(None, {self.input_name: blob})[0]
 
     def predict(
-        self, image_bgr: np.ndarray, *, conf: float = 0.25, iou: float = 0.7, max_det: int = 300
+        self, image_bgr: np.ndarray, *, conf: float = DETECTION_CONF, iou: float = NMS_IOU, max_det: int = 300
     ) -> list[Detection]:
         """Detections in ``image_bgr`` (H, W, 3) uint8, highest score first."""
         img, lb = letterbox_image(image_bgr, self.input_hw)
@@ -263,8 +264,8 @@ class PoseModel:
         self,
         image_bgr: np.ndarray,
         *,
-        conf: float = 0.25,
-        iou: float = 0.7,
+        conf: float = DETECTION_CONF,
+        iou: float = NMS_IOU,
         max_det: int = 300,
         refine_below: float = 0.6,
         margin: float = 0.25,
@@ -319,8 +320,8 @@ class PoseModel:
         lb: Letterbox,
         image_wh: tuple[int, int],
         *,
-        conf: float = 0.25,
-        iou: float = 0.7,
+        conf: float = DETECTION_CONF,
+        iou: float = NMS_IOU,
         max_det: int = 300,
     ) -> list[Detection]:
         """Decode a raw model output for one image (both layouts)."""

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .aruco import ArucoResult, Marker, detect_markers, nearest_marker, read_with_marker
+from .config import ARUCO_DICTIONARY, DETECTION_CONF, MARKER_SIDE_MM
 from .detector import CropKeypointModel, Detection, PoseModel
 from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
 from .refine import RefineParams, refine_skeleton
@@ -44,11 +45,11 @@ def read_image(
     *,
     method: Method | str = Method.AUTO,
     params: ValidityParams = DEFAULT_PARAMS,
-    conf: float = 0.25,
+    conf: float = DETECTION_CONF,
     two_pass: bool = False,
     aruco: bool = False,
-    aruco_dict: str = "DICT_ARUCO_ORIGINAL",
-    marker_mm: float = 30.0,
+    aruco_dict: str = ARUCO_DICTIONARY,
+    marker_mm: float = MARKER_SIDE_MM,
     refine: bool = True,
     refine_params: RefineParams | None = None,
     crop_model: CropKeypointModel | None = None,

@@ -53,6 +53,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from .config import DETECTION_CONF
 from .errors import GeometryError
 from .geometry import dial_angle_deg, jacobian_det, warp_points
 from .needle import NeedleParams, refine_needle_sampled, source_sampler
@@ -87,7 +88,7 @@ class ValidityParams(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    min_detection_confidence: float = Field(0.25, ge=0, le=1)
+    min_detection_confidence: float = Field(DETECTION_CONF, ge=0, le=1)
     min_keypoint_confidence: float = Field(0.5, ge=0, le=1)
     min_radius_ratio: float = Field(0.4, ge=0, le=1)
     """Paper §3.3.3: min(|S−C|, |M−C|, |E−C|) / max(…) ≥ 0.4."""

@@ -1,7 +1,7 @@
 """The public JSON form of a reading (``gauge read --json``, stored readings).
 
 A public contract other tools parse: fields are added, never renamed or dropped
-(the list is in :mod:`pipeline.cli`).
+(the list is in :mod:`labeler.cli`).
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def run_gauge(*args, timeout: float = 120) -> subprocess.CompletedProcess:
     """``gauge ARGS...`` in a subprocess from the project root."""
     return subprocess.run(
-        [sys.executable, "-m", "pipeline.cli", *map(str, args)],
+        [sys.executable, "-m", "labeler.cli", *map(str, args)],
         cwd=ROOT,
         capture_output=True,
         text=True,

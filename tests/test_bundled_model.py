@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from benchmarks.model import box_iou
-from pipeline.cli import DEFAULT_MODEL
+from pipeline.config import DEFAULT_MODEL
 from pipeline.detector import PoseModel
 from pipeline.images import load_image
 

@@ -14,7 +14,7 @@ CONTRACT = {"image", "status", "reason", "value", "normalized", "unit", "confide
 
 def gauge(*args, cwd=None):
     proc = subprocess.run(
-        [sys.executable, "-m", "pipeline.cli", *map(str, args)],
+        [sys.executable, "-m", "labeler.cli", *map(str, args)],
         capture_output=True,
         text=True,
         cwd=cwd or ROOT,
@@ -160,7 +160,7 @@ def test_gauge_app_starts_on_the_demo_and_binds_localhost(tmp_path):
 
     env = {**os.environ, "HOME": str(tmp_path)}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "pipeline.cli", "app", "--port", "0"],
+        [sys.executable, "-m", "labeler.cli", "app", "--port", "0"],
         cwd=ROOT,
         env=env,
         stdout=subprocess.PIPE,
@@ -266,7 +266,7 @@ def test_read_help_explains_every_option_and_shows_defaults():
         assert text in out
     import argparse
 
-    from pipeline.cli import build_parser
+    from labeler.cli import build_parser
 
     read = next(a for a in build_parser()._subparsers._group_actions[0].choices.items() if a[0] == "read")[1]
     undocumented = [

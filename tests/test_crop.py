@@ -101,7 +101,7 @@ def test_degenerate_boxes_are_refused(box):
 
 
 def test_a_detector_file_is_not_taken_for_a_crop_model(tmp_path):
-    from pipeline.cli import DEFAULT_MODEL
+    from pipeline.config import DEFAULT_MODEL
     from pipeline.detector import CropKeypointModel
     from pipeline.errors import ModelFileError
 

@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.cli import DEFAULT_CROP_MODEL, DEFAULT_MODEL
+from pipeline.config import DEFAULT_CROP_MODEL, DEFAULT_MODEL
 from pipeline.detector import CropKeypointModel, PoseModel
 from pipeline.schema import KEYPOINT_NAMES
 

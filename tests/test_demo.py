@@ -31,7 +31,7 @@ def test_demo_workspace_builds_and_its_labels_read_true(tmp_path):
 
 def test_the_app_demo_is_read_once_by_the_bundled_model(tmp_path):
     from datasets.review import reading_items
-    from pipeline.cli import DEFAULT_MODEL
+    from pipeline.config import DEFAULT_MODEL
 
     root = open_demo_workspace(tmp_path, model=DEFAULT_MODEL)
     open_demo_workspace(tmp_path, model=DEFAULT_MODEL)  # opened again: not read twice

@@ -127,7 +127,7 @@ def test_running_the_model_writes_no_telemetry(tmp_path):
     env = {**os.environ, "HOME": str(tmp_path)}
     env.pop("ORT_DISABLE_TELEMETRY", None)
     proc = subprocess.run(
-        [sys.executable, "-m", "pipeline.cli", "read", "static/samples/real-0.jpg"],
+        [sys.executable, "-m", "labeler.cli", "read", "static/samples/real-0.jpg"],
         cwd=root,
         env=env,
         capture_output=True,

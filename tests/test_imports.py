@@ -13,7 +13,7 @@ def _run(code: str) -> subprocess.CompletedProcess:
 
 def test_pipeline_imports_no_ui_runtime_or_training():
     code = (
-        "import sys, pipeline, pipeline.reader, pipeline.aruco, pipeline.layout, pipeline.cli\n"
+        "import sys, pipeline, pipeline.reader, pipeline.aruco, pipeline.layout, labeler.cli\n"
         "heavy = ('viser', 'onnxruntime', 'torch', 'ultralytics', 'albumentations')\n"
         "bad = [m for m in heavy if m in sys.modules]\n"
         "print(bad)"

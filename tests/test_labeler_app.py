@@ -6,8 +6,9 @@ import pytest
 
 from datasets.store import Workspace
 from labeler import state as st
-from labeler.app import LabelerApp, pixel_from_ray, save_state, world_from_pixel
+from labeler.app import LabelerApp
 from labeler.demo import open_demo_workspace
+from labeler.model import pixel_from_ray, save_state, world_from_pixel
 
 
 def test_ray_to_pixel_round_trip():
@@ -102,14 +103,14 @@ def test_app_binds_localhost_on_a_free_port(tmp_path):
 
 @pytest.mark.parametrize("name", ["", "  ", "../x", "a/b", ".hidden", "..", "x\\\\y", "名前?"])
 def test_export_folder_refuses_names_that_leave_exports(tmp_path, name):
-    from labeler.app import export_folder
+    from labeler.model import export_folder
 
     with pytest.raises(ValueError, match="folder name"):
         export_folder(tmp_path, name)
 
 
 def test_export_folder_stays_in_exports(tmp_path):
-    from labeler.app import export_folder
+    from labeler.model import export_folder
 
     assert export_folder(tmp_path, "set-1.v2") == (tmp_path / "exports" / "set-1.v2").resolve()
 
@@ -118,9 +119,10 @@ def test_prelabel_uses_the_dial_refinement_for_a_type_with_a_layout():
     """Pre-labelling proposes the model's skeleton, or for a registered type with a
     layout the one found on the dial: on a rendered dial of known geometry its
     start, mid, end and centre are within 5 % of the radius."""
+    from pipeline.config import DEFAULT_MODEL
+
     from datasets.synthetic import DialStyle, face_to_image_homography, place_face, render_face
-    from labeler.app import prelabel_drafts
-    from pipeline.cli import DEFAULT_MODEL
+    from labeler.model import prelabel_drafts
     from pipeline.detector import PoseModel
     from pipeline.schema import DialLayout, GaugeSpec
 
@@ -141,7 +143,7 @@ def test_prelabel_uses_the_dial_refinement_for_a_type_with_a_layout():
 
 
 def test_a_hand_drawn_box_is_stored_kept_and_undone(tmp_path):
-    from labeler.app import drafts_from_db
+    from labeler.model import drafts_from_db
 
     root = open_demo_workspace(tmp_path)
     with Workspace(root) as ws:

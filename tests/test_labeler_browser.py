@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 
 from datasets.store import Workspace
-from labeler.app import LabelerApp, page_position, world_from_pixel
+from labeler.app import LabelerApp
 from labeler.demo import open_demo_workspace
+from labeler.model import page_position, world_from_pixel
 
 CHROMIUM = Path("/usr/bin/chromium")
 ARGS = [

@@ -10,8 +10,8 @@ from test_labeler_browser import _screen, _wait, app_in_browser
 from test_labeler_integrity_browser import _ready
 
 from labeler import app as app_module
-from labeler.app import page_position, world_from_pixel
 from labeler.demo import open_demo_workspace
+from labeler.model import page_position, world_from_pixel
 
 
 def _pixels(page, clip: dict) -> np.ndarray:

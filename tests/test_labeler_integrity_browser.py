@@ -20,8 +20,8 @@ from test_labeler_browser import ARGS, CHROMIUM, _screen, _session, _wait, app_i
 from datasets.patrol import store_reading
 from datasets.store import InstanceWrite, Workspace
 from labeler import state as st
-from labeler.app import world_from_pixel
 from labeler.demo import DEMO_DIR, open_demo_workspace
+from labeler.model import world_from_pixel
 from pipeline.reader import read_skeleton
 from pipeline.schema import GaugeSpec, Skeleton
 

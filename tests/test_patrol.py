@@ -78,7 +78,7 @@ def test_gauge_read_store_command(tmp_path):
 def test_readings_without_an_inspection_point_are_not_compared_for_jumps(tmp_path):
     """Issue 18: the demo's six photos of one gauge type read 0.5-14 bar; with no
     inspection point (no marker) they may be six different gauges, so none is a jump."""
-    from pipeline.cli import DEFAULT_MODEL
+    from pipeline.config import DEFAULT_MODEL
 
     root = open_demo_workspace(tmp_path)
     with Workspace(root) as ws:
@@ -96,7 +96,7 @@ def test_two_runs_at_once_split_the_work(tmp_path):
     import sys
 
     root = open_demo_workspace(tmp_path)
-    cmd = [sys.executable, "-m", "pipeline.cli", "read", str(root), "--store", "--model", str(TINY)]
+    cmd = [sys.executable, "-m", "labeler.cli", "read", str(root), "--store", "--model", str(TINY)]
     procs = [
         subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in range(2)
     ]

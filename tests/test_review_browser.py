@@ -14,8 +14,8 @@ from datasets.export import export_workspace
 from datasets.patrol import store_reading
 from datasets.review import review_queue
 from datasets.store import Workspace
-from labeler.app import world_from_pixel
 from labeler.demo import DEMO_DIR, open_demo_workspace
+from labeler.model import world_from_pixel
 from pipeline.reader import read_skeleton
 from pipeline.schema import Skeleton
 

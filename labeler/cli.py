@@ -24,11 +24,18 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from .errors import AnnotationFileError, GaugeError, ImageFileError, ModelFileError
-from .layout import HOUSING_MARGIN
-from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
-from .report import reading_to_json
-from .schema import (
+from pipeline.config import (
+    ARUCO_DICTIONARY,
+    DEFAULT_CROP_MODEL,
+    DEFAULT_MODEL,
+    DETECTION_CONF,
+    MARKER_SIDE_MM,
+)
+from pipeline.errors import AnnotationFileError, GaugeError, ImageFileError, ModelFileError
+from pipeline.layout import HOUSING_MARGIN
+from pipeline.reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
+from pipeline.report import reading_to_json
+from pipeline.schema import (
     KEYPOINT_NAMES,
     DialLayout,
     Direction,
@@ -38,11 +45,6 @@ from .schema import (
     Skeleton,
     unavailable,
 )
-
-STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
-DEFAULT_MODEL = STATIC_DIR / "models" / "gauge-pose.onnx"
-DEFAULT_CROP_MODEL = STATIC_DIR / "models" / "gauge-crop.onnx"
-"""The second-stage crop keypoint model (datasets/crop_model.py)."""
 
 
 class UsageError(GaugeError):
@@ -204,7 +206,7 @@ def _read_keypoints_file(args: argparse.Namespace, choice: SpecChoice) -> int:
 
 def _crop_model(args: argparse.Namespace):
     """The second-stage crop model the options ask for (None: the detector's keypoints)."""
-    from .detector import CropKeypointModel
+    from pipeline.detector import CropKeypointModel
 
     if args.no_crop_model:
         return None
@@ -218,9 +220,9 @@ def _crop_model(args: argparse.Namespace):
 
 
 def _read_images(args: argparse.Namespace, choice: SpecChoice) -> int:
-    from .detector import PoseModel
-    from .images import iter_image_paths, load_image
-    from .inference import read_image
+    from pipeline.detector import PoseModel
+    from pipeline.images import iter_image_paths, load_image
+    from pipeline.inference import read_image
 
     model_path = Path(args.model) if args.model else DEFAULT_MODEL
     if not args.model and not model_path.is_file():
@@ -305,13 +307,12 @@ def _cmd_read(args: argparse.Namespace) -> int:
 
 
 def _read_workspace(args: argparse.Namespace) -> int:
-    from .compat import require_our_datasets
+    from pipeline.compat import require_our_datasets
 
     require_our_datasets()
     from datasets.patrol import read_workspace
     from datasets.store import Workspace, WorkspaceError
-
-    from .detector import PoseModel
+    from pipeline.detector import PoseModel
 
     if len(args.paths) != 1:
         raise UsageError("--store reads one workspace: gauge read WORKSPACE --store")
@@ -349,7 +350,7 @@ def _bench_model_files(args: argparse.Namespace) -> tuple[Path, Path]:
 
 
 def _cmd_train_crop(args: argparse.Namespace) -> int:
-    from .compat import require_our_datasets
+    from pipeline.compat import require_our_datasets
 
     require_our_datasets()
     try:
@@ -465,7 +466,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:
-    from .compat import require_our_datasets
+    from pipeline.compat import require_our_datasets
 
     require_our_datasets()
     from datasets.scene import SceneParams
@@ -503,7 +504,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
 
 def _cmd_import(args: argparse.Namespace) -> int:
-    from .compat import require_our_datasets
+    from pipeline.compat import require_our_datasets
 
     require_our_datasets()
     from datasets.store import Workspace, WorkspaceError
@@ -526,7 +527,7 @@ def _cmd_import(args: argparse.Namespace) -> int:
 
 
 def _cmd_app(args: argparse.Namespace) -> int:
-    from .compat import require_our_datasets
+    from pipeline.compat import require_our_datasets
 
     require_our_datasets()
     import time as _time
@@ -566,7 +567,7 @@ def _cmd_app(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from .compat import require_our_datasets
+    from pipeline.compat import require_our_datasets
 
     require_our_datasets()
     from datasets.export import export_workspace
@@ -601,7 +602,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_import_labels(args: argparse.Namespace) -> int:
-    from .compat import require_our_datasets
+    from pipeline.compat import require_our_datasets
 
     require_our_datasets()
     from datasets.export import import_labels
@@ -654,7 +655,7 @@ def _open_existing(path: str):
 
 
 def _cmd_readings(args: argparse.Namespace) -> int:
-    from .compat import require_our_datasets
+    from pipeline.compat import require_our_datasets
 
     require_our_datasets()
     from datasets.history import history, to_csv, to_json, trend_plot
@@ -686,7 +687,7 @@ def _cmd_readings(args: argparse.Namespace) -> int:
 
 
 def _cmd_point(args: argparse.Namespace) -> int:
-    from .compat import require_our_datasets
+    from pipeline.compat import require_our_datasets
 
     require_our_datasets()
     from datasets.store import WorkspaceError
@@ -703,7 +704,7 @@ def _cmd_point(args: argparse.Namespace) -> int:
 
 
 def _cmd_clone(args: argparse.Namespace) -> int:
-    from .compat import require_our_datasets
+    from pipeline.compat import require_our_datasets
 
     require_our_datasets()
     from datasets.clone import FaceError, make_clone_set
@@ -752,7 +753,7 @@ def _sigmas(text: str | None) -> tuple[float, ...] | None:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from .compat import require_our_datasets
+    from pipeline.compat import require_our_datasets
 
     require_our_datasets()
     from datasets.training import export_onnx, train
@@ -822,14 +823,20 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--aruco", action="store_true", help="also read through the nearest ArUco marker")
     rd.add_argument(
         "--aruco-dict",
-        default="DICT_ARUCO_ORIGINAL",
+        default=ARUCO_DICTIONARY,
         help="OpenCV ArUco dictionary of the markers (default: %(default)s)",
     )
     rd.add_argument(
-        "--marker-mm", type=float, default=30.0, help="ArUco marker side in mm (default: %(default)s)"
+        "--marker-mm",
+        type=float,
+        default=MARKER_SIDE_MM,
+        help="ArUco marker side in mm (default: %(default)s)",
     )
     rd.add_argument(
-        "--conf", type=float, default=0.25, help="detection confidence threshold (default: %(default)s)"
+        "--conf",
+        type=float,
+        default=DETECTION_CONF,
+        help="detection confidence threshold (default: %(default)s)",
     )
     rd.add_argument("--no-refine", action="store_true", help="skip needle refinement in the image")
     rd.add_argument(

@@ -1,0 +1,115 @@
+"""A wheel, not only an editable install, carries the models, the demo and the
+samples (``pipeline/static``, found through importlib.resources): built from this
+tree, installed into a folder of its own and run from elsewhere, it reads a
+sample photo and serves the demo workspace."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import urllib.request
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("wheel")
+    build = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "-q",
+            "--no-deps",
+            "--no-build-isolation",
+            "-w",
+            str(tmp),
+            str(ROOT),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert build.returncode == 0, build.stderr
+    (wheel,) = tmp.glob("gauge_reader-*.whl")
+    site = tmp / "site"
+    inst = subprocess.run(
+        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(site), str(wheel)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert inst.returncode == 0, inst.stderr
+    # The installed copy comes first on the path; run away from the source tree.
+    env = {**os.environ, "PYTHONPATH": str(site), "HOME": str(tmp / "home")}
+    return wheel, site, env, tmp
+
+
+def test_the_wheel_holds_the_bundled_assets(installed):
+    wheel, *_ = installed
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for asset in (
+        "pipeline/static/models/gauge-pose.onnx",
+        "pipeline/static/models/gauge-crop.onnx",
+        "pipeline/static/demo/demo.json",
+        "pipeline/static/samples/real-0.jpg",
+    ):
+        assert asset in names
+    assert not any(n.endswith(".pt") for n in names), "training checkpoints stay out of the wheel"
+
+
+def test_installed_wheel_reads_a_sample_with_its_own_models(installed):
+    _, site, env, tmp = installed
+    code = (
+        "import json, pipeline, pipeline.config as c, sys; "
+        "print(json.dumps([pipeline.__file__, str(c.DEFAULT_MODEL), str(c.SAMPLES_DIR)]))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp, timeout=60
+    )
+    assert out.returncode == 0, out.stderr
+    pkg, model, samples = json.loads(out.stdout)
+    assert pkg.startswith(str(site)) and model.startswith(str(site))
+    read = subprocess.run(
+        [sys.executable, "-m", "labeler.cli", "read", str(Path(samples) / "synthetic-0.jpg"), "--json"],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp,
+        timeout=120,
+    )
+    assert read.returncode == 0, read.stderr
+    rows = [json.loads(line) for line in read.stdout.splitlines()]
+    assert rows and all(r["image"].endswith("synthetic-0.jpg") for r in rows)
+
+
+def test_installed_wheel_serves_the_demo(installed):
+    _, _, env, tmp = installed
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "labeler.cli", "app", "--port", "0"],
+        cwd=tmp,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        line, t0 = "", time.time()
+        while "open http://" not in line and time.time() - t0 < 120:
+            line = proc.stdout.readline()
+        assert "open http://127.0.0.1:" in line, line
+        assert urllib.request.urlopen(line.split("open ")[1].strip(), timeout=10).status == 200
+        demo = tmp / "home" / ".local" / "share" / "gauge-reader" / "demo-workspace" / "workspace.sqlite"
+        assert demo.is_file()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
