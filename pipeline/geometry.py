@@ -150,6 +150,12 @@ def cw_delta_deg(from_deg: np.ndarray | float, to_deg: np.ndarray | float) -> np
     return (np.asarray(to_deg, dtype=np.float64) - np.asarray(from_deg, dtype=np.float64)) % 360.0
 
 
+def signed_delta_deg(from_deg: np.ndarray | float, to_deg: np.ndarray | float) -> np.ndarray:
+    """Signed shortest turn (degrees in [-180, 180)) from ``from_deg`` to ``to_deg``."""
+    d = np.asarray(to_deg, dtype=np.float64) - np.asarray(from_deg, dtype=np.float64)
+    return (d + 180.0) % 360.0 - 180.0
+
+
 def circular_distance_deg(a_deg: np.ndarray | float, b_deg: np.ndarray | float) -> np.ndarray:
     """Shortest angle (degrees in [0, 180]) between two directions."""
     d = cw_delta_deg(a_deg, b_deg)

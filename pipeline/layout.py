@@ -38,7 +38,15 @@ import numpy as np
 
 from .camera import look_at_homography
 from .errors import GeometryError
-from .geometry import as_points, circular_distance_deg, cw_delta_deg, dial_angle_deg, dial_point, warp_points
+from .geometry import (
+    as_points,
+    circular_distance_deg,
+    cw_delta_deg,
+    dial_angle_deg,
+    dial_point,
+    signed_delta_deg,
+    warp_points,
+)
 from .schema import DialLayout, Direction
 
 CLICK_NOISE_PX = 1.5
@@ -222,7 +230,7 @@ def frontal_angles(
         bisector = s + d_end / 2.0
     else:
         bisector = s - (360.0 - d_end) / 2.0
-    wrap = lambda a: float((a - bisector + 180.0) % 360.0 - 180.0)  # noqa: E731
+    wrap = lambda a: float(signed_delta_deg(bisector, a))  # noqa: E731
     return wrap(s), wrap(m), wrap(e)
 
 

@@ -27,6 +27,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from .geometry import circular_distance_deg
+
 
 @dataclass(frozen=True)
 class NeedleParams:
@@ -166,7 +168,7 @@ def refine_needle_sampled(
     line = _needle_line_angle(
         sample, center, angle, radii, width_px, r_tip=r_tip, polarity=polarity, baseline=baseline
     )
-    if line is not None and abs((line - angle + 180.0) % 360.0 - 180.0) < 2.0:
+    if line is not None and circular_distance_deg(line, angle) < 2.0:
         angle = line
     if _opposite_side_is_longer(sample, center, angle, r_tip, width_px, polarity=polarity, p=p):
         return NeedleRefinement("tip_on_tail", None, contrast)

@@ -55,7 +55,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from .config import DETECTION_CONF
 from .errors import GeometryError
-from .geometry import dial_angle_deg, jacobian_det, warp_points
+from .geometry import circular_distance_deg, dial_angle_deg, jacobian_det, warp_points
 from .needle import NeedleParams, refine_needle_sampled, source_sampler
 from .rectify import (
     Rectification,
@@ -303,7 +303,7 @@ def read_skeleton(
                 **base,
             )
         if ref.status == "refined" and ref.angle_deg is not None:
-            shift = abs((ref.angle_deg - needle_deg + 180.0) % 360.0 - 180.0)
+            shift = float(circular_distance_deg(ref.angle_deg, needle_deg))
             if shift <= params.max_refine_shift_deg:
                 needle_deg, needle_source = ref.angle_deg, "refined"
             else:

@@ -90,7 +90,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from .geometry import cw_delta_deg
+from .geometry import circular_distance_deg, cw_delta_deg
 from .schema import GaugeSpec
 
 Status = Literal[
@@ -997,7 +997,7 @@ def _end_pair(
     b = int(np.flatnonzero(good)[np.argmax(score[good])])
     # Another pair, well round the dial, whose arc stands out as well: which is the
     # scale cannot be told (sparse marks, a quiet stretch inside the arc).
-    apart = np.abs(((pos[i] - pos[i[b]]) + 180.0) % 360.0 - 180.0) > 2 * p.end_search_deg
+    apart = circular_distance_deg(pos[i], pos[i[b]]) > 2 * p.end_search_deg
     if np.any(good & apart & (score >= p.max_second_arc * score[b])):
         return f"two arcs of the registered sweep {sweep:.1f}° stand out as well"
     contrast = inside / np.maximum(outside, 1e-6)
@@ -1041,7 +1041,7 @@ def _find_needle(
         while not lobe[(i + step) % n_a] and line[(i + step) % n_a] <= line[i % n_a]:
             i += step
             lobe[i % n_a] = True
-    lobe |= np.abs(((angles - angles[kn]) + 180.0) % 360.0 - 180.0) < 8.0
+    lobe |= circular_distance_deg(angles, angles[kn]) < 8.0
     is_max = (line >= np.roll(line, 1)) & (line >= np.roll(line, -1)) & ~lobe
     second = float(line[is_max].max() - floor) / max(stands_out, 1e-6) if is_max.any() else 0.0
     if second > p.max_second_needle:
@@ -1062,12 +1062,12 @@ def _needle_mask(line: np.ndarray, angles: np.ndarray, needle_deg: float) -> np.
     where the marks cannot be seen: its lobe in the needle profile ``line``
     (:func:`_needle_profile`), 1 to 5° each side."""
     floor = float(np.median(line))
-    d = np.abs(((angles - needle_deg) + 180.0) % 360.0 - 180.0)
+    d = circular_distance_deg(angles, needle_deg)
     kn = int(np.argmin(d))
     half = line[kn] - floor
     mask = np.zeros(len(angles), dtype=bool)
     for centre in (needle_deg, needle_deg + 180.0):
-        dc = np.abs(((angles - centre) + 180.0) % 360.0 - 180.0)
+        dc = circular_distance_deg(angles, centre)
         near = dc < _NEEDLE_MASK_DEG
         strong = near & (line - floor > 0.5 * half)
         if centre != needle_deg and not strong.any():
@@ -1305,7 +1305,7 @@ def _regular_view(pol: _Polar, p: RefineParams) -> np.ndarray | None:
         dx, dy = x / den - c[0] / dc, y / den - c[1] / dc
         sa = np.sqrt(A[0, 0])
         th = np.degrees(np.arctan2(sa * dx + A[0, 1] / sa * dy, np.sqrt(det) / sa * dy))
-        return np.abs((th[nxt] - th + 180.0) % 360.0 - 180.0)
+        return circular_distance_deg(th[nxt], th)
 
     def count_steps(d: np.ndarray):
         """Which neighbours are whole spacings apart, and how many; or None."""
