@@ -25,7 +25,7 @@ from pathlib import Path
 from pipeline.detector import PoseModel
 from pipeline.errors import ImageFileError
 from pipeline.inference import read_image
-from pipeline.report import reading_to_json
+from pipeline.report import reading_to_json, result_to_json
 from pipeline.schema import GaugeSpec, Reading, Reason, unavailable
 
 from .review import FlagSettings, flag_reading
@@ -141,10 +141,12 @@ def read_workspace(
             last[point_id] = reading.normalized
         return out
 
-    def row(im, reading, extra, time_ms, *, type_id=None, point_id=None):
-        js = reading_to_json(reading, **extra)
+    def record_row(im, reading, js, time_ms, *, type_id=None, point_id=None):
         flags = flags_for(reading, js, type_id, point_id)
         return _row(im.id, mid, js, time_ms, flags, type_id=type_id, point_id=point_id)
+
+    def row(im, reading, extra, time_ms):
+        return record_row(im, reading, reading_to_json(reading, **extra), time_ms)
 
     for n, im in enumerate(todo, 1):
         # Another run on the same workspace may be reading it: claim it first.
@@ -160,25 +162,21 @@ def read_workspace(
         except (ImageFileError, WorkspaceError) as e:  # unreadable, or a stored path outside images/
             rows.append(row(im, unavailable(Reason.BAD_IMAGE, str(e)), {"image": im.file}, 0.0))
         else:
+            h, w = image.shape[:2]
             results = read_image(image, model, specs, aruco=True, crop_model=crop_model)
             if not results:
                 r = unavailable(Reason.NO_GAUGE, "no gauge found", unit=specs[0].unit)
-                rows.append(row(im, r, {"image": im.file}, (time.perf_counter() - t0) * 1000))
+                found = {"image": im.file, "image_size": [w, h]}
+                rows.append(row(im, r, found, (time.perf_counter() - t0) * 1000))
             for i, res in enumerate(results):
-                extra = {
-                    "image": im.file,
-                    "gauge_index": i,
-                    "box_xyxy": [float(v) for v in res.detection.box_xyxy],
-                    **res.detection.reading_fields(),
-                    "aruco": None if res.aruco is None else res.aruco.to_json(),
-                }
+                js = result_to_json(res, image=im.file, gauge_index=i, image_wh=(w, h))
                 marker = None if res.aruco is None or res.aruco.marker is None else res.aruco.marker.id
                 point = points_by_marker.get(marker)
                 rows.append(
-                    row(
+                    record_row(
                         im,
                         res.reading,
-                        extra,
+                        js,
                         res.time_ms,
                         type_id=type_of.get(id(res.spec)),
                         point_id=None if point is None else point.id,

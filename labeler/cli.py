@@ -1,12 +1,14 @@
 """The ``gauge`` command.
 
 ``gauge read`` — its JSON output is a public contract: fields may be added,
-never renamed or dropped.  One JSON object per line per gauge::
+never renamed or dropped.  One JSON object per line per gauge, the record of
+:mod:`pipeline.report` (its ``FIELDS`` and ``DETECTION_FIELDS``)::
 
     image, id, gauge_index, status, reason, message, value, normalized, position,
     unit, confidence, quality, method, requested_method, keypoints {name: [x, y]},
     rectified_keypoints, homography, needle_angle_deg, needle_source, flags,
-    image_size [w, h], box_xyxy, class_name, spec, spread_fs, aruco (with --aruco)
+    image_size [w, h], box_xyxy, model_keypoints, detector_keypoints (with the
+    second stage), class_name, time_ms, spec, spread_fs, aruco (with --aruco)
 
 Exit status: 0 when every input was read (some readings may be unavailable);
 1 when at least one input could not be read (reason ``bad_image`` or
@@ -34,7 +36,7 @@ from pipeline.config import (
 from pipeline.errors import AnnotationFileError, GaugeError, ImageFileError, ModelFileError
 from pipeline.layout import HOUSING_MARGIN
 from pipeline.reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
-from pipeline.report import reading_to_json
+from pipeline.report import reading_to_json, result_to_json
 from pipeline.schema import (
     KEYPOINT_NAMES,
     DialLayout,
@@ -272,22 +274,14 @@ def _read_images(args: argparse.Namespace, choice: SpecChoice) -> int:
             _emit(reading_to_json(r, image=str(path), image_size=[w, h]), args)
             continue
         for i, res in enumerate(results):
-            extra: dict[str, Any] = {
-                "image": str(path),
-                "gauge_index": i,
-                "image_size": [w, h],
-                "box_xyxy": [float(v) for v in res.detection.box_xyxy],
-                **res.detection.reading_fields(),
-                "class_name": res.detection.class_name,
-                "time_ms": round(res.time_ms, 2),
-            }
-            if res.aruco is not None:
-                extra["aruco"] = res.aruco.to_json()
             reading = res.reading
             if not choice.scaled(path):
                 unscaled += 1
                 reading = reading.model_copy(update={"flags": (*reading.flags, NO_SCALE_FLAG)})
-            _emit(reading_to_json(reading, **extra), args)
+            record = result_to_json(
+                res, image=str(path), gauge_index=i, image_wh=(w, h), reading=reading, aruco=False
+            )
+            _emit(record, args)
     if unscaled and not args.json:
         print(NO_SCALE_HINT, file=sys.stderr, flush=True)
     return 1 if bad else 0

@@ -1,15 +1,50 @@
-"""The public JSON form of a reading (``gauge read --json``, stored readings).
+"""The public JSON record of a reading: one object per gauge, the same in a
+``gauge read --json`` line and in a stored reading's ``reading_json``.
 
-A public contract other tools parse: fields are added, never renamed or dropped
-(the list is in :mod:`labeler.cli`).
+A public contract other tools parse: fields are added, never renamed or dropped.
+Every record carries :data:`FIELDS`; a gauge the detector found also
+:data:`DETECTION_FIELDS` (``detector_keypoints`` only with a second stage), and
+one read with ``--aruco`` (or from a workspace) ``aruco``.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .schema import Reading
+
+if TYPE_CHECKING:
+    from .inference import GaugeResult
+
+FIELDS = (
+    "image",
+    "id",
+    "gauge_index",
+    "status",
+    "reason",
+    "message",
+    "value",
+    "normalized",
+    "position",
+    "unit",
+    "confidence",
+    "quality",
+    "method",
+    "requested_method",
+    "keypoints",
+    "rectified_keypoints",
+    "homography",
+    "needle_angle_deg",
+    "needle_source",
+    "flags",
+    "spec",
+    "spread_fs",
+    "image_size",
+)
+"""Fields of every record (``image_size`` [w, h] null where no image was read)."""
+DETECTION_FIELDS = ("box_xyxy", "model_keypoints", "class_name", "time_ms")
+"""Fields of a record of a detected gauge, besides :data:`FIELDS`."""
 
 
 def _finite_or_none(v: float | None) -> float | None:
@@ -42,6 +77,7 @@ def reading_to_json(reading: Reading, **extra: Any) -> dict[str, Any]:
         "flags": list(reading.flags),
         "spec": reading.spec_id,
         "spread_fs": _finite_or_none(reading.spread_fs),
+        "image_size": None,
     }
     if reading.skeleton is not None:
         out["keypoints"] = {
@@ -49,3 +85,30 @@ def reading_to_json(reading: Reading, **extra: Any) -> dict[str, Any]:
         }
     out.update(extra)
     return out
+
+
+def result_to_json(
+    result: GaugeResult,
+    *,
+    image: str,
+    gauge_index: int,
+    image_wh: tuple[int, int],
+    reading: Reading | None = None,
+    aruco: bool = True,
+) -> dict[str, Any]:
+    """The record of one gauge :func:`pipeline.inference.read_image` found: the
+    reading (``reading``, where the caller amended it, else the result's) with the
+    detection's box, keypoints, class and time, and the ArUco reading (``aruco``:
+    the field is written, null where none was made)."""
+    extra: dict[str, Any] = {
+        "image": image,
+        "gauge_index": gauge_index,
+        "image_size": [int(image_wh[0]), int(image_wh[1])],
+        "box_xyxy": [float(v) for v in result.detection.box_xyxy],
+        **result.detection.reading_fields(),
+        "class_name": result.detection.class_name,
+        "time_ms": round(result.time_ms, 2),
+    }
+    if aruco or result.aruco is not None:
+        extra["aruco"] = None if result.aruco is None else result.aruco.to_json()
+    return reading_to_json(result.reading if reading is None else reading, **extra)
