@@ -1,11 +1,12 @@
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from pipeline.errors import GeometryError
 from pipeline.geometry import (
     circular_distance_deg,
+    collinear_triple,
     cw_delta_deg,
     dial_angle_deg,
     dial_point,
@@ -31,13 +32,14 @@ def test_dlt_recovers_random_homography(perturb):
     )
     src = np.array([[10, 20], [300, 40], [280, 260], [30, 240], [150, 150]], float)
     dst = warp_points(H_true, src)
-    if not np.all(np.isfinite(dst)):
-        return
+    assume(np.all(np.isfinite(dst)))
     try:
         H = find_homography_dlt(src[:4], dst[:4])
     except GeometryError:
-        return  # a random map may fold the quad; refusing it is the documented outcome
-    assert np.allclose(warp_points(H, src), dst, atol=1e-6)
+        # Refused only where the map squeezes three of the four target points onto a line.
+        assert collinear_triple(dst[:4]) is not None
+    else:
+        assert np.allclose(warp_points(H, src), dst, atol=1e-6)
 
 
 def test_collinear_points_raise():

@@ -45,4 +45,8 @@ def test_our_datasets_passes_the_guard():
 
 @pytest.mark.parametrize("module", ["pipeline", "datasets", "labeler", "benchmarks"])
 def test_packages_import(module):
-    __import__(module)
+    """Each package imports on its own and says what it holds."""
+    import importlib
+
+    mod = importlib.import_module(module)
+    assert mod.__doc__ and len(mod.__doc__.split()) >= 5

@@ -119,10 +119,9 @@ def test_prelabel_uses_the_dial_refinement_for_a_type_with_a_layout():
     """Pre-labelling proposes the model's skeleton, or for a registered type with a
     layout the one found on the dial: on a rendered dial of known geometry its
     start, mid, end and centre are within 5 % of the radius."""
-    from pipeline.config import DEFAULT_MODEL
-
     from datasets.synthetic import DialStyle, face_to_image_homography, place_face, render_face
     from labeler.model import prelabel_drafts
+    from pipeline.config import DEFAULT_MODEL
     from pipeline.detector import PoseModel
     from pipeline.schema import DialLayout, GaugeSpec
 
