@@ -18,15 +18,34 @@ IMAGE_WH = (1280, 960)
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def gauge_main(*args, cwd: Path | None = None) -> tuple[int, str, str]:
+    """``gauge ARGS...`` in this process (:func:`labeler.cli.main`), from ``cwd`` (the
+    project root by default): (exit status, stdout, stderr)."""
+    import contextlib
+    import io
+
+    from labeler.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    here = Path.cwd()
+    os.chdir(cwd or ROOT)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                rc = main([str(a) for a in args])
+            except SystemExit as e:  # as the interpreter ends on one: argparse's usage errors
+                rc = e.code if isinstance(e.code, int) else 1
+                if isinstance(e.code, str):
+                    print(e.code, file=err)
+    finally:
+        os.chdir(here)
+    return rc, out.getvalue(), err.getvalue()
+
+
 def run_gauge(*args, timeout: float = 120) -> subprocess.CompletedProcess:
-    """``gauge ARGS...`` in a subprocess from the project root."""
-    return subprocess.run(
-        [sys.executable, "-m", "labeler.cli", *map(str, args)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    """``gauge ARGS...`` (in this process: :func:`gauge_main`) as a completed process."""
+    rc, out, err = gauge_main(*args)
+    return subprocess.CompletedProcess(["gauge", *map(str, args)], rc, out, err)
 
 
 def run_python(code: str, *, timeout: float = 120) -> subprocess.CompletedProcess:

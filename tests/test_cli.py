@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import gauge_main
 
 ROOT = Path(__file__).resolve().parents[1]
 FIX = ROOT / "tests" / "fixtures" / "detector"
@@ -13,14 +14,7 @@ CONTRACT = {"image", "status", "reason", "value", "normalized", "unit", "confide
 
 
 def gauge(*args, cwd=None):
-    proc = subprocess.run(
-        [sys.executable, "-m", "labeler.cli", *map(str, args)],
-        capture_output=True,
-        text=True,
-        cwd=cwd or ROOT,
-        timeout=120,
-    )
-    return proc.returncode, proc.stdout, proc.stderr
+    return gauge_main(*args, cwd=cwd)
 
 
 def json_lines(out):
