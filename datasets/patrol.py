@@ -17,7 +17,6 @@ are not compared: they may be different gauges).
 from __future__ import annotations
 
 import hashlib
-import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -28,56 +27,13 @@ from pipeline.inference import read_image
 from pipeline.report import reading_to_json, result_to_json
 from pipeline.schema import GaugeSpec, Reading, Reason, unavailable
 
+from .readings import NewReading
 from .review import FlagSettings, flag_reading
-from .store import Workspace, WorkspaceError, _now
+from .store import Workspace, WorkspaceError
 
 
 def model_id(path: Path) -> str:
     return "onnx-" + hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12]
-
-
-def _row(
-    image_id: int,
-    mid: str,
-    js: dict,
-    time_ms: float,
-    flags: list[str],
-    *,
-    type_id: int | None = None,
-    point_id: int | None = None,
-) -> tuple:
-    """One readings-table row from a reading's public JSON ``js``."""
-    return (
-        image_id,
-        None,
-        point_id,
-        mid,
-        js["status"],
-        js["reason"],
-        js["value"],
-        js["normalized"],
-        js["confidence"],
-        js["method"],
-        json.dumps(js),
-        time_ms,
-        _now(),
-        json.dumps(flags),
-        type_id,
-    )
-
-
-def _insert(ws: Workspace, rows: list[tuple]) -> list[int]:
-    ids = []
-    with ws.transaction() as c:
-        for r in rows:
-            cur = c.execute(
-                "INSERT INTO readings (image_id, instance_id, inspection_point_id, model_id, status, reason, "
-                "value, normalized, confidence, method, reading_json, time_ms, created_at, flags_json, "
-                "gauge_type_id) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                r,
-            )
-            ids.append(int(cur.lastrowid))
-    return ids
 
 
 def store_reading(
@@ -96,8 +52,8 @@ def store_reading(
     extra = {"image": ws.image(image_id).file, **(extra or {})}
     js = reading_to_json(reading, **extra)
     flags = flag_reading(js, previous_normalized=None, settings=FlagSettings.from_workspace(ws))
-    row = _row(image_id, source, js, time_ms, flags, type_id=type_id, point_id=point_id)
-    return _insert(ws, [row])[0]
+    new = NewReading(image_id, source, js, time_ms, tuple(flags), gauge_type_id=type_id, point_id=point_id)
+    return ws.readings.add([new])[0]
 
 
 def read_workspace(
@@ -118,21 +74,14 @@ def read_workspace(
     specs = list(types.values()) or [default_spec or GaugeSpec()]
     type_of = {id(spec): tid for tid, spec in types.items()}
     points_by_marker = {p.marker_id: p for p in ws.inspection_points() if p.marker_id is not None}
-    done = {
-        r[0] for r in ws.conn.execute("SELECT DISTINCT image_id FROM readings WHERE model_id = ?", (mid,))
-    }
+    done = ws.readings.images_read_by(mid)
     todo = [im for im in ws.images() if im.id not in done]
     counts = {"images": 0, "readings": 0, "ok": 0, "unavailable": 0, "flagged": 0, "skipped": len(done)}
     settings = FlagSettings.from_workspace(ws)
     # The previous ok reading of each inspection point: a jump is a change of one
     # physical gauge, so readings with no point (no marker) are not compared at all
     # (two gauges of one type on a site differ by design).
-    last: dict[int, float] = {}
-    for point_id, norm in ws.conn.execute(
-        "SELECT inspection_point_id, normalized FROM readings "
-        "WHERE status = 'ok' AND inspection_point_id IS NOT NULL ORDER BY id"
-    ):
-        last[point_id] = norm
+    last = ws.readings.last_ok_normalized_by_point()
 
     def flags_for(reading: Reading, js: dict, type_id: int | None, point_id: int | None) -> list[str]:
         previous = last.get(point_id) if point_id is not None else None
@@ -143,7 +92,7 @@ def read_workspace(
 
     def record_row(im, reading, js, time_ms, *, type_id=None, point_id=None):
         flags = flags_for(reading, js, type_id, point_id)
-        return _row(im.id, mid, js, time_ms, flags, type_id=type_id, point_id=point_id)
+        return NewReading(im.id, mid, js, time_ms, tuple(flags), gauge_type_id=type_id, point_id=point_id)
 
     def row(im, reading, extra, time_ms):
         return record_row(im, reading, reading_to_json(reading, **extra), time_ms)
@@ -182,13 +131,13 @@ def read_workspace(
                         point_id=None if point is None else point.id,
                     )
                 )
-        _insert(ws, rows)
+        ws.readings.add(rows)
         ws.release_claim(im.id, mid)
         counts["images"] += 1
         counts["readings"] += len(rows)
-        counts["ok"] += sum(1 for r in rows if r[4] == "ok")
-        counts["unavailable"] += sum(1 for r in rows if r[4] != "ok")
-        counts["flagged"] += sum(1 for r in rows if r[13] != "[]")
+        counts["ok"] += sum(1 for r in rows if r.ok)
+        counts["unavailable"] += sum(1 for r in rows if not r.ok)
+        counts["flagged"] += sum(1 for r in rows if r.flags)
         if progress is not None:
             progress(n, len(todo))
     return counts

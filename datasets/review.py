@@ -34,7 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Skeleton
 
-from .store import _now
+from .readings import Decision
 
 
 class FlagSettings(BaseModel):
@@ -99,21 +99,6 @@ def priority(flags: tuple[str, ...] | list[str]) -> int:
 
 class ReviewError(ValueError):
     """A review action that cannot be done (unknown reading, bad action or value)."""
-
-
-@dataclass(frozen=True)
-class Decision:
-    id: int
-    action: str
-    value: float | None
-    keypoints: np.ndarray | None
-    """(5, 3) corrected x, y, visibility, for ``correct``."""
-    author: str
-    created_at: str
-    from_gauge_type_id: int | None = None
-    """For ``retype``: the type the reading was read with before."""
-    to_gauge_type_id: int | None = None
-    """For ``retype``: the type it moved to."""
 
 
 @dataclass(frozen=True)
@@ -190,20 +175,6 @@ class ReviewItem:
         )
 
 
-def _decision(row) -> Decision:
-    kp = None if row["keypoints_json"] is None else np.array(json.loads(row["keypoints_json"]), np.float64)
-    return Decision(
-        row["id"],
-        row["action"],
-        row["value"],
-        kp,
-        row["author"],
-        row["created_at"],
-        row["from_gauge_type_id"],
-        row["to_gauge_type_id"],
-    )
-
-
 def reading_items(
     ws,
     *,
@@ -220,58 +191,37 @@ def reading_items(
         raise ReviewError(f"sort must be one of {SORTS}, got {sort!r}")
     types = {tid: spec.name for tid, spec in ws.gauge_types().items()}
     points = {p.id: p.name for p in ws.inspection_points()}
-    latest: dict[int, Decision] = {}
-    only = "" if reading_id is None else " WHERE reading_id = ?"
-    for r in ws.conn.execute(
-        f"SELECT * FROM review_decisions{only} ORDER BY id", () if reading_id is None else (reading_id,)
-    ):
-        latest[r["reading_id"]] = _decision(r)
-    sql = (
-        "SELECT r.*, i.file AS image_file, i.original_path AS original_path, "
-        "COALESCE(i.captured_at, i.imported_at) AS image_time, "
-        "i.captured_at IS NOT NULL AS captured FROM readings r "
-        "JOIN images i ON i.id = r.image_id WHERE 1 = 1"
-    )
-    args: list = []
-    if gauge_type_id is not None:
-        sql += " AND r.gauge_type_id = ?"
-        args.append(gauge_type_id)
-    if point_id is not None:
-        sql += " AND r.inspection_point_id = ?"
-        args.append(point_id)
-    if reading_id is not None:
-        sql += " AND r.id = ?"
-        args.append(reading_id)
+    latest = ws.readings.latest_decisions(reading_id)
     items = []
-    for r in ws.conn.execute(sql + " ORDER BY r.id", args):
-        flags = tuple(json.loads(r["flags_json"]))
+    for r in ws.readings.stored(gauge_type_id=gauge_type_id, point_id=point_id, reading_id=reading_id):
+        flags = r.flags
         if (flagged_only or flag) and not flags:
             continue
         if flag is not None and flag not in flags:
             continue
-        decision = latest.get(r["id"])
+        decision = latest.get(r.id)
         if not include_reviewed and decision is not None:
             continue
-        js = json.loads(r["reading_json"])
+        js = r.record
         items.append(
             ReviewItem(
-                reading_id=r["id"],
-                image_id=r["image_id"],
-                image_file=r["image_file"],
-                original_file=Path(r["original_path"] or r["image_file"]).name,
-                image_time=r["image_time"],
-                time_source="exif" if r["captured"] else "import",
-                status=r["status"],
-                reason=r["reason"],
-                value=r["value"],
+                reading_id=r.id,
+                image_id=r.image_id,
+                image_file=r.image_file,
+                original_file=Path(r.original_path or r.image_file).name,
+                image_time=r.image_time,
+                time_source="exif" if r.captured else "import",
+                status=r.status,
+                reason=r.reason,
+                value=r.value,
                 unit=js.get("unit") or "",
-                confidence=r["confidence"],
-                method=r["method"],
+                confidence=r.confidence,
+                method=r.method,
                 flags=flags,
-                gauge_type_id=r["gauge_type_id"],
-                gauge_type=types.get(r["gauge_type_id"]),
-                point_id=r["inspection_point_id"],
-                point=points.get(r["inspection_point_id"]),
+                gauge_type_id=r.gauge_type_id,
+                gauge_type=types.get(r.gauge_type_id),
+                point_id=r.point_id,
+                point=points.get(r.point_id),
                 reading=js,
                 decision=decision,
             )
@@ -388,9 +338,7 @@ def decide(
             )
         value = r.value
         kp_json = json.dumps([[float(x), float(y), int(v)] for x, y, v in kp])
-        previous = ws.conn.execute("SELECT instance_id FROM readings WHERE id = ?", (reading_id,)).fetchone()[
-            0
-        ]
+        previous = ws.readings.instance_of(reading_id)
         if previous is not None and previous not in {row.id for row in ws.instances(it.image_id)}:
             previous = None
         instance_id = ws.save_instance(
@@ -403,20 +351,12 @@ def decide(
         )
     else:
         value = None
-    with ws.transaction() as c:
-        cur = c.execute(
-            "INSERT INTO review_decisions (reading_id, action, value, keypoints_json, author, created_at, "
-            "from_gauge_type_id, to_gauge_type_id) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-            (reading_id, action, value, kp_json, author, _now(), *moved),
-        )
-        if instance_id is not None:
-            c.execute("UPDATE readings SET instance_id = ? WHERE id = ?", (instance_id, reading_id))
-        if action == "retype":
-            c.execute("UPDATE readings SET gauge_type_id = ? WHERE id = ?", (gauge_type_id, reading_id))
-            c.execute(
-                "UPDATE gauge_instances SET gauge_type_id = ?, version = version + 1 WHERE id = "
-                "(SELECT instance_id FROM readings WHERE id = ?)",
-                (gauge_type_id, reading_id),
-            )
-        row = c.execute("SELECT * FROM review_decisions WHERE id = ?", (cur.lastrowid,)).fetchone()
-    return _decision(row)
+    return ws.readings.add_decision(
+        reading_id,
+        action,
+        value=value,
+        keypoints_json=kp_json,
+        author=author,
+        moved=moved,
+        instance_id=instance_id,
+    )

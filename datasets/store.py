@@ -37,6 +37,8 @@ from pipeline.images import exif_capture_time, iter_image_paths, load_image
 from pipeline.layout import derive_box
 from pipeline.schema import GaugeSpec
 
+from .readings import ReadingsTable, now_iso
+
 DB_NAME = "workspace.sqlite"
 IMAGES_DIR = "images"
 
@@ -158,8 +160,7 @@ class StaleWriteError(WorkspaceError):
     (changed or deleted meanwhile, e.g. in another browser tab): nothing was written."""
 
 
-def _now() -> str:
-    return datetime.now(UTC).isoformat(timespec="milliseconds")
+_now = now_iso
 
 
 @dataclass(frozen=True)
@@ -245,6 +246,8 @@ class Workspace:
         self.conn.execute("PRAGMA foreign_keys=ON")
         self.conn.execute("PRAGMA synchronous=NORMAL")
         self.migrate()
+        self.readings = ReadingsTable(self)
+        """The readings and review decisions (:mod:`datasets.readings`)."""
 
     def close(self) -> None:
         self.conn.close()

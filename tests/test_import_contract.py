@@ -155,3 +155,17 @@ def test_the_checker_sees_an_upward_import_and_a_lazy_cycle(tmp_path):
     graph = import_graph(project_modules(tmp_path))
     assert upward_imports(graph) == [("pipeline.a", "datasets.b")]
     assert cycles(graph) == [["datasets.b", "pipeline.a"]]
+
+
+def test_the_store_owns_all_sql():
+    """SQL is written in the workspace store (``datasets/store.py``, ``datasets/readings.py``) only."""
+    owners = {"datasets.store", "datasets.readings"}
+    writers = []
+    for mod, path in project_modules().items():
+        if mod in owners:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute):
+                if node.func.attr in ("execute", "executemany", "executescript"):
+                    writers.append(f"{mod}:{node.lineno}")
+    assert writers == []
