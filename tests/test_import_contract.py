@@ -1,8 +1,8 @@
 """The import contract: dependencies point one way, and no import cycles.
 
 Floors, lowest first: ``pipeline`` (the reading engine) ← ``datasets`` (workspace,
-datasets, training) ← ``labeler`` (the app) ← ``benchmarks`` ← ``labeler.cli`` (the
-``gauge`` command, the top floor).  A module may import its own floor and those
+datasets, training) ← ``labeler`` (the app) ← ``benchmarks`` ← ``labeler.cli`` and its
+``labeler.cli_*`` command modules (the ``gauge`` command, the top floor).  A module may import its own floor and those
 below.  Every import counts, also one inside a function (a lazy import must not
 hide a cycle); only ``if TYPE_CHECKING:`` blocks (annotations) are left out.
 """
@@ -18,7 +18,7 @@ TOP = "labeler.cli"
 
 
 def floor(module: str) -> int:
-    if module == TOP or module.startswith(TOP + "."):
+    if module == TOP or module.startswith(TOP + "_"):
         return 4
     return {"pipeline": 0, "datasets": 1, "labeler": 2, "benchmarks": 3}[module.split(".")[0]]
 
