@@ -196,35 +196,19 @@ class RefineParams:
     narrow scale) fits too loosely, and the two-ring centre amplifies that."""
     max_perspective_shift: float = 0.1
     """The perspective centre may move this far (of the ring radius) from the ellipse's."""
-    tick_centre: bool = True
-    """Take the view about where the tick marks' lines meet (see :func:`_tick_centre`)."""
     tick_iters: int = 2
     min_tick_lines: int = 6
     max_tick_shift: float = 0.3
     """The marks' centre may be this far (of the ring radius) from the ring's centre."""
-    tick_arc: bool = True
-    """With the marks' centre, take the view from the ellipse through their outer ends."""
     min_tick_ends: int = 8
     min_tick_arc_deg: float = 120.0
     """The marks' ends must cover this much of the dial to fix the ellipse."""
-    hub_centre: bool = True
-    """The projected centre from the hub (the needle's cap, a small disc about the
-    pivot, whose ellipse centre is the image of the centre to within its size
-    squared), with the ring's conic, before the marks' lines are tried.  Over
-    five sets (1682 gauges) reads 427 -> 455, confidently wrong 9 -> 10, medians
-    0.25-0.40 -> 0.18-0.26 % FS (the fresh set: median / p90 0.36 / 2.23 ->
-    0.24 / 1.46); the views it gives are off by 0.28° round the dial (median of
-    the largest error; the marks' lines 0.87°, one ring's affine view 2.4°)."""
     hub_inliers: float = 0.4
     """Fraction of rays round the hub that must see its edge, and fit its ellipse."""
     hub_min_step: float = 2.0
     """Grey-level step of the hub's edge (and at least half the rays' median)."""
     hub_fit: float = 0.05
     """Median misfit of the hub's ellipse, in its radii."""
-    hub_model_seed: bool = True
-    """Look for the hub about the model's centre too, where not found about the ring's
-    (the ring's centre is off the dial's by the perspective, 0.1-0.2 of its radius
-    on close views, more than a cap's radius)."""
     hub_iters: int = 3
     """Rounds of rays about the last round's hub."""
     hub_first_inliers: float = 0.25
@@ -232,34 +216,12 @@ class RefineParams:
     centre onto the hub (from off its centre the rays see its edge unevenly)."""
     hub_polarity: float = 0.9
     """Fraction of the hub's edge that must step the same way (darker or lighter)."""
-    hub_votes: bool = True
-    """Where neither seed finds the hub, look again about the likeliest disc within
-    ``hub_votes_half`` (frame units) of the model's centre (:func:`_hub_vote`).
-    Seven development sets (2487 gauges): read 978 -> 1020, confidently wrong
-    8 -> 8 (the two likeliest discs: 1018 / 11; within 0.1 / 0.2: 1015 / 7,
-    1023 / 8; within 0.3 of the ring's centre: 1011 / 8)."""
     hub_votes_half: float = 0.15
     """Half the side of the square about the model's centre the disc is looked for in."""
-    hub_tick_arc: bool = True
-    """With the hub's centre, take the view's ellipse through the marks' outer ends
-    where enough straight marks are found and they go ``hub_arc_deg`` round (a
-    ring may be a bezel standing proud of the face, or fitted loosely).  Seven
-    development sets: read 1020 -> 1026, confidently wrong 8 -> 8."""
     hub_arc_deg: float = 200.0
     """The marks' ends must cover more than half the dial for their ellipse to beat
     the ring's (180°: 1030 / 8, but a 180° dial seen closely at 45° reads 1.2 %
     FS off, ``tests/test_refine.py``; 240°: 1021 / 8)."""
-    regular_view: bool = True
-    """Where neither the hub nor the marks' lines fixed the centre: the view in
-    which the marks are evenly spaced, where they are (a linear scale's marks
-    are equal angles apart on the face; a view whose centre is off spreads them
-    on one side and crowds them on the other).  Seven development sets: 1026 / 8
-    -> 1066 / 7; 133 of 2,362 views taken so, their largest angle error round
-    the dial 3.30° -> 0.40° (median), 8.45° -> 1.70° (p90), 5 of them worse by
-    more than 0.5°.  Also after the hub or the lines: 1064 / 7 there (an
-    earlier form), but on the real photos it moved the centre off a cap found
-    (two scales in one band, a sub-dial in it) and lost 2 needles within 3° of
-    82; as it is, the real photos' needles are found as without it."""
     regular_cv: float = 0.03
     """Taken where the spacings vary by at most this (robust coefficient of
     variation; 0.05: 1061 / 9) ..."""
@@ -268,8 +230,6 @@ class RefineParams:
     regular_min_pairs: int = 8
     """Neighbouring marks needed (with the search's first, non-robust form: 6 the same,
     12: 1053 / 8 against 1060 / 7)."""
-    centre_on_needle: bool = True
-    """Move the centre across onto the needle's line (the pivot lies on it)."""
     crop_margin: float = 2.2
     """The dial is looked for within this many box half-sizes of the centre."""
     seed: int = 0
@@ -1099,7 +1059,7 @@ def _pivot(
     ring's centre that the needle's angle feels most), unless ``known`` (the
     hub's: on five sets the medians 0.18-0.26 -> 0.16-0.26 % FS left so)."""
     centre = _to_image(G, np.array([0.0]), np.array([0.0]))[0]
-    if p.centre_on_needle and not known:
+    if not known:
         line = _needle_line(gray, G, needle_deg, tick_r)
         if line is not None:
             offset, _ = line
@@ -1365,6 +1325,56 @@ def _regular_view(pol: _Polar, p: RefineParams) -> np.ndarray | None:
     return _frame_from_centre(C, c[:2] / c[2])
 
 
+def _view_from_hub(gray: np.ndarray, G: np.ndarray, ell, ring_r: float, c0: np.ndarray, p: RefineParams):
+    """The dial unwrapped in the view from the hub (the needle's cap: its ellipse's
+    centre is the image of the centre), looked for about the ring's centre, the
+    model's, then the likeliest disc near the model's; with the ellipse through
+    the marks' outer ends where they go ``hub_arc_deg`` round (a ring may be a
+    bezel standing proud of the face).  None where no hub is found."""
+    q = np.linalg.solve(G, np.array([c0[0], c0[1], 1.0]))
+    seeds = [np.zeros(2), q[:2] / q[2]]
+    hub = _hub_centre(gray, G, p, seeds)
+    if hub is None:  # neither seed on the cap: the likeliest disc near the model's centre
+        hub = _hub_centre(gray, G, p, [_hub_vote(gray, G, ring_r, seeds[-1], p.hub_votes_half)])
+    if hub is None or np.linalg.norm(hub - ell[0]) > p.max_tick_shift * ring_r:
+        return None
+    Gh = _frame_from_centre(_conic(ell), hub)
+    if Gh is None:
+        return None
+    pol = replace(_unwrap(gray, Gh, ring_r, p), centre_known=True)
+    tc = _tick_centre(pol, p)
+    enough = tc is not None and tc[1] >= p.min_tick_lines
+    arc = _tick_arc(tc[2], hub, Gh, p, p.hub_arc_deg) if enough else None
+    Ga = None if arc is None else _frame_from_centre(_conic(arc), hub)
+    if Ga is not None:
+        pol = replace(_unwrap(gray, Ga, ring_r, p), centre_known=True)
+    return pol
+
+
+def _view_from_marks(gray: np.ndarray, pol, ell, ring_r: float, p: RefineParams) -> tuple[_Polar, bool]:
+    """The dial unwrapped in the view about where the marks' lines meet, when they
+    agree on it, with the ellipse through their outer ends where those go far
+    enough round (``tick_iters`` times: the second unwrap sees the marks
+    straighter); and whether they fixed the centre (else ``pol`` itself).  The
+    marks' centre is not the hub's: it is still moved onto the needle."""
+    G = pol.G
+    fixed = False
+    for _ in range(p.tick_iters):
+        tc = _tick_centre(pol, p)
+        if tc is None or tc[1] < p.min_tick_lines:
+            break
+        centre, _, ends = tc
+        if np.linalg.norm(centre - ell[0]) > p.max_tick_shift * ring_r:
+            break
+        arc = _tick_arc(ends, centre, G, p)
+        Gt = _frame_from_centre(_conic(ell) if arc is None else _conic(arc), centre)
+        if Gt is None:
+            break
+        G, fixed = Gt, True
+        pol = _unwrap(gray, G, ring_r, p)
+    return pol, fixed
+
+
 def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: RefineParams):
     """Step 1: the blurred grey crop about the dial, the dial unwrapped in the view
     found, and the crop's offset in the image; or the failure."""
@@ -1396,55 +1406,10 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
     if support < p.min_ray_support:
         return _fail("no_dial_edge", f"best ring on {support:.0%} of the rays")
     G = _affine_frame(ell)
-    pol = None
-    centre_fixed = False  # the projected centre fixed, by the hub or by the marks' lines
-    if p.hub_centre:
-        # The view from the hub: its ellipse's centre is the image of the centre.
-        seeds = [np.zeros(2)]
-        if p.hub_model_seed:
-            q = np.linalg.solve(G, np.array([c0[0], c0[1], 1.0]))
-            seeds.append(q[:2] / q[2])
-        hub = _hub_centre(gray, G, p, seeds)
-        if hub is None and p.hub_votes:
-            # Neither seed on the cap: the likeliest disc near the model's centre.
-            hub = _hub_centre(gray, G, p, [_hub_vote(gray, G, ring_r, seeds[-1], p.hub_votes_half)])
-        if hub is not None and np.linalg.norm(hub - ell[0]) <= p.max_tick_shift * ring_r:
-            Gh = _frame_from_centre(_conic(ell), hub)
-            if Gh is not None:
-                G, centre_fixed = Gh, True
-                pol = replace(_unwrap(gray, G, ring_r, p), centre_known=True)
-                if p.hub_tick_arc and p.tick_arc:
-                    # The ring may be a bezel standing proud of the face: with the
-                    # hub's centre, the ellipse through the marks' outer ends.
-                    tc = _tick_centre(pol, p)
-                    enough = tc is not None and tc[1] >= p.min_tick_lines
-                    arc = _tick_arc(tc[2], hub, G, p, p.hub_arc_deg) if enough else None
-                    Ga = None if arc is None else _frame_from_centre(_conic(arc), hub)
-                    if Ga is not None:
-                        G = Ga
-                        pol = replace(_unwrap(gray, G, ring_r, p), centre_known=True)
+    pol = _view_from_hub(gray, G, ell, ring_r, c0, p)
+    centre_fixed = pol is not None
     if pol is None:
-        pol = _unwrap(gray, G, ring_r, p)
-    if p.tick_centre and not centre_fixed:
-        # The view from the marks: about where their lines meet, when they agree
-        # on it, and from the ellipse through their outer ends where those go far
-        # enough round (the marks are on the face; a bezel may stand proud of it).
-        for _ in range(p.tick_iters):
-            tc = _tick_centre(pol, p)
-            if tc is None or tc[1] < p.min_tick_lines:
-                break
-            centre, _, ends = tc
-            if np.linalg.norm(centre - ell[0]) > p.max_tick_shift * ring_r:
-                break
-            C = _conic(ell)
-            arc = _tick_arc(ends, centre, G, p) if p.tick_arc else None
-            if arc is not None:
-                C = _conic(arc)
-            Gt = _frame_from_centre(C, centre)
-            if Gt is None:
-                break
-            G, centre_fixed = Gt, True
-            pol = _unwrap(gray, G, ring_r, p)
+        pol, centre_fixed = _view_from_marks(gray, _unwrap(gray, G, ring_r, p), ell, ring_r, p)
     if not centre_fixed:
         second = _second_ring(steps, ell, p, contours, c0, r0)
         Gp = None if second is None else _perspective_frame(ell, second)
@@ -1452,9 +1417,8 @@ def _view(image: np.ndarray, box_xyxy: np.ndarray, center_xy: np.ndarray, p: Ref
         if Gp is not None:
             shift = np.linalg.norm(_to_image(Gp, [0.0], [0.0])[0] - ell[0]) / ring_r
             if shift < p.max_perspective_shift:
-                G = Gp
-                pol = _unwrap(gray, G, ring_r, p)
-    if p.regular_view and not centre_fixed:
+                pol = _unwrap(gray, Gp, ring_r, p)
+        # Last, the view in which the marks are evenly spaced.
         Gr = _regular_view(pol, p)
         if Gr is not None:
             pol = _unwrap(gray, Gr, ring_r, p)
