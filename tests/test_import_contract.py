@@ -2,9 +2,9 @@
 
 Floors, lowest first: ``pipeline`` (the reading engine) ← ``datasets`` (workspace,
 datasets, training) ← ``labeler`` (the app) ← ``benchmarks`` ← ``labeler.cli`` and its
-``labeler.cli_*`` command modules (the ``gauge`` command, the top floor).  A module may import its own floor and those
-below.  Every import counts, also one inside a function (a lazy import must not
-hide a cycle); only ``if TYPE_CHECKING:`` blocks (annotations) are left out.
+``labeler.cli_*`` command modules (the ``gauge`` command, the top floor).  A module
+may import its own floor and those below.  Every import counts, also one inside a
+function (a lazy import must not hide a cycle); only ``if TYPE_CHECKING:`` blocks (annotations) are left out.
 """
 
 from __future__ import annotations
@@ -165,7 +165,7 @@ def test_the_store_owns_all_sql():
         if mod in owners:
             continue
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute):
-                if node.func.attr in ("execute", "executemany", "executescript"):
-                    writers.append(f"{mod}:{node.lineno}")
+            call = isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+            if call and node.func.attr in ("execute", "executemany", "executescript"):
+                writers.append(f"{mod}:{node.lineno}")
     assert writers == []

@@ -157,7 +157,7 @@ def test_two_concentric_rings_give_the_projected_centre():
     ellipses' own centres are several % of the radius off)."""
     import cv2
 
-    from pipeline.refine import _perspective_frame, _to_image
+    from pipeline.dial.frames import perspective_frame, to_image
 
     face = render_face(layout=DialLayout.symmetric(270), position=0.5, size_px=512, style=DialStyle())
     H = face_to_image_homography(
@@ -172,9 +172,9 @@ def test_two_concentric_rings_give_the_projected_centre():
     true_c = warp_points(H, c_face[None])[0]
     radius = 150.0  # the tick arc in the image, about
     assert np.linalg.norm(np.array(rings[1][0]) - true_c) > 0.02 * radius  # the naive centre is off
-    G = _perspective_frame(rings[0], rings[1])
+    G = perspective_frame(rings[0], rings[1])
     assert G is not None
-    assert np.linalg.norm(_to_image(G, [0.0], [0.0])[0] - true_c) < 0.002 * radius
+    assert np.linalg.norm(to_image(G, [0.0], [0.0])[0] - true_c) < 0.002 * radius
     # And the frame is frontal: the inner ring maps to a circle of radius 1.
     a = np.linspace(0, 2 * np.pi, 50, endpoint=False)
     inner = warp_points(H, np.column_stack([c_face[0] + 100 * np.cos(a), c_face[1] + 100 * np.sin(a)]))
@@ -188,7 +188,9 @@ def test_the_tick_marks_lines_meet_at_the_projected_centre():
     lines still meet at the projected centre."""
     import cv2
 
-    from pipeline.refine import RefineParams, _affine_frame, _gray, _tick_centre, _unwrap
+    from pipeline.dial.frames import affine_frame, to_gray, unwrap
+    from pipeline.dial.marks import tick_centre
+    from pipeline.refine import RefineParams
 
     face = render_face(layout=DialLayout.symmetric(270), position=0.3, size_px=512, style=DialStyle())
     H = face_to_image_homography(
@@ -200,10 +202,8 @@ def test_the_tick_marks_lines_meet_at_the_projected_centre():
     rim = warp_points(H, np.column_stack([c_face[0] + 190 * np.cos(a), c_face[1] + 190 * np.sin(a)]))
     ring = cv2.fitEllipseDirect(rim.astype(np.float32))
     assert np.linalg.norm(np.array(ring[0]) - kp[3]) > 0.03 * 150  # the ring's centre is off
-    gray = cv2.GaussianBlur(_gray(img), (0, 0), 0.8)
-    found = _tick_centre(
-        _unwrap(gray, _affine_frame(ring), 0.5 * max(ring[1]), RefineParams()), RefineParams()
-    )
+    gray = cv2.GaussianBlur(to_gray(img), (0, 0), 0.8)
+    found = tick_centre(unwrap(gray, affine_frame(ring), 0.5 * max(ring[1]), RefineParams()), RefineParams())
     assert found is not None
     centre, n_lines, ends = found
     assert n_lines >= 20
@@ -225,21 +225,25 @@ def _energy(mark_deg, width_deg=0.6):
 
 
 def test_the_end_marks_are_the_outermost_pair_that_spans_the_sweep():
-    from pipeline.refine import RefineParams, _circ_smooth, _end_pair
+    from pipeline.dial.face import end_pair
+    from pipeline.dial.frames import circ_smooth
+    from pipeline.refine import RefineParams
 
     p = RefineParams()
     angles, e = _energy(np.arange(0, 271, 13.5) + 100.3)  # 21 marks over 270°, from 100.3°
-    (a0, a1), contrast = _end_pair(e, _circ_smooth(e, 4), angles, 270.0, p)
+    (a0, a1), contrast = end_pair(e, circ_smooth(e, 4), angles, 270.0, p)
     assert a0 == pytest.approx(100.3, abs=0.1) and a1 == pytest.approx(370.3, abs=0.1)
     assert contrast > p.min_arc_contrast
     # Registered as 240°: no outermost pair spans it.
-    assert isinstance(_end_pair(e, _circ_smooth(e, 4), angles, 240.0, p), str)
+    assert isinstance(end_pair(e, circ_smooth(e, 4), angles, 240.0, p), str)
 
 
 def test_a_weak_peak_beside_an_end_mark_is_not_a_mark_beyond_it():
     """A filter's ringing or a numeral's stroke a few degrees beyond a strong end
     mark does not make it an inner mark; a mark as strong as the end does."""
-    from pipeline.refine import RefineParams, _circ_smooth, _end_pair
+    from pipeline.dial.face import end_pair
+    from pipeline.dial.frames import circ_smooth
+    from pipeline.refine import RefineParams
 
     p = RefineParams()
     marks = np.arange(0, 271, 13.5) + 100.3
@@ -247,12 +251,12 @@ def test_a_weak_peak_beside_an_end_mark_is_not_a_mark_beyond_it():
     for ring in (marks[0] - 5.5, marks[-1] + 5.5):
         d = np.abs(((angles - ring) + 180.0) % 360.0 - 180.0)
         e = e + 3.0 * np.exp(-0.5 * (d / 0.6) ** 2)  # 15 % of a mark
-    (a0, a1), _ = _end_pair(e, _circ_smooth(e, 4), angles, 270.0, p)
+    (a0, a1), _ = end_pair(e, circ_smooth(e, 4), angles, 270.0, p)
     assert a0 == pytest.approx(100.3, abs=0.1) and a1 == pytest.approx(370.3, abs=0.1)
     # A mark as strong 5.5° beyond the end (too far to span the sweep itself):
     # the pair is not the outermost one.
     angles, e = _energy(np.append(marks, marks[-1] + 5.5))
-    assert isinstance(_end_pair(e, _circ_smooth(e, 4), angles, 270.0, p), str)
+    assert isinstance(end_pair(e, circ_smooth(e, 4), angles, 270.0, p), str)
 
 
 def test_the_end_marks_belong_to_the_scales_arc():
@@ -262,16 +266,18 @@ def test_the_end_marks_belong_to_the_scales_arc():
     stands out)."""
     from dataclasses import replace
 
-    from pipeline.refine import RefineParams, _circ_smooth, _end_pair
+    from pipeline.dial.face import end_pair
+    from pipeline.dial.frames import circ_smooth
+    from pipeline.refine import RefineParams
 
     marks = np.arange(0, 301, 30.0) + 30.0  # 11 marks over 300°
     angles, e = _energy(marks)
     d = np.abs(((angles - marks[0]) + 180.0) % 360.0 - 180.0)
     e = e + 20.0 * np.exp(-0.5 * (d / 1.5) ** 2)  # a wide start mark
     p = RefineParams()
-    (a0, a1), _ = _end_pair(e, _circ_smooth(e, 4), angles, 300.0, p)
+    (a0, a1), _ = end_pair(e, circ_smooth(e, 4), angles, 300.0, p)
     assert a0 == pytest.approx(30.0, abs=0.2) and a1 == pytest.approx(330.0, abs=0.2)
-    found = _end_pair(e, _circ_smooth(e, 4), angles, 300.0, replace(p, end_pad_deg=0.0))
+    found = end_pair(e, circ_smooth(e, 4), angles, 300.0, replace(p, end_pad_deg=0.0))
     assert isinstance(found, str) and "stands out" in found
 
 
@@ -279,13 +285,15 @@ def test_a_needle_just_beyond_an_end_may_hide_the_true_end():
     """The needle is masked out of the marks' energy, so a mark under it cannot be
     seen: a pair with the needle just beyond one of its ends is not known to be
     the outermost one."""
-    from pipeline.refine import RefineParams, _circ_smooth, _end_pair
+    from pipeline.dial.face import end_pair
+    from pipeline.dial.frames import circ_smooth
+    from pipeline.refine import RefineParams
 
     p = RefineParams()
     angles, e = _energy(np.arange(0, 271, 13.5) + 100.3)
-    assert not isinstance(_end_pair(e, _circ_smooth(e, 4), angles, 270.0, p, needle_deg=200.0), str)
+    assert not isinstance(end_pair(e, circ_smooth(e, 4), angles, 270.0, p, needle_deg=200.0), str)
     for needle in (100.3 - 13.5, 10.3 + 13.5):  # one mark spacing beyond the start, the end
-        assert isinstance(_end_pair(e, _circ_smooth(e, 4), angles, 270.0, p, needle_deg=needle), str)
+        assert isinstance(end_pair(e, circ_smooth(e, 4), angles, 270.0, p, needle_deg=needle), str)
 
 
 def test_the_tick_band_is_inside_the_ring():
@@ -293,7 +301,8 @@ def test_the_tick_band_is_inside_the_ring():
     found, with more fine structure than the marks, is not the tick band."""
     from dataclasses import replace
 
-    from pipeline.refine import RefineParams, _tick_band
+    from pipeline.dial.marks import tick_band
+    from pipeline.refine import RefineParams
 
     p = RefineParams()
     rho = np.linspace(0.2, 1.25, 60)
@@ -302,11 +311,11 @@ def test_the_tick_band_is_inside_the_ring():
     hp[np.ix_(marks, (rho > 0.72) & (rho < 0.82))] += 12.0
     outside = rho > 1.05
     hp[:, outside] += 25.0 * np.random.default_rng(0).random((720, int(outside.sum())), dtype=np.float32)
-    band, outer = _tick_band(hp, rho, p)
+    band, outer = tick_band(hp, rho, p)
     assert 0.72 < rho[outer] < 0.85
     assert 0.72 < rho[(band.start + band.stop) // 2] < 0.82
     # Were the band allowed anywhere, the scene would be taken for it.
-    _, anywhere = _tick_band(hp, rho, replace(p, max_band_rho=2.0, max_arc_rho=2.0))
+    _, anywhere = tick_band(hp, rho, replace(p, max_band_rho=2.0, max_arc_rho=2.0))
     assert rho[anywhere] > 1.05
 
 
@@ -339,11 +348,13 @@ def test_a_needle_at_rest_on_an_end_mark_reads_that_end():
 def test_two_arcs_that_stand_out_alike_are_refused():
     """Marks at 0-90° and 180-270° only, registered as a 270° sweep: from 0° or from
     180° the arc holds the same marks, so which is the scale cannot be told."""
-    from pipeline.refine import RefineParams, _circ_smooth, _end_pair
+    from pipeline.dial.face import end_pair
+    from pipeline.dial.frames import circ_smooth
+    from pipeline.refine import RefineParams
 
     marks = np.concatenate([np.arange(0, 91, 10.0), np.arange(180, 271, 10.0)])
     angles, e = _energy(marks)
-    found = _end_pair(e, _circ_smooth(e, 4), angles, 270.0, RefineParams())
+    found = end_pair(e, circ_smooth(e, 4), angles, 270.0, RefineParams())
     assert isinstance(found, str) and "two arcs" in found
 
 
@@ -353,7 +364,7 @@ def test_one_ring_and_its_projected_centre_give_the_frontal_view():
     circle about the centre maps to a circle) under a strong perspective."""
     import cv2
 
-    from pipeline.refine import _conic, _frame_from_centre, _to_image
+    from pipeline.dial.frames import conic_of, frame_from_centre, to_image
 
     face = render_face(layout=DialLayout.symmetric(270), position=0.5, size_px=512, style=DialStyle())
     H = face_to_image_homography(
@@ -367,9 +378,9 @@ def test_one_ring_and_its_projected_centre_give_the_frontal_view():
         )
     )
     true_c = warp_points(H, c_face[None])[0]
-    G = _frame_from_centre(_conic(ring), true_c)
+    G = frame_from_centre(conic_of(ring), true_c)
     assert G is not None
-    assert np.linalg.norm(_to_image(G, [0.0], [0.0])[0] - true_c) < 1e-6 * 150
+    assert np.linalg.norm(to_image(G, [0.0], [0.0])[0] - true_c) < 1e-6 * 150
     inner = warp_points(H, np.column_stack([c_face[0] + 90 * np.cos(a), c_face[1] + 90 * np.sin(a)]))
     f = warp_points(np.linalg.inv(G), inner)
     r = np.linalg.norm(f, axis=1)
@@ -439,7 +450,7 @@ def _capped_dial(cap_frac: float):
     looks at."""
     import cv2
 
-    from pipeline.refine import _gray
+    from pipeline.dial.frames import to_gray
 
     face = render_face(
         layout=DialLayout.symmetric(270), position=0.3, size_px=512, style=DialStyle(cap_frac=cap_frac)
@@ -452,7 +463,7 @@ def _capped_dial(cap_frac: float):
     a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
     rim = warp_points(H, np.column_stack([c_face[0] + r * np.cos(a), c_face[1] + r * np.sin(a)]))
     ring = cv2.fitEllipseDirect(rim.astype(np.float32))
-    return kp, ring, cv2.GaussianBlur(_gray(img), (0, 0), 0.8)
+    return kp, ring, cv2.GaussianBlur(to_gray(img), (0, 0), 0.8)
 
 
 def test_the_hub_gives_the_projected_centre():
@@ -460,17 +471,19 @@ def test_the_hub_gives_the_projected_centre():
     dial's centre to within its size squared, where a ring's is several % off."""
     import cv2
 
-    from pipeline.refine import RefineParams, _affine_frame, _hub_centre
+    from pipeline.dial.frames import affine_frame
+    from pipeline.dial.hub import hub_centre
+    from pipeline.refine import RefineParams
 
     kp, ring, gray = _capped_dial(0.08)
     assert np.linalg.norm(np.array(ring[0]) - kp[3]) > 0.04 * 150  # its centre is off
-    hub = _hub_centre(gray, _affine_frame(ring), RefineParams(), [np.zeros(2)])
+    hub = hub_centre(gray, affine_frame(ring), RefineParams(), [np.zeros(2)])
     assert hub is not None
     assert np.linalg.norm(hub - kp[3]) < 0.005 * 150
     # No hub (a blank face about the centre): none found.
     blank = gray.copy()
     cv2.circle(blank, tuple(int(v) for v in kp[3]), 90, float(np.median(gray)), -1)
-    assert _hub_centre(blank, _affine_frame(ring), RefineParams(), [np.zeros(2)]) is None
+    assert hub_centre(blank, affine_frame(ring), RefineParams(), [np.zeros(2)]) is None
 
 
 def test_a_small_hub_off_the_rings_centre_is_found_about_the_models():
@@ -478,14 +491,16 @@ def test_a_small_hub_off_the_rings_centre_is_found_about_the_models():
     the ring's centre do not see it round; about a centre a few pixels off the
     pivot's (the model's keypoint) they do, and its centre is the pivot's."""
 
-    from pipeline.refine import RefineParams, _affine_frame, _hub_centre
+    from pipeline.dial.frames import affine_frame
+    from pipeline.dial.hub import hub_centre
+    from pipeline.refine import RefineParams
 
     kp, ring, gray = _capped_dial(0.05)
     assert np.linalg.norm(np.array(ring[0]) - kp[3]) > 0.04 * 150  # near the cap's radius, 0.05 * 150
-    G = _affine_frame(ring)
-    assert _hub_centre(gray, G, RefineParams(), [np.zeros(2)]) is None
+    G = affine_frame(ring)
+    assert hub_centre(gray, G, RefineParams(), [np.zeros(2)]) is None
     q = np.linalg.solve(G, [kp[3][0] + 3.0, kp[3][1] - 2.0, 1.0])
-    hub = _hub_centre(gray, G, RefineParams(), [np.zeros(2), q[:2] / q[2]])
+    hub = hub_centre(gray, G, RefineParams(), [np.zeros(2), q[:2] / q[2]])
     assert hub is not None
     assert np.linalg.norm(hub - kp[3]) < 0.5
 
@@ -495,24 +510,26 @@ def test_the_likeliest_disc_near_the_models_centre_is_the_cap():
     centre 8 % of the radius off it (a model's keypoint far out), past the needle
     crossing it; rays about that place then find the cap."""
 
-    from pipeline.refine import RefineParams, _affine_frame, _hub_centre, _hub_vote
+    from pipeline.dial.frames import affine_frame
+    from pipeline.dial.hub import hub_centre, hub_vote
+    from pipeline.refine import RefineParams
 
     kp, ring, gray = _capped_dial(0.05)
-    G = _affine_frame(ring)
+    G = affine_frame(ring)
     q = np.linalg.solve(G, [kp[3][0], kp[3][1], 1.0])
     pivot = q[:2] / q[2]
     far = pivot + np.array([0.06, -0.05])  # off by more than the cap's radius
-    assert _hub_centre(gray, G, RefineParams(), [far]) is None
-    vote = _hub_vote(gray, G, 0.5 * max(ring[1]), far, 0.15)
+    assert hub_centre(gray, G, RefineParams(), [far]) is None
+    vote = hub_vote(gray, G, 0.5 * max(ring[1]), far, 0.15)
     assert np.linalg.norm(vote - pivot) < 0.02
-    hub = _hub_centre(gray, G, RefineParams(), [vote])
+    hub = hub_centre(gray, G, RefineParams(), [vote])
     assert hub is not None
     assert np.linalg.norm(hub - kp[3]) < 0.5
 
 
 def test_the_fine_structure_is_the_distance_from_the_rings_running_median():
     """The sorting network gives exactly the median the definition names."""
-    from pipeline.refine import _fine_structure
+    from pipeline.dial.frames import fine_structure
 
     rng = np.random.default_rng(3)
     P = (rng.random((720, 40)) * 255).astype(np.float32)
@@ -523,11 +540,12 @@ def test_the_fine_structure_is_the_distance_from_the_rings_running_median():
     face = np.empty_like(P)
     face[0::2] = coarse
     face[1::2] = 0.5 * (coarse + np.roll(coarse, -1, axis=0))  # halfway between its neighbours
-    assert np.allclose(_fine_structure(P, k, stride), np.abs(P - face), atol=1e-3)
+    assert np.allclose(fine_structure(P, k, stride), np.abs(P - face), atol=1e-3)
 
 
 def test_the_ransac_ellipse_passes_through_its_five_points():
-    from pipeline.refine import _ellipse_radius, _ellipses_through
+    from pipeline.dial.frames import ellipse_radius
+    from pipeline.dial.rings import ellipses_through
 
     rng = np.random.default_rng(4)
     samples, truth = [], []
@@ -539,25 +557,26 @@ def test_the_ransac_ellipse_passes_through_its_five_points():
         samples.append(c + np.stack([u * np.cos(t) - v * np.sin(t), u * np.sin(t) + v * np.cos(t)], 1))
         truth.append((c, sorted((2 * a, 2 * b))))
     hyperbola = np.array([[1.0, 1.0], [2.0, 0.5], [4.0, 0.25], [-1.0, -1.0], [-2.0, -0.5]]) * 50 + 200
-    ells = _ellipses_through(np.array([*samples, hyperbola]))
+    ells = ellipses_through(np.array([*samples, hyperbola]))
     assert len(ells) == 50  # the hyperbola's five points have no ellipse through them
     for ell, pts, (c, axes) in zip(ells, samples, truth, strict=True):
-        assert np.allclose(_ellipse_radius(pts, ell), 1.0, atol=1e-6)
+        assert np.allclose(ellipse_radius(pts, ell), 1.0, atol=1e-6)
         assert np.allclose(ell[0], c, atol=1e-6) and np.allclose(sorted(ell[1]), axes, rtol=1e-6)
 
 
 def test_a_line_a_grey_level_or_two_out_is_not_a_needle():
     """The needle's contrast is relative to the spread of its profile, which is
     nothing on a blank face: a speck must still stand out in grey levels."""
-    from pipeline.refine import RefineParams, _find_needle
+    from pipeline.dial.face import find_needle_in_band
+    from pipeline.refine import RefineParams
 
     angles = np.arange(720) * 0.5
     line = np.zeros(720)
     line[100] = 2.0
-    needle, fail = _find_needle(line, angles, RefineParams())
+    needle, fail = find_needle_in_band(line, angles, RefineParams())
     assert needle is None and fail is not None and fail.status == "no_needle"
     line[100] = 40.0
-    needle, fail = _find_needle(line, angles, RefineParams())
+    needle, fail = find_needle_in_band(line, angles, RefineParams())
     assert fail is None and needle is not None and needle[0] == pytest.approx(50.0)
 
 
@@ -568,7 +587,7 @@ def _dotted_dial(spec: GaugeSpec):
     moves off the pivot), and the blurred grey image the refinement looks at."""
     import cv2
 
-    from pipeline.refine import _gray
+    from pipeline.dial.frames import to_gray
 
     style = DialStyle(tick_style="dot", cap_frac=0.0, numbers=False, arc_line=False)
     face = render_face(layout=spec.layout, position=0.3, spec=spec, size_px=512, style=style)
@@ -579,31 +598,35 @@ def _dotted_dial(spec: GaugeSpec):
     c_face, r = face.keypoints[3], 1.15 * face.radius_px
     a = np.linspace(0, 2 * np.pi, 400, endpoint=False)
     rim = warp_points(H, np.column_stack([c_face[0] + r * np.cos(a), c_face[1] + r * np.sin(a)]))
-    return kp, cv2.fitEllipseDirect(rim.astype(np.float32)), cv2.GaussianBlur(_gray(img), (0, 0), 0.8)
+    return kp, cv2.fitEllipseDirect(rim.astype(np.float32)), cv2.GaussianBlur(to_gray(img), (0, 0), 0.8)
 
 
 def test_evenly_spaced_marks_give_the_projected_centre():
     """A view whose centre is off spreads a linear scale's marks on one side and
     crowds them on the other: the view that spaces them evenly is centred on the
     pivot, where the ring's own centre is several % of the radius off."""
-    from pipeline.refine import RefineParams, _affine_frame, _regular_view, _to_image, _unwrap
+    from pipeline.dial.frames import affine_frame, to_image, unwrap
+    from pipeline.dial.marks import regular_view
+    from pipeline.refine import RefineParams
 
     kp, ring, gray = _dotted_dial(_spec(270))
     ring_r = 0.5 * max(ring[1])
     assert np.linalg.norm(np.array(ring[0]) - kp[3]) > 0.05 * 150
-    G = _regular_view(_unwrap(gray, _affine_frame(ring), ring_r, RefineParams()), RefineParams())
+    G = regular_view(unwrap(gray, affine_frame(ring), ring_r, RefineParams()), RefineParams())
     assert G is not None
-    assert np.linalg.norm(_to_image(G, [0.0], [0.0])[0] - kp[3]) < 0.01 * 150
+    assert np.linalg.norm(to_image(G, [0.0], [0.0])[0] - kp[3]) < 0.01 * 150
 
 
 def test_marks_that_are_not_evenly_spaced_leave_the_view_alone():
     """A non-linear scale (marks crowded towards its start): no view spaces them
     evenly, and none is taken from them."""
-    from pipeline.refine import RefineParams, _affine_frame, _regular_view, _unwrap
+    from pipeline.dial.frames import affine_frame, unwrap
+    from pipeline.dial.marks import regular_view
+    from pipeline.refine import RefineParams
     from pipeline.schema import Tick
 
     ticks = tuple(Tick(position=(k / 10) ** 0.5, value=k) for k in range(11))
     spec = _spec(270).model_copy(update={"ticks": ticks, "min_value": 0, "max_value": 10})
     _, ring, gray = _dotted_dial(spec)
-    G = _regular_view(_unwrap(gray, _affine_frame(ring), 0.5 * max(ring[1]), RefineParams()), RefineParams())
+    G = regular_view(unwrap(gray, affine_frame(ring), 0.5 * max(ring[1]), RefineParams()), RefineParams())
     assert G is None

@@ -1,0 +1,2 @@
+"""The dial refinement's steps (:mod:`pipeline.refine` runs them; its docstring
+describes each)."""
