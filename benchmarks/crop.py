@@ -27,6 +27,7 @@ from datasets.crop_model import box_holding
 from pipeline.detector import CropKeypointModel, PoseModel
 from pipeline.errors import GeometryError
 from pipeline.reader import DEFAULT_PARAMS
+from pipeline.refine import dial_view
 from pipeline.schema import KEYPOINT_NAMES
 
 
@@ -141,7 +142,7 @@ def _read_without_layout(kp: np.ndarray, g, image: np.ndarray) -> float | None:
 
     spec = g.spec.model_copy(update={"layout": None})
     h, w = image.shape[:2]
-    r = read_skeleton(Skeleton.from_xy(kp), spec, image=image, image_wh=(w, h))
+    r = read_skeleton(Skeleton.from_xy(kp), spec, image=image, find_view=dial_view, image_wh=(w, h))
     if not r.ok:
         return None
     return abs(r.value - g.value) / (spec.max_value - spec.min_value) * 100

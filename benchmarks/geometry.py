@@ -31,6 +31,7 @@ from pipeline.camera import plane_homography
 from pipeline.compat import require_our_datasets
 from pipeline.geometry import dial_point, warp_points
 from pipeline.reader import ValidityParams, read_skeleton
+from pipeline.refine import dial_view
 from pipeline.schema import DialLayout, GaugeSpec, Method, Skeleton
 
 from .plot import Series, line_plot
@@ -129,7 +130,9 @@ def run_rendered(
         H = _camera(rng, tilt, lens) @ face_px_to_units(face)
         img, kpts = place_face(face, H, bg)
         xy = kpts + rng.normal(0, noise, (5, 2))
-        r = read_skeleton(Skeleton.from_xy(xy), spec, method=Method.LAYOUT, image=img, params=BENCH)
+        r = read_skeleton(
+            Skeleton.from_xy(xy), spec, method=Method.LAYOUT, image=img, find_view=dial_view, params=BENCH
+        )
         if r.ok:
             errs.append(abs(r.position - position) * 100.0)
         else:

@@ -36,6 +36,7 @@ from pipeline.geometry import dial_angle_deg, dial_point, warp_points
 from pipeline.reader import read_skeleton
 from pipeline.rectify import FRAME_CENTER_PX as ENGINE_CENTER_PX
 from pipeline.rectify import FRAME_RADIUS_PX
+from pipeline.refine import dial_view
 from pipeline.schema import DialLayout, GaugeSpec, Reading, Skeleton
 
 from .synthetic import Face
@@ -89,7 +90,7 @@ class ClonedFace:
 def _rectify(image: np.ndarray, keypoints: np.ndarray, spec: GaugeSpec) -> tuple[Reading, str]:
     h, w = image.shape[:2]
     sk = Skeleton.from_xy(np.asarray(keypoints, np.float64)[:, :2])
-    r = read_skeleton(sk, spec, image=image, image_wh=(w, h))
+    r = read_skeleton(sk, spec, image=image, find_view=dial_view, image_wh=(w, h))
     if r.ok and r.homography is not None:
         return r, r.method.value
     ar = read_with_marker(image, sk, spec, keypoint_reading=r)

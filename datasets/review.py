@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from pipeline.refine import dial_view
 from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Skeleton
 
 from .readings import Decision
@@ -280,7 +281,7 @@ def reread(
     kp = np.asarray(keypoints, np.float64).reshape(5, 3)
     sk = Skeleton.from_xy(kp[:, :2], visibility=kp[:, 2])
     h, w = img.shape[:2]
-    return read_skeleton(sk, spec, image=img, image_wh=(w, h), method=method)
+    return read_skeleton(sk, spec, image=img, find_view=dial_view, image_wh=(w, h), method=method)
 
 
 def decide(

@@ -14,7 +14,7 @@ import numpy as np
 
 from datasets.store import InstanceWrite, Workspace
 from pipeline.reader import read_skeleton
-from pipeline.refine import refine_skeleton
+from pipeline.refine import dial_view, refine_skeleton
 from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Skeleton
 
 from . import state as st
@@ -183,7 +183,7 @@ def live_reading_text(state: st.ImageState, specs: dict[int, GaugeSpec], image: 
         return "No gauge type: pick one under *Gauge type* to read a value." + unconfirmed
     sk = Skeleton.from_xy(g.keypoints[:, :2], visibility=g.keypoints[:, 2])
     h, w = image.shape[:2] if image is not None else (None, None)
-    r = read_skeleton(sk, spec, image=image, image_wh=None if w is None else (w, h))
+    r = read_skeleton(sk, spec, image=image, find_view=dial_view, image_wh=None if w is None else (w, h))
     if r.ok:
         return (
             f"**{r.value:.4g} {md_text(spec.unit)}** ({r.method.value}, needle {r.needle_source}) — "

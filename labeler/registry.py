@@ -15,6 +15,7 @@ from pydantic import ValidationError
 from datasets.store import Workspace, WorkspaceError
 from pipeline.errors import GaugeError, GeometryError
 from pipeline.layout import LayoutEstimate, estimate_layout
+from pipeline.refine import dial_view
 from pipeline.schema import DialLayout, Direction, GaugeSpec, Tick
 
 
@@ -90,7 +91,9 @@ def tick_position(
     kp[4, :2] = xy
     unit_spec = spec.model_copy(update={"ticks": None, "min_value": 0.0, "max_value": 1.0})
     lenient = ValidityParams(tip_radius_range=(0.0, 100.0), end_stop_tolerance=0.0, refine_needle=False)
-    r = read_skeleton(Skeleton.from_xy(kp[:, :2]), unit_spec, params=lenient, image=image)
+    r = read_skeleton(
+        Skeleton.from_xy(kp[:, :2]), unit_spec, params=lenient, image=image, find_view=dial_view
+    )
     if not r.ok or r.position is None:
         raise RegistryError(f"ticks: cannot place that point on the scale ({r.reason.value}: {r.message})")
     return float(r.position)

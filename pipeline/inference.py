@@ -12,7 +12,7 @@ from .aruco import ArucoResult, Marker, detect_markers, nearest_marker, read_wit
 from .config import ARUCO_DICTIONARY, DETECTION_CONF, MARKER_SIDE_MM
 from .detector import CropKeypointModel, Detection, PoseModel
 from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
-from .refine import RefineParams, refine_skeleton
+from .refine import RefineParams, dial_view, refine_skeleton
 from .schema import GaugeSpec, Method, Reading, Reason, Skeleton, Status, unavailable
 
 
@@ -148,6 +148,7 @@ def read_detection(
         detection_confidence=det.score,
         image=image,
         reference_homography=view,
+        find_view=dial_view,
     )
     if flags:
         reading = reading.model_copy(update={"flags": (*flags, *reading.flags)})

@@ -48,6 +48,7 @@ skeleton is wrong, and neither gives a number worth trusting.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Literal
 
 import numpy as np
@@ -81,6 +82,10 @@ from .schema import (
     unavailable,
 )
 from .value import normalize_value, position_to_value, scale_position
+
+ViewFinder = Callable[[np.ndarray, np.ndarray, np.ndarray], "np.ndarray | None"]
+"""Finds the view of a dial in an image: (image, box xyxy, centre) to a homography
+from image pixels to a frontal view, or None (:func:`pipeline.refine.dial_view`)."""
 
 
 class ValidityParams(BaseModel):
@@ -174,6 +179,7 @@ def read_skeleton(
     image: np.ndarray | None = None,
     needle_params: NeedleParams | None = None,
     reference_homography: np.ndarray | None = None,
+    find_view: ViewFinder | None = None,
 ) -> Reading:
     """Validate ``skeleton`` (source pixels), rectify it and read ``spec``'s value.
 
@@ -182,8 +188,9 @@ def read_skeleton(
     takes ``reference_homography`` (3, 3), source pixels to a frontal view of the
     dial plane (from a marker on that plane, see :mod:`pipeline.aruco`); a layout
     with three of its points on a line (180° sweep) uses it, where given (e.g. the
-    dial refinement's view), for the perspective the points leave open.  Never
-    raises for bad geometry: see the module docstring for the reasons.
+    dial refinement's view), for the perspective the points leave open, or else
+    the view ``find_view`` finds in ``image`` about the keypoints.  Never raises
+    for bad geometry: see the module docstring for the reasons.
     """
     method = Method(method)
     base = {"requested_method": method, "unit": spec.unit, "spec_id": spec.id, "skeleton": skeleton}
@@ -248,6 +255,7 @@ def read_skeleton(
         flags=flags,
         reference_homography=reference_homography,
         image=image,
+        find_view=find_view,
     )
     if failure is not None:
         return failure.model_copy(update=base)
@@ -363,6 +371,7 @@ def _rectify(
     flags: list[str],
     reference_homography: np.ndarray | None = None,
     image: np.ndarray | None = None,
+    find_view: ViewFinder | None = None,
 ) -> tuple[Rectification | None, Method | None, Reading | None]:
     """Pick and build the homography; returns (rectification, method used, failure)."""
     if method == Method.ARUCO:
@@ -391,7 +400,8 @@ def _rectify(
                 return homography_layout(xy, lay), Method.LAYOUT, None
             except GeometryError as e:
                 return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, f"keypoints: {e}")
-        return _rectify_collinear(xy, lay, params, flags, reference_homography, image)
+        view = None if find_view is None or image is None else (lambda box: find_view(image, box, xy[3]))
+        return _rectify_collinear(xy, lay, params, flags, reference_homography, view)
     if method in (Method.AUTO, Method.VIRTUAL_POINTS, Method.VIRTUAL_POINTS_SWEEP):
         if method == Method.VIRTUAL_POINTS_SWEEP:
             if spec.layout is None:
@@ -446,20 +456,18 @@ def _rectify_collinear(
     params: ValidityParams,
     flags: list[str],
     reference_homography: np.ndarray | None,
-    image: np.ndarray | None,
+    view: Callable[[np.ndarray], np.ndarray | None] | None,
 ) -> tuple[Rectification | None, Method | None, Reading | None]:
     """A layout of about 180° (:func:`pipeline.rectify.layout_near_collinear`)."""
     # About 180°: start, centre and end (nearly) on a line leave the perspective
     # across that line open, or barely fixed (noise amplified many times): it
     # comes from the dial's own view (given, or found in the image about the
-    # keypoints), and without one there is no number.
-    if reference_homography is None and image is not None:
-        from .refine import dial_view
-
+    # keypoints: ``view`` of a box), and without one there is no number.
+    if reference_homography is None and view is not None:
         span = xy[:4].max(axis=0) - xy[:4].min(axis=0)
         half = 0.6 * float(max(span.max(), 1.0))
         box = np.array([xy[3, 0] - half, xy[3, 1] - half, xy[3, 0] + half, xy[3, 1] + half])
-        reference_homography = dial_view(image, box, xy[3])
+        reference_homography = view(box)
 
     def refused(why: str) -> tuple[None, None, Reading]:
         return (

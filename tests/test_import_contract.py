@@ -128,6 +128,37 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
+PIPELINE_FLOORS = {
+    "reading": ("pipeline", "pipeline.reader", "pipeline.report", "pipeline.aruco"),
+    "detection and dial": ("pipeline.detector", "pipeline.refine", "pipeline.dial"),
+    "inference": ("pipeline.inference",),
+}
+"""Inside the engine: geometry (every other module: schema, geometry, rectify, value,
+needle, layout, crop, images, config ...) <- reading <- detection and dial <- inference."""
+
+
+def pipeline_floor(module: str) -> int:
+    for i, prefixes in enumerate(PIPELINE_FLOORS.values(), start=1):
+        if any(module == p or module.startswith(p + ".") for p in prefixes if p != "pipeline") or (
+            module == "pipeline" and "pipeline" in prefixes
+        ):
+            return i
+    return 0
+
+
+def test_inside_the_engine_dependencies_point_one_way():
+    graph = import_graph(project_modules())
+    up = [
+        (m, d)
+        for m, deps in graph.items()
+        if m.startswith("pipeline")
+        for d in deps
+        if d.startswith("pipeline") and pipeline_floor(d) > pipeline_floor(m)
+    ]
+    assert pipeline_floor("pipeline.dial.view") == 2 and pipeline_floor("pipeline.geometry") == 0
+    assert up == []
+
+
 def test_dependencies_point_one_way():
     graph = import_graph(project_modules())
     assert "pipeline.reader" in graph and "labeler.cli" in graph

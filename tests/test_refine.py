@@ -6,7 +6,7 @@ import pytest
 from datasets.synthetic import DialStyle, face_to_image_homography, place_face, random_style, render_face
 from pipeline.geometry import circular_distance_deg, dial_angle_deg, warp_points
 from pipeline.reader import read_skeleton
-from pipeline.refine import refine_skeleton
+from pipeline.refine import dial_view, refine_skeleton
 from pipeline.schema import DialLayout, GaugeSpec, Skeleton
 
 
@@ -431,13 +431,15 @@ def test_a_180_degree_dial_is_read_with_the_refinements_view():
 
 def test_a_labelled_180_degree_dial_reads_with_the_view_found_in_its_image():
     """Labelled keypoints of a 180° dial (the labeler, review) leave the perspective
-    across the start-end line open; with the image the reader finds the dial's
-    view about them itself."""
+    across the start-end line open; with the image and the dial refinement's view
+    finder the reader finds the dial's view about them."""
     spec = _spec(180)
     for position in (0.2, 0.7):
         img, kp, _ = _photo(spec, DialStyle(), position, pitch=45, yaw=10)
         assert read_skeleton(Skeleton.from_xy(kp), spec, image_wh=(800, 600)).reason == "degenerate_layout"
-        reading = read_skeleton(Skeleton.from_xy(kp), spec, image=img, image_wh=(800, 600))
+        assert not read_skeleton(Skeleton.from_xy(kp), spec, image=img, image_wh=(800, 600)).ok
+        sk = Skeleton.from_xy(kp)
+        reading = read_skeleton(sk, spec, image=img, image_wh=(800, 600), find_view=dial_view)
         assert reading.ok, reading.message
         assert "collinear_layout_view" in reading.flags
         assert reading.value == pytest.approx(10 * position, abs=0.06)
