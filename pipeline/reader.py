@@ -194,57 +194,13 @@ def read_skeleton(
     """
     method = Method(method)
     base = {"requested_method": method, "unit": spec.unit, "spec_id": spec.id, "skeleton": skeleton}
-    confidence = _combined_confidence(skeleton, detection_confidence)
-    base["confidence"] = confidence
+    base["confidence"] = _combined_confidence(skeleton, detection_confidence)
     xy = skeleton.xy()
+    refused = _check_points(skeleton, xy, params, image_wh, detection_confidence)
+    if refused is not None:
+        return unavailable(*refused, **base)
 
-    if not np.all(np.isfinite(xy)):
-        bad = [n for n, row in zip(KEYPOINT_NAMES, xy, strict=True) if not np.all(np.isfinite(row))]
-        labelled = {n for n, p in zip(KEYPOINT_NAMES, skeleton.points(), strict=True) if p.labelled}
-        if set(bad) <= set(KEYPOINT_NAMES) - labelled:
-            missing = sorted(set(KEYPOINT_NAMES) - labelled, key=KEYPOINT_NAMES.index)
-            return unavailable(Reason.INCOMPLETE_SKELETON, f"not labelled: {', '.join(missing)}", **base)
-        return unavailable(Reason.INVALID_COORDINATES, f"non-finite coordinates for {', '.join(bad)}", **base)
-    missing = [n for n, p in zip(KEYPOINT_NAMES, skeleton.points(), strict=True) if not p.labelled]
-    if missing:
-        return unavailable(Reason.INCOMPLETE_SKELETON, f"not labelled: {', '.join(missing)}", **base)
-    if detection_confidence is not None and detection_confidence < params.min_detection_confidence:
-        return unavailable(
-            Reason.LOW_CONFIDENCE,
-            f"detection confidence {detection_confidence:.2f} < {params.min_detection_confidence}",
-            **base,
-        )
-    low = [
-        f"{n} {p.confidence:.2f}"
-        for n, p in zip(KEYPOINT_NAMES, skeleton.points(), strict=True)
-        if p.confidence is not None and p.confidence < params.min_keypoint_confidence
-    ]
-    if low:
-        return unavailable(
-            Reason.LOW_CONFIDENCE,
-            f"keypoint confidence < {params.min_keypoint_confidence}: {', '.join(low)}",
-            **base,
-        )
-    if image_wh is not None:
-        w, h = image_wh
-        outside = [
-            n for n, (x, y) in zip(KEYPOINT_NAMES, xy, strict=True) if not (0 <= x <= w and 0 <= y <= h)
-        ]
-        if outside:
-            return unavailable(
-                Reason.POINT_OUTSIDE_IMAGE, f"outside the {w}x{h} image: {', '.join(outside)}", **base
-            )
-    radii = np.linalg.norm(xy - xy[3], axis=1)
-    short = [KEYPOINT_NAMES[i] for i in (0, 1, 2) if radii[i] < params.min_radius_px]
-    if short:
-        return unavailable(
-            Reason.ZERO_RADIUS, f"{', '.join(short)} within {params.min_radius_px} px of the center", **base
-        )
-    if radii[4] < params.min_radius_px:
-        return unavailable(
-            Reason.TIP_ON_CENTER, f"tip within {params.min_radius_px} px of the center", **base
-        )
-
+    # The view: a homography to the frontal dial, and the skeleton in that frame.
     flags: list[str] = []
     rect, used, failure = _rectify(
         xy,
@@ -268,63 +224,19 @@ def read_skeleton(
             Reason.DEGENERATE_GEOMETRY, "a keypoint maps to infinity: the points fit no plane view", **base
         )
     base["rectified_skeleton"] = _skeleton_from(frame_xy, skeleton)
-    if not rect.orientation_preserved:
-        return unavailable(
-            Reason.DIRECTION_MISMATCH,
-            f"the skeleton is mirrored against the {used.value} geometry (start and end swapped?)",
-            flags=tuple(flags),
-            **base,
-        )
+    ratio, refused = _check_frame(rect, used, xy, frame_xy, params)
+    if refused is not None:
+        return unavailable(*refused, flags=tuple(flags), **base)
 
-    ratio_xy = xy if params.radius_ratio_frame == "image" else frame_xy
-    ratio = _radius_ratio(ratio_xy)
-    if ratio < params.min_radius_ratio:
-        return unavailable(
-            Reason.RADIUS_RATIO,
-            f"radius ratio {ratio:.2f} < {params.min_radius_ratio} ({params.radius_ratio_frame} frame)",
-            flags=tuple(flags),
-            **base,
-        )
-    frame_r = np.linalg.norm(frame_xy - frame_xy[3], axis=1)
-    tip_ratio = float(frame_r[4] / frame_r[:3].mean())
-    lo, hi = params.tip_radius_range
-    if not lo <= tip_ratio <= hi:
-        return unavailable(
-            Reason.TIP_RADIUS,
-            f"tip radius is {tip_ratio:.2f} x the scale radius, outside [{lo}, {hi}]",
-            flags=tuple(flags),
-            **base,
-        )
-
+    # The needle's dial angle, refined in the image where there is one.
     angles = dial_angle_deg(frame_xy, frame_xy[3])
-    needle_deg = float(angles[4])
-    needle_source: Literal["keypoint", "refined"] = "keypoint"
-    if image is not None and params.refine_needle:
-        ref = refine_needle_sampled(
-            source_sampler(image, H), center_px=frame_xy[3], tip_px=frame_xy[4], params=needle_params
-        )
-        if ref.status == "tip_on_tail":
-            return unavailable(
-                Reason.TIP_ON_TAIL,
-                "the needle reaches further on the other side of the center: the tip keypoint is on the tail",
-                flags=tuple(flags),
-                **base,
-            )
-        if ref.status == "refined" and ref.angle_deg is not None:
-            shift = float(circular_distance_deg(ref.angle_deg, needle_deg))
-            if shift <= params.max_refine_shift_deg:
-                needle_deg, needle_source = ref.angle_deg, "refined"
-            else:
-                flags.append("refinement_disagrees")
-        else:
-            flags.append(f"refinement_{ref.status}")
-        if needle_source != "refined" and params.require_needle_confirmation:
-            return unavailable(
-                Reason.NEEDLE_NOT_CONFIRMED,
-                f"no needle found in the image along the tip keypoint ({flags[-1].replace('_', ' ')})",
-                flags=tuple(flags),
-                **base,
-            )
+    needle_deg, needle_source, refused = _needle_angle(
+        image, H, frame_xy, float(angles[4]), params, needle_params, flags
+    )
+    if refused is not None:
+        return unavailable(*refused, flags=tuple(flags), **base)
+
+    # The value on the registered scale.
     sp = scale_position(float(angles[0]), float(angles[1]), float(angles[2]), needle_deg)
     base |= {"needle_angle_deg": needle_deg, "needle_source": needle_source}
     if sp.direction != spec.direction:
@@ -359,6 +271,127 @@ def read_skeleton(
         flags=tuple(flags),
         **base,
     )
+
+
+def _check_points(
+    skeleton: Skeleton,
+    xy: np.ndarray,
+    params: ValidityParams,
+    image_wh: tuple[int, int] | None,
+    detection_confidence: float | None,
+) -> tuple[Reason, str] | None:
+    """The checks on the keypoints as given: (reason, message) of the first that
+    fails, or None.  Completeness, confidence, inside the image, and the radii."""
+    if not np.all(np.isfinite(xy)):
+        bad = [n for n, row in zip(KEYPOINT_NAMES, xy, strict=True) if not np.all(np.isfinite(row))]
+        labelled = {n for n, p in zip(KEYPOINT_NAMES, skeleton.points(), strict=True) if p.labelled}
+        if set(bad) <= set(KEYPOINT_NAMES) - labelled:
+            missing = sorted(set(KEYPOINT_NAMES) - labelled, key=KEYPOINT_NAMES.index)
+            return Reason.INCOMPLETE_SKELETON, f"not labelled: {', '.join(missing)}"
+        return Reason.INVALID_COORDINATES, f"non-finite coordinates for {', '.join(bad)}"
+    missing = [n for n, p in zip(KEYPOINT_NAMES, skeleton.points(), strict=True) if not p.labelled]
+    if missing:
+        return Reason.INCOMPLETE_SKELETON, f"not labelled: {', '.join(missing)}"
+    if detection_confidence is not None and detection_confidence < params.min_detection_confidence:
+        return (
+            Reason.LOW_CONFIDENCE,
+            f"detection confidence {detection_confidence:.2f} < {params.min_detection_confidence}",
+        )
+    low = [
+        f"{n} {p.confidence:.2f}"
+        for n, p in zip(KEYPOINT_NAMES, skeleton.points(), strict=True)
+        if p.confidence is not None and p.confidence < params.min_keypoint_confidence
+    ]
+    if low:
+        return (
+            Reason.LOW_CONFIDENCE,
+            f"keypoint confidence < {params.min_keypoint_confidence}: {', '.join(low)}",
+        )
+    if image_wh is not None:
+        w, h = image_wh
+        outside = [
+            n for n, (x, y) in zip(KEYPOINT_NAMES, xy, strict=True) if not (0 <= x <= w and 0 <= y <= h)
+        ]
+        if outside:
+            return Reason.POINT_OUTSIDE_IMAGE, f"outside the {w}x{h} image: {', '.join(outside)}"
+    radii = np.linalg.norm(xy - xy[3], axis=1)
+    short = [KEYPOINT_NAMES[i] for i in (0, 1, 2) if radii[i] < params.min_radius_px]
+    if short:
+        return Reason.ZERO_RADIUS, f"{', '.join(short)} within {params.min_radius_px} px of the center"
+    if radii[4] < params.min_radius_px:
+        return Reason.TIP_ON_CENTER, f"tip within {params.min_radius_px} px of the center"
+    return None
+
+
+def _check_frame(
+    rect: Rectification, used: Method, xy: np.ndarray, frame_xy: np.ndarray, params: ValidityParams
+) -> tuple[float, tuple[Reason, str] | None]:
+    """The checks in the frontal frame: orientation, radius ratio, tip radius.
+    (radius ratio, (reason, message) of the first that fails or None)."""
+    if not rect.orientation_preserved:
+        return 0.0, (
+            Reason.DIRECTION_MISMATCH,
+            f"the skeleton is mirrored against the {used.value} geometry (start and end swapped?)",
+        )
+    ratio = _radius_ratio(xy if params.radius_ratio_frame == "image" else frame_xy)
+    if ratio < params.min_radius_ratio:
+        return ratio, (
+            Reason.RADIUS_RATIO,
+            f"radius ratio {ratio:.2f} < {params.min_radius_ratio} ({params.radius_ratio_frame} frame)",
+        )
+    frame_r = np.linalg.norm(frame_xy - frame_xy[3], axis=1)
+    tip_ratio = float(frame_r[4] / frame_r[:3].mean())
+    lo, hi = params.tip_radius_range
+    if not lo <= tip_ratio <= hi:
+        return ratio, (
+            Reason.TIP_RADIUS,
+            f"tip radius is {tip_ratio:.2f} x the scale radius, outside [{lo}, {hi}]",
+        )
+    return ratio, None
+
+
+def _needle_angle(
+    image: np.ndarray | None,
+    H: np.ndarray,
+    frame_xy: np.ndarray,
+    keypoint_deg: float,
+    params: ValidityParams,
+    needle_params: NeedleParams | None,
+    flags: list[str],
+) -> tuple[float, Literal["keypoint", "refined"], tuple[Reason, str] | None]:
+    """The needle's dial angle: the tip keypoint's, or the needle found in the image
+    along it (rectified) where it agrees within ``max_refine_shift_deg``; appends
+    what the search saw to ``flags``.  (angle, source, failure or None)."""
+    if image is None or not params.refine_needle:
+        return keypoint_deg, "keypoint", None
+    ref = refine_needle_sampled(
+        source_sampler(image, H), center_px=frame_xy[3], tip_px=frame_xy[4], params=needle_params
+    )
+    if ref.status == "tip_on_tail":
+        return (
+            keypoint_deg,
+            "keypoint",
+            (
+                Reason.TIP_ON_TAIL,
+                "the needle reaches further on the other side of the center: the tip keypoint is on the tail",
+            ),
+        )
+    if ref.status == "refined" and ref.angle_deg is not None:
+        if float(circular_distance_deg(ref.angle_deg, keypoint_deg)) <= params.max_refine_shift_deg:
+            return ref.angle_deg, "refined", None
+        flags.append("refinement_disagrees")
+    else:
+        flags.append(f"refinement_{ref.status}")
+    if params.require_needle_confirmation:
+        return (
+            keypoint_deg,
+            "keypoint",
+            (
+                Reason.NEEDLE_NOT_CONFIRMED,
+                f"no needle found in the image along the tip keypoint ({flags[-1].replace('_', ' ')})",
+            ),
+        )
+    return keypoint_deg, "keypoint", None
 
 
 def _rectify(
