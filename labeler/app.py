@@ -22,7 +22,7 @@ import numpy as np
 from datasets.store import StaleWriteError, Workspace
 from pipeline.config import DEFAULT_CROP_MODEL, DEFAULT_MODEL
 from pipeline.detector import CropKeypointModel, PoseModel
-from pipeline.layout import HOUSING_MARGIN, derive_box
+from pipeline.layout import derive_box
 from pipeline.schema import KEYPOINT_NAMES
 
 from . import image_list
@@ -33,7 +33,6 @@ from .model import (
     MAX_DISPLAY_SIDE,
     RENDER_WIDTH,
     drafts_from_db,
-    export_folder,
     live_reading_text,
     pixel_from_ray,
     pixel_from_world,
@@ -42,6 +41,7 @@ from .model import (
     view_height,
     world_from_pixel,
 )
+from .panels import ExportPanel, TypePanel
 from .review_view import ReviewView
 
 FOV_DEG = 20.0
@@ -135,56 +135,9 @@ class ClientSession:
             pre = gui.add_button("Pre-label with the model")
             pre.on_click(lambda _: self._prelabel())
         with self._fold("Gauge types", expand=False):
-            self.reg_pick = gui.add_dropdown(
-                "Type to edit", options=("(new)", *self._type_options()[1:]), initial_value="(new)"
-            )
-            self.reg_pick.on_update(lambda _: self._fill_type_form())
-            self.reg_name = gui.add_text("Name", initial_value="")
-            self.reg_unit = gui.add_text("Unit", initial_value="")
-            self.reg_min = gui.add_number("Min", initial_value=0.0)
-            self.reg_max = gui.add_number("Max", initial_value=10.0)
-            self.reg_dir = gui.add_dropdown(
-                "Direction", options=("clockwise", "counter-clockwise"), initial_value="clockwise"
-            )
-            self.reg_sweep = gui.add_number("Sweep (deg, 0: none)", initial_value=270.0, min=0.0, max=359.0)
-            self.reg_use_est = gui.add_checkbox("Use the estimated layout", initial_value=False)
-            self.reg_ticks = gui.add_text("Ticks (position=value, ...)", initial_value="")
-            self.reg_tick_value = gui.add_number("Value of the next clicked tick", initial_value=0.0)
-            tick_btn = gui.add_button("Click a tick on the image")
-            tick_btn.on_click(lambda _: self._arm_tick())
-            est = gui.add_button("Estimate layout from labelled skeletons")
-            est.on_click(lambda _: self._estimate_layout())
-            save = gui.add_button("Save type")
-            save.on_click(lambda _: self._save_type())
-            self.reg_info = gui.add_markdown("")
-            self.clone_n = gui.add_number("Clones to render", initial_value=300, min=10, max=20000, step=10)
-            clone_btn = gui.add_button("Make training data from this type")
-            clone_btn.on_click(lambda _: self._make_clones())
-            self.clone_bar = gui.add_progress_bar(0.0, visible=False)
-            self.clone_info = gui.add_markdown("")
-            self.clone_preview = gui.add_image(
-                np.full((8, 8, 3), 255, np.uint8), label="clones", visible=False
-            )
-        self._cloning = False
-        self._estimate = None
-        self._tick_armed = False
+            self.types = TypePanel(self, gui)
         with self._fold("Export training set", expand=False):
-            self.ex_name = gui.add_text("Folder name (in exports/)", initial_value="dataset")
-            self.ex_format = gui.add_dropdown(
-                "Format", options=("yolo-pose", "coco"), initial_value="yolo-pose"
-            )
-            self.ex_augment = gui.add_number(
-                "Augmented copies per image", initial_value=0, min=0, max=100, step=1
-            )
-            self.ex_split = gui.add_text("Split train,val,test", initial_value="0.7,0.15,0.15")
-            self.ex_margin = gui.add_number(
-                "Housing margin of the boxes", initial_value=HOUSING_MARGIN, min=0.0, max=2.0, step=0.05
-            )
-            ex_btn = gui.add_button("Export")
-            ex_btn.on_click(lambda _: self._export())
-            self.ex_bar = gui.add_progress_bar(0.0, visible=False)
-            self.ex_info = gui.add_markdown("")
-        self._exporting = False
+            self.export_panel = ExportPanel(self, gui)
         self.reading = gui.add_markdown("")
         self._label_gui.append(self.reading)
 
@@ -487,43 +440,6 @@ class ClientSession:
                     "All labelled", "Every image has at least one gauge.", auto_close_seconds=3.0
                 )
 
-    def _arm_tick(self) -> None:
-        g = self.state.active_gauge if self.state is not None else None
-        if g is None or not g.labelled()[:4].all():
-            self.reg_info.content = (
-                "Label start, mid, end and center of a gauge first: ticks are placed on its scale."
-            )
-            return
-        self._tick_armed = True
-        self.reg_info.content = "Click the tick mark on the image."
-
-    def _place_tick(self, px: tuple[float, float]) -> None:
-        from .registry import RegistryError, format_ticks, parse_ticks, tick_position
-
-        self._tick_armed = False
-        g = self.state.active_gauge
-        specs = self.app.ws.gauge_types()
-        tid = self._reg_type_id()
-        spec = specs.get(tid) if tid is not None else None
-        try:
-            if g is None or spec is None:
-                raise RegistryError("ticks: pick the gauge type in 'Edit' and a labelled gauge first")
-            pos = tick_position(g.keypoints, spec, px, self.image)
-            current = list(parse_ticks(self.reg_ticks.value) or ())
-        except RegistryError as e:
-            self.reg_info.content = f"**{md_text(e)}**"
-            return
-        from pipeline.schema import Tick
-
-        current = sorted(
-            [*current, Tick(position=round(pos, 4), value=float(self.reg_tick_value.value))],
-            key=lambda t: t.position,
-        )
-        self.reg_ticks.value = format_ticks(tuple(current))
-        self.reg_info.content = (
-            f"tick at position {pos:.4f} = {self.reg_tick_value.value:g}; Save type to keep it"
-        )
-
     def _on_click(self, event) -> None:
         px = pixel_from_ray(event.ray_origin, event.ray_direction, self.image_wh)
         if px is None:
@@ -531,8 +447,8 @@ class ClientSession:
         if self.mode == "Review":
             self.review.click(px)
             return
-        if self._tick_armed:
-            self._place_tick(px)
+        if self.types.tick_armed:
+            self.types.place_tick(px)
             return
         if not self._do(lambda s: st.place(s, px[0], px[1], gauge_type_id=self.type_default)):
             self.client.add_notification(
@@ -592,79 +508,6 @@ class ClientSession:
                 self._redraw()
 
     # -- registry -------------------------------------------------------------------------------
-    def _reg_type_id(self) -> int | None:
-        v = self.reg_pick.value
-        return None if v == "(new)" else int(v.split(":")[0])
-
-    def _fill_type_form(self) -> None:
-        tid = self._reg_type_id()
-        self._estimate = None
-        self.reg_use_est.value = False
-        if tid is None:  # "(new)": an empty form, not the last type's values
-            self.reg_name.value, self.reg_unit.value = "", ""
-            self.reg_min.value, self.reg_max.value = 0.0, 10.0
-            self.reg_dir.value, self.reg_sweep.value, self.reg_ticks.value = "clockwise", 270.0, ""
-            self.reg_info.content = "new type: fill in the form and save"
-            return
-        spec = self.app.ws.gauge_types()[tid]
-        self.reg_name.value, self.reg_unit.value = spec.name, spec.unit
-        self.reg_min.value, self.reg_max.value = spec.min_value, spec.max_value
-        self.reg_dir.value = spec.direction.value
-        self.reg_sweep.value = round(spec.layout.sweep_deg, 2) if spec.layout else 0.0
-        from .registry import format_ticks
-
-        self.reg_ticks.value = format_ticks(spec.ticks)
-        self.reg_info.content = f"layout: {md_text(spec.layout)}" if spec.layout else "no layout registered"
-
-    def _estimate_layout(self) -> None:
-        from .registry import RegistryError, estimate_type_layout, layout_text
-
-        tid = self._reg_type_id()
-        if tid is None:
-            self.reg_info.content = "Save the type first, then label a few gauges of it."
-            return
-        try:
-            self._estimate = estimate_type_layout(self.app.ws, tid)
-        except RegistryError as e:
-            self.reg_info.content = f"**{md_text(e)}**"
-            return
-        self.reg_info.content = layout_text(self._estimate)
-
-    def _save_type(self) -> None:
-        from .registry import (
-            RegistryError,
-            estimated_layout_to_register,
-            parse_ticks,
-            save_type,
-            spec_from_form,
-        )
-
-        try:
-            layout = estimated_layout_to_register(self._estimate) if self.reg_use_est.value else None
-            ticks = parse_ticks(self.reg_ticks.value)
-            spec = spec_from_form(
-                ticks=ticks,
-                name=self.reg_name.value,
-                unit=self.reg_unit.value,
-                min_value=float(self.reg_min.value),
-                max_value=float(self.reg_max.value),
-                direction=self.reg_dir.value,
-                sweep_deg=float(self.reg_sweep.value) or None,
-                layout=layout,
-            )
-            tid = save_type(self.app.ws, spec, self._reg_type_id())
-        except RegistryError as e:
-            self.client.add_notification("Not saved", str(e), auto_close_seconds=6.0)
-            self.reg_info.content = f"**{md_text(e)}**"
-            return
-        options = ("(new)", *self._type_options()[1:])
-        self.reg_pick.options = options
-        self.reg_pick.value = next(o for o in options if o.startswith(f"{tid}:"))
-        self._refresh_filter_options()
-        self.reg_info.content = f"saved: {md_text(spec.name)}"
-        with self.lock:
-            self._redraw()
-
     def _box_op(self, op: str) -> None:
         """Draw box: the next drag (on the photo or beside it) is the active gauge's box,
         kept as drawn (exports keep it); Derive box: back to the box from its keypoints."""
@@ -688,99 +531,6 @@ class ClientSession:
         elif op == "Copy previous image" and self.index > 0:
             prev, _ = drafts_from_db(self.app.ws, self.image_ids[self.index - 1])
             self._do(lambda s: st.copy_previous(s, prev))
-
-    def _export(self) -> None:
-        """Export the workspace's labels (with augmentation) in a worker thread, with a
-        progress bar; the folder is created under the workspace's ``exports/``."""
-        from datasets.export import export_workspace
-
-        if self._exporting:
-            return
-        try:
-            out = export_folder(self.app.ws.root, self.ex_name.value)
-            fractions = tuple(float(v) for v in self.ex_split.value.split(","))
-            if len(fractions) != 3:
-                raise ValueError
-        except ValueError as e:
-            msg = str(e) or f"split must be three fractions like 0.7,0.15,0.15, got {self.ex_split.value!r}"
-            self.ex_info.content = f"**Not exported:** {md_text(msg)}"
-            return
-        self._exporting = True
-        self.ex_bar.value, self.ex_bar.visible = 0.0, True
-        self.ex_info.content = f"exporting to {md_text(out)} …"
-        fmt, n_aug, margin = self.ex_format.value, int(self.ex_augment.value), float(self.ex_margin.value)
-
-        def progress(done: int, total: int, elapsed: str) -> None:
-            self.ex_bar.value = 100.0 * done / max(total, 1)
-            self.ex_info.content = f"exporting to {md_text(out)}: {done} / {total} images ({elapsed})"
-
-        def work(ws: Workspace) -> str:
-            counts = export_workspace(
-                ws, out, fmt=fmt, augment_n=n_aug, split=fractions, progress=progress, box_margin=margin
-            )
-            return f"exported to {md_text(out)}: " + ", ".join(f"{k} {v}" for k, v in counts.items())
-
-        self._background(work, self.ex_bar, self.ex_info, "_exporting", failed="Export failed")
-
-    def _make_clones(self) -> None:
-        """Clone scenes of the type picked in 'Edit' from its labelled photos, in a worker
-        thread with a progress bar; a preview of source photo, clean face and clones."""
-        from datasets.clone import FaceError, make_clone_set
-
-        tid = self._reg_type_id()
-        if tid is None:
-            self.clone_info.content = "Pick the gauge type in 'Edit' first (and label a photo of it)."
-            return
-        if self._cloning:
-            return
-        name = self.app.ws.gauge_types()[tid].name
-        safe = "".join(c if c.isalnum() or c in "-_" else "-" for c in name).strip("-") or str(tid)
-        out = export_folder(self.app.ws.root, f"clones-{safe}")
-        n = int(self.clone_n.value)
-        self._cloning = True
-        self.clone_bar.value, self.clone_bar.visible = 0.0, True
-        self.clone_info.content = f"rendering {n} clones of **{md_text(name)}** …"
-
-        def progress(done: int, total: int, _t0: float, what: str) -> None:
-            self.clone_bar.value = 100.0 * done / max(total, 1)
-            self.clone_info.content = f"{md_text(what)}: {done} / {total}"
-
-        def work(ws: Workspace) -> str:
-            try:
-                rep = make_clone_set(ws, out, type_ids=[tid], n=n, progress=progress)
-            except FaceError as e:
-                return f"**No training data:** {md_text(e)}"
-            import cv2
-
-            grid = cv2.imread(str(out / "preview.jpg"))
-            if grid is not None:
-                self.clone_preview.image = grid[:, :, ::-1]
-                self.clone_preview.visible = True
-            failed = "".join(f"\n\nno face from image {i}: {md_text(why)}" for i, _, why in rep.failed)
-            return (
-                f"wrote {md_text(out)} ({', '.join(f'{k} {v}' for k, v in rep.counts.items())}); fine-tune "
-                f"with gauge train {md_text(out / 'data.yaml')} \\-\\-weights "
-                "static/models/gauge\\-pose.pt" + failed
-            )
-
-        self._background(work, self.clone_bar, self.clone_info, "_cloning", failed="Failed")
-
-    def _background(self, work, bar, info, busy_attr: str, *, failed: str) -> None:
-        """Run ``work(ws)`` in a worker thread with its own workspace connection (SQLite
-        objects stay in the thread that made them); its returned text, or the error,
-        goes to ``info``; ``bar`` ends at 100 %; ``busy_attr`` is cleared at the end."""
-
-        def run() -> None:
-            try:
-                with Workspace(self.app.ws.root, create=False) as ws:
-                    info.content = work(ws)
-                bar.value = 100.0
-            except Exception as e:  # shown to the person; the app keeps running
-                info.content = f"**{failed}:** {md_text(e)}"
-            finally:
-                setattr(self, busy_attr, False)
-
-        threading.Thread(target=run, daemon=True).start()
 
     def _prelabel(self) -> None:
         model = self.app.model()

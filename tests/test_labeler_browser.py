@@ -158,11 +158,11 @@ def test_export_button_writes_the_dataset_with_progress(tmp_path):
         box = page.get_by_label("Augmented copies per image")
         box.fill("2")
         box.press("Enter")
-        _wait(lambda: sess.ex_augment.value == 2, what="the augment count")
+        _wait(lambda: sess.export_panel.ex_augment.value == 2, what="the augment count")
         page.get_by_role("button", name="Export", exact=True).click()
         page.get_by_text("exported to").wait_for(timeout=60_000)
         out = root / "exports" / "dataset"
-        assert sess.ex_bar.value == 100.0
+        assert sess.export_panel.ex_bar.value == 100.0
         assert (out / "data.yaml").is_file()
         with Workspace(root) as ws:
             n_labelled = len({i.image_id for i in ws.instances()})
@@ -176,14 +176,15 @@ def test_make_training_data_from_a_gauge_type(tmp_path):
     root = open_demo_workspace(tmp_path)
     with app_in_browser(root) as (_app, _browser, page, sess):
         page.get_by_text("Gauge types").first.click()
-        sess.reg_pick.value = next(o for o in sess.reg_pick.options if o.endswith("Boiler pressure"))
+        types = sess.types
+        types.reg_pick.value = next(o for o in types.reg_pick.options if o.endswith("Boiler pressure"))
         box = page.get_by_label("Clones to render")
         box.fill("20")
         box.press("Enter")
-        _wait(lambda: sess.clone_n.value == 20, what="the clone count")
+        _wait(lambda: sess.types.clone_n.value == 20, what="the clone count")
         page.get_by_role("button", name="Make training data from this type").click()
         page.get_by_text("wrote").first.wait_for(timeout=90_000)
         out = root / "exports" / "clones-Boiler-pressure"
-        assert sess.clone_bar.value == 100.0 and sess.clone_preview.visible
+        assert sess.types.clone_bar.value == 100.0 and sess.types.clone_preview.visible
         assert len(list((out / "labels" / "train").glob("clone_*.txt"))) == 18
         assert (out / "data.yaml").is_file()

@@ -51,16 +51,17 @@ def test_new_in_the_type_editor_clears_the_form(tmp_path):
     with app_in_browser(root) as (_app, _browser, page, sess):
         _ready(page, sess)
         page.get_by_text("Gauge types").first.click()
-        option = next(o for o in sess.reg_pick.options if o.endswith("Boiler pressure"))
+        option = next(o for o in sess.types.reg_pick.options if o.endswith("Boiler pressure"))
         page.get_by_label("Type to edit").first.click()
         page.get_by_role("option", name=option).click()
-        _wait(lambda: sess.reg_info.content.startswith("layout"), what="the type's values in the form")
-        assert sess.reg_name.value == "Boiler pressure" and sess.reg_unit.value == "bar"
+        _wait(lambda: sess.types.reg_info.content.startswith("layout"), what="the type's values in the form")
+        assert sess.types.reg_name.value == "Boiler pressure" and sess.types.reg_unit.value == "bar"
         _wait(lambda: page.get_by_label("Max", exact=True).input_value() == "16", what="the page's maximum")
         page.get_by_label("Type to edit").first.click()
         page.get_by_role("option", name="(new)").click()
-        _wait(lambda: sess.reg_info.content.startswith("new type"), what="an empty form")
-        assert (sess.reg_unit.value, sess.reg_min.value, sess.reg_max.value, sess.reg_ticks.value) == (
+        _wait(lambda: sess.types.reg_info.content.startswith("new type"), what="an empty form")
+        t = sess.types
+        assert (t.reg_unit.value, t.reg_min.value, t.reg_max.value, t.reg_ticks.value) == (
             "",
             0.0,
             10.0,
