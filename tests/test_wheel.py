@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -22,6 +23,18 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("wheel")
+    # Built from a copy of the tree git would track: an in-tree build would leave build/ behind,
+    # and a stale build/ would carry removed modules into later wheels.
+    files = ["git", "ls-files", "--cached", "--others", "--exclude-standard"]
+    tracked = subprocess.run(files, cwd=ROOT, capture_output=True, text=True, check=True)
+    src = tmp / "src"
+    for name in tracked.stdout.splitlines():
+        s, d = ROOT / name, src / name
+        d.parent.mkdir(parents=True, exist_ok=True)
+        if s.is_symlink():
+            d.symlink_to(os.readlink(s))
+        elif s.is_file():
+            shutil.copy2(s, d)
     build = subprocess.run(
         [
             sys.executable,
@@ -33,7 +46,7 @@ def installed(tmp_path_factory):
             "--no-build-isolation",
             "-w",
             str(tmp),
-            str(ROOT),
+            str(src),
         ],
         capture_output=True,
         text=True,
