@@ -30,7 +30,7 @@ from benchmarks.speed import bare_ms
 from datasets.training import KPT_OKS_SIGMAS
 from pipeline.compat import require_our_datasets
 from pipeline.detector import CropKeypointModel, PoseModel, letterbox_image, to_blob
-from pipeline.inference import read_image
+from pipeline.inference import ReadConfig, read_image
 from pipeline.reader import DEFAULT_PARAMS
 from pipeline.schema import KEYPOINT_NAMES, GaugeSpec, Reason
 
@@ -125,10 +125,8 @@ def evaluate_synthetic(
             img,
             model,
             [gts[0].spec] if gts else [GaugeSpec()],
-            two_pass=two_pass,
-            refine=refine,
+            ReadConfig(two_pass=two_pass, refine=refine, refine_seed=refine_seed),
             crop_model=crop,
-            refine_seed=refine_seed,
         )
         t_reader.append(time.perf_counter() - t0)
         if two_pass or crop is None:

@@ -25,7 +25,7 @@ import numpy as np
 from pipeline.crop import crops_pixels
 from pipeline.detector import PERTURBATIONS, CropKeypointModel, PoseModel, letterbox_image, to_blob
 from pipeline.errors import GeometryError
-from pipeline.inference import read_image
+from pipeline.inference import ReadConfig, read_image
 
 SIZES = ((640, 480), (1280, 960))
 GAUGES = (1, 4)
@@ -74,11 +74,13 @@ def measure(
             for sc in scenes:
                 spec = sc.gauges[0].spec
                 no_layout = spec.model_copy(update={"layout": None})
-                read_image(sc.image, detector, [no_layout], crop_model=crop, conf=conf)  # warm the caches
+                read_image(
+                    sc.image, detector, [no_layout], ReadConfig(conf=conf), crop_model=crop
+                )  # warm the caches
                 bare.append(min(bare_ms(detector, crop, sc.image, conf) for _ in range(2)))
                 for spec_used, out in ((no_layout, plain), (spec, layout)):
                     t0 = time.perf_counter()
-                    res = read_image(sc.image, detector, [spec_used], crop_model=crop, conf=conf)
+                    res = read_image(sc.image, detector, [spec_used], ReadConfig(conf=conf), crop_model=crop)
                     out.append((time.perf_counter() - t0) * 1000)
                 found.append(len(res))
             rows.append(

@@ -23,13 +23,16 @@ from pathlib import Path
 
 from pipeline.detector import PoseModel
 from pipeline.errors import ImageFileError
-from pipeline.inference import read_image
+from pipeline.inference import ReadConfig, read_image
 from pipeline.report import reading_to_json, result_to_json
 from pipeline.schema import GaugeSpec, Reading, Reason, unavailable
 
 from .readings import NewReading
 from .review import FlagSettings, flag_reading
 from .store import Workspace, WorkspaceError
+
+BATCH_READ = ReadConfig(aruco=True)
+"""Batch reading reads each gauge through its ArUco marker too (review's third panel)."""
 
 
 def model_id(path: Path) -> str:
@@ -112,7 +115,7 @@ def read_workspace(
             rows.append(row(im, unavailable(Reason.BAD_IMAGE, str(e)), {"image": im.file}, 0.0))
         else:
             h, w = image.shape[:2]
-            results = read_image(image, model, specs, aruco=True, crop_model=crop_model)
+            results = read_image(image, model, specs, BATCH_READ, crop_model=crop_model)
             if not results:
                 r = unavailable(Reason.NO_GAUGE, "no gauge found", unit=specs[0].unit)
                 found = {"image": im.file, "image_size": [w, h]}

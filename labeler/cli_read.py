@@ -13,14 +13,12 @@ from typing import Any
 from pydantic import ValidationError
 
 from pipeline.config import (
-    ARUCO_DICTIONARY,
     DEFAULT_CROP_MODEL,
     DEFAULT_MODEL,
-    DETECTION_CONF,
-    MARKER_SIDE_MM,
 )
 from pipeline.errors import GaugeError, ImageFileError, ModelFileError
-from pipeline.reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
+from pipeline.inference import DEFAULT_READ, ReadConfig, read_image
+from pipeline.reader import ValidityParams, read_skeleton
 from pipeline.report import reading_to_json, result_to_json
 from pipeline.schema import DialLayout, Direction, GaugeSpec, Method, Reason, Skeleton, unavailable
 
@@ -113,8 +111,8 @@ def _spec_from_args(args: argparse.Namespace) -> SpecChoice:
 
 def _params(args: argparse.Namespace) -> ValidityParams:
     if args.no_refine:
-        return DEFAULT_PARAMS.model_copy(update={"refine_needle": False})
-    return DEFAULT_PARAMS
+        return DEFAULT_READ.params.model_copy(update={"refine_needle": False})
+    return DEFAULT_READ.params
 
 
 def _emit(obj: dict[str, Any], args: argparse.Namespace) -> None:
@@ -201,7 +199,6 @@ def _crop_model(args: argparse.Namespace):
 def _read_images(args: argparse.Namespace, choice: SpecChoice) -> int:
     from pipeline.detector import PoseModel
     from pipeline.images import iter_image_paths, load_image
-    from pipeline.inference import read_image
 
     model_path = Path(args.model) if args.model else DEFAULT_MODEL
     if not args.model and not model_path.is_file():
@@ -214,7 +211,16 @@ def _read_images(args: argparse.Namespace, choice: SpecChoice) -> int:
     except ModelFileError as e:
         raise UsageError(str(e)) from e
     crop_model = _crop_model(args)
-    params = _params(args)
+    config = ReadConfig(
+        method=Method(args.method),
+        params=_params(args),
+        conf=args.conf,
+        two_pass=args.two_pass,
+        aruco=args.aruco,
+        aruco_dict=args.aruco_dict,
+        marker_mm=args.marker_mm,
+        refine=not args.no_dial_refine,
+    )
     paths = iter_image_paths(args.paths)
     if not paths:
         raise UsageError(f"no images found in {args.paths}")
@@ -230,20 +236,7 @@ def _read_images(args: argparse.Namespace, choice: SpecChoice) -> int:
             continue
         h, w = image.shape[:2]
         specs = choice.for_image(path)
-        results = read_image(
-            image,
-            model,
-            specs,
-            method=args.method,
-            params=params,
-            conf=args.conf,
-            two_pass=args.two_pass,
-            aruco=args.aruco,
-            aruco_dict=args.aruco_dict,
-            marker_mm=args.marker_mm,
-            refine=not args.no_dial_refine,
-            crop_model=crop_model,
-        )
+        results = read_image(image, model, specs, config, crop_model=crop_model)
         if not results:
             r = unavailable(
                 Reason.NO_GAUGE, f"no gauge found above confidence {args.conf}", unit=specs[0].unit
@@ -351,19 +344,19 @@ def add_parsers(sub) -> None:
     rd.add_argument("--aruco", action="store_true", help="also read through the nearest ArUco marker")
     rd.add_argument(
         "--aruco-dict",
-        default=ARUCO_DICTIONARY,
+        default=DEFAULT_READ.aruco_dict,
         help="OpenCV ArUco dictionary of the markers (default: %(default)s)",
     )
     rd.add_argument(
         "--marker-mm",
         type=float,
-        default=MARKER_SIDE_MM,
+        default=DEFAULT_READ.marker_mm,
         help="ArUco marker side in mm (default: %(default)s)",
     )
     rd.add_argument(
         "--conf",
         type=float,
-        default=DETECTION_CONF,
+        default=DEFAULT_READ.conf,
         help="detection confidence threshold (default: %(default)s)",
     )
     rd.add_argument("--no-refine", action="store_true", help="skip needle refinement in the image")

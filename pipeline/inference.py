@@ -1,10 +1,11 @@
 """Images in, readings out: the detector, the validity checks and (optionally) the
-ArUco reference together.  Used by ``gauge read`` and by batch reading."""
+ArUco reference together.  Used by ``gauge read``, batch reading and the app, each
+with a :class:`ReadConfig` (the one source of the reading's defaults)."""
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -14,6 +15,31 @@ from .detector import CropKeypointModel, Detection, PoseModel
 from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
 from .refine import RefineParams, dial_view, refine_skeleton
 from .schema import GaugeSpec, Method, Reading, Reason, Skeleton, Status, unavailable
+
+
+@dataclass(frozen=True)
+class ReadConfig:
+    """How :func:`read_image` reads: every default of a reading in one place (the
+    command line's options start from these; batch reading changes ``aruco``)."""
+
+    method: Method = Method.AUTO
+    params: ValidityParams = DEFAULT_PARAMS
+    conf: float = DETECTION_CONF
+    """Detections below this score are dropped."""
+    two_pass: bool = False
+    """Detect again in a crop about each first-pass detection."""
+    aruco: bool = False
+    """Also read each gauge through the ArUco marker nearest it."""
+    aruco_dict: str = ARUCO_DICTIONARY
+    marker_mm: float = MARKER_SIDE_MM
+    refine: bool = True
+    """Read a gauge whose type has a registered layout from the dial refinement's skeleton."""
+    refine_params: RefineParams = field(default_factory=RefineParams)
+    refine_seed: str = "detector"
+    """Seed the dial refinement with the detector's centre, or ``"crop"``: the crop model's."""
+
+
+DEFAULT_READ = ReadConfig()
 
 
 @dataclass(frozen=True)
@@ -42,22 +68,13 @@ def read_image(
     image: np.ndarray,
     model: PoseModel,
     specs: list[GaugeSpec],
+    config: ReadConfig = DEFAULT_READ,
     *,
-    method: Method | str = Method.AUTO,
-    params: ValidityParams = DEFAULT_PARAMS,
-    conf: float = DETECTION_CONF,
-    two_pass: bool = False,
-    aruco: bool = False,
-    aruco_dict: str = ARUCO_DICTIONARY,
-    marker_mm: float = MARKER_SIDE_MM,
-    refine: bool = True,
-    refine_params: RefineParams | None = None,
     crop_model: CropKeypointModel | None = None,
-    refine_seed: str = "detector",
 ) -> list[GaugeResult]:
     """Every gauge the model finds in ``image`` (BGR), read and validated.
 
-    With ``refine`` (the default), a gauge whose type has a registered layout is
+    With ``config.refine`` (the default), a gauge whose type has a registered layout is
     read from the skeleton :func:`pipeline.refine.refine_skeleton` finds on the
     dial, seeded by the model's box and centre; when the dial is not found the
     reading is unavailable (``dial_not_found``) rather than the model's own
@@ -68,12 +85,14 @@ def read_image(
     second-stage crop keypoint model (:class:`~pipeline.detector.CropKeypointModel`);
     the dial refinement is seeded by the detector's own centre (the seed it was
     measured with), or with ``refine_seed="crop"`` by the crop model's."""
+    c = config
     t0 = time.perf_counter()
-    detections = model.predict_two_pass(image, conf=conf) if two_pass else model.predict(image, conf=conf)
+    detect = model.predict_two_pass if c.two_pass else model.predict
+    detections = detect(image, conf=c.conf)
     if crop_model is not None:
         detections = crop_model.refine_detections(image, detections)
     markers: list[Marker] = (
-        detect_markers(image, dictionary=aruco_dict) if (aruco or _any_marker(specs)) else []
+        detect_markers(image, dictionary=c.aruco_dict) if (c.aruco or _any_marker(specs)) else []
     )
     results = []
     for det in detections:
@@ -81,12 +100,12 @@ def read_image(
         near = nearest_marker(markers, box_center)
         spec = pick_spec(specs, det.class_name, None if near is None else near.id)
         reading = read_detection(
-            image, det, spec, method, params, refine, refine_params, refine_seed=refine_seed
+            image, det, spec, c.method, c.params, c.refine, c.refine_params, refine_seed=c.refine_seed
         )
         if model.status == "preview" or (crop_model is not None and crop_model.status == "preview"):
             reading = reading.model_copy(update={"flags": (*reading.flags, "preview_model")})
         ref = None
-        if aruco:
+        if c.aruco:
             # The skeleton the keypoint reading was read from (the dial
             # refinement's when it ran), so both readings share their points.
             ref = read_with_marker(
@@ -96,8 +115,8 @@ def read_image(
                 markers=markers,
                 keypoint_reading=reading,
                 gauge_center=box_center,
-                side_mm=marker_mm,
-                params=params,
+                side_mm=c.marker_mm,
+                params=c.params,
             )
         results.append(GaugeResult(det, spec, reading, ref, (time.perf_counter() - t0) * 1000.0))
     return results

@@ -128,11 +128,11 @@ def test_the_real_photo_of_a_known_dial_reads_through_the_refinement(model):
 
 
 def test_with_a_marker_both_readings_share_the_skeleton_read(model):
-    """``read_image(aruco=True)``: the marker reading is taken from the same skeleton
+    """``read_image`` with ``ReadConfig(aruco=True)``: the marker reading is taken from the same skeleton
     as the keypoint reading (the dial refinement's), not the model's own points, so
     the two agree where the dial is clear."""
     from datasets.synthetic import add_marker_beside, face_to_image_homography, place_face, render_face
-    from pipeline.inference import read_image
+    from pipeline.inference import ReadConfig, read_image
     from pipeline.schema import DialLayout, GaugeSpec
 
     spec = GaugeSpec(min_value=0, max_value=10, layout=DialLayout.symmetric(270))
@@ -150,7 +150,7 @@ def test_with_a_marker_both_readings_share_the_skeleton_read(model):
         offset_px=(-120, 0),
     )
     img, _ = place_face(face, H, np.full((700, 1000, 3), 60, np.uint8))
-    (res,) = read_image(img, model, [spec], aruco=True)
+    (res,) = read_image(img, model, [spec], ReadConfig(aruco=True))
     assert "dial_refined" in res.reading.flags
     assert res.aruco is not None and res.aruco.marker is not None
     assert res.aruco.reading.skeleton is not None
