@@ -82,7 +82,7 @@ def pivot_from_marks(image: np.ndarray, label: PoseLabel) -> np.ndarray | None:
     at their wide end (:func:`needle_keypoints`) is short of the pivot: on the
     Pressure Gauges v2 train split the marks' centre lies a median 13 % of the
     polygon's length further back along the needle (quartiles 7-17 %), 4 % across
-    it (README.md)."""
+    it (datasets/README.md)."""
     from pipeline.refine import marks_centre
 
     c, t = label.keypoints[3], label.keypoints[4]

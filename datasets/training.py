@@ -4,7 +4,8 @@ Nothing here is imported to read gauges; ultralytics is imported inside
 :func:`train` only.
 
 Recipe (seed paper, adapted to CPU): YOLO11-pose with a P2 head and no P5 head
-(``models/yolo11-pose-p2.yaml``) or the standard P3–P5 model for the ablation;
+(``models/yolo11-pose-p2.yaml``, ``--model p2``) or the standard P3–P5 model
+(``--model baseline``: the bundled detector, v4, and its onboarding fine-tunes);
 AdamW at lr0 1e-3; close_mosaic 10; fliplr 0 (a mirrored dial runs the other
 way); explicit kpt_oks_sigmas (wide ones for the loss, see
 :data:`TRAIN_KPT_SIGMAS`); fully offline (no downloads, no pretrained weights,
@@ -43,14 +44,15 @@ that way and learnt the centre (near its anchor) but not the marks or the tip.  
 0.2 (Ultralytics' own default for a non-COCO skeleton), e ≈ 0.6 there.  The centre
 sits next to the anchor, so it keeps a tight 0.05: at 0.2 for every point the centre
 error doubled (model v2, 25 epochs); 8 more epochs at 0.05 for it brought it back
-(v2b, the bundled model)."""
+(v2b; the bundled v4 descends from it: static/models/MODEL_CARD.md)."""
 FINETUNE_KPT_SIGMAS = (0.07, 0.07, 0.07, 0.05, 0.07)
 """The loss's sigmas when trained weights are fine-tuned (``train(init_weights=...)``).
 From trained weights the marks and the tip are a fifth to a third of the radius off,
 where the loose :data:`TRAIN_KPT_SIGMAS` leave the loss almost flat (e ≈ 0.04 at a
 quarter of the radius: it stops pulling them closer) and these tight ones do not
 saturate it (e ≈ 0.3; it saturates past three quarters of the radius).  Measured on
-the onboarding benchmark (docs/onboarding.md, 3 new types, from v4): after 10 epochs
+the onboarding benchmark (3 new types, from v4;
+docs/experiments/2026-12-13-onboarding-v4-reruns.md): after 10 epochs
 the new types' marks 38 / 30 / 36 → 24 / 23 / 24 % of the radius off (loose sigmas:
 32 / 27 / 28), OKS-AP 0.21 → 0.31 (loose 0.26), the old types' OKS-AP 0.26 → 0.27
 (loose 0.22); after 30 epochs 22 / 19 / 20 %, OKS-AP 0.36, the old types' 0.31."""

@@ -78,7 +78,7 @@ def read_image(
     read from the skeleton :func:`pipeline.refine.refine_skeleton` finds on the
     dial, seeded by the model's box and centre; when the dial is not found the
     reading is unavailable (``dial_not_found``) rather than the model's own
-    skeleton's, which measured far less trustworthy (MODEL_CARD.md).  Without a
+    skeleton's, which measured far less trustworthy (static/models/MODEL_CARD.md).  Without a
     layout, or with ``refine=False``, the model's skeleton is read.
 
     With ``crop_model`` the five keypoints of each detection come from the
