@@ -189,8 +189,8 @@ def test_the_checker_sees_an_upward_import_and_a_lazy_cycle(tmp_path):
 
 
 def test_the_store_owns_all_sql():
-    """SQL is written in the workspace store (``datasets/store.py``, ``datasets/readings.py``) only."""
-    owners = {"datasets.store", "datasets.readings"}
+    """SQL is written in the workspace store only (datasets: store, readings, migrations)."""
+    owners = {"datasets.store", "datasets.readings", "datasets.migrations"}
     writers = []
     for mod, path in project_modules().items():
         if mod in owners:

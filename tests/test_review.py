@@ -31,9 +31,9 @@ def test_thresholds_come_from_the_workspace_and_migrations_upgrade_old_files(tmp
         assert FlagSettings.from_workspace(ws).max_jump == 0.5
     # A version-1 database (before review flags) is upgraded in place.
     conn = sqlite3.connect(tmp_path / "old.sqlite")
-    from datasets.store import MIGRATIONS, _split_sql
+    from datasets.migrations import MIGRATIONS, split_sql
 
-    for stmt in _split_sql(MIGRATIONS[0]):
+    for stmt in split_sql(MIGRATIONS[0]):
         conn.execute(stmt)
     conn.execute("PRAGMA user_version = 1")
     conn.commit()
