@@ -61,6 +61,22 @@ def _screen(camera, world) -> tuple[float, float]:
     return page_position(camera, world)
 
 
+def _photo_shown(page, sess, timeout: float = 30.0) -> None:
+    """Wait until the photo's texture is on screen (software WebGL uploads it a while
+    after the camera settles): the page round the photo's centre is not flat."""
+    import cv2
+
+    w, h = sess.image_wh
+    x, y = _screen(sess.client.camera, world_from_pixel(w / 2, h / 2, sess.image_wh))
+    clip = {"x": max(x - 60.0, 0.0), "y": max(y - 60.0, 0.0), "width": 120, "height": 120}
+
+    def textured() -> bool:
+        img = cv2.imdecode(np.frombuffer(page.screenshot(clip=clip), np.uint8), cv2.IMREAD_GRAYSCALE)
+        return img is not None and float(img.std()) > 8.0
+
+    _wait(textured, timeout, what="the photo's texture on screen")
+
+
 def _session(app, exclude=()):
     return _wait(
         lambda: next((s for cid, s in app.sessions.items() if cid not in exclude and s.image_handle), None),
@@ -100,7 +116,7 @@ def test_click_five_keypoints_then_reload(tmp_path):
             lambda: np.allclose(sess.client.camera.wxyz, [1, 0, 0, 0], atol=1e-3),
             what="the face-on camera",
         )
-        page.wait_for_timeout(2500)  # texture upload in software WebGL
+        _photo_shown(page, sess)
         for i, (u, v) in enumerate(TARGETS):
             x, y = _screen(sess.client.camera, world_from_pixel(u, v, sess.image_wh))
             before = sess.redraws

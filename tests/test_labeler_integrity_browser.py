@@ -15,7 +15,7 @@ import threading
 
 import numpy as np
 import pytest
-from test_labeler_browser import ARGS, CHROMIUM, _screen, _session, _wait, app_in_browser
+from test_labeler_browser import ARGS, CHROMIUM, _photo_shown, _screen, _session, _wait, app_in_browser
 
 from datasets.patrol import store_reading
 from datasets.store import InstanceWrite, Workspace
@@ -38,7 +38,7 @@ def _shows(page, text: str) -> bool:
 def _ready(page, sess):
     _wait(lambda: sess._camera_fixed, what="the browser's first camera report")
     _wait(lambda: np.allclose(sess.client.camera.wxyz, [1, 0, 0, 0], atol=1e-3), what="the face-on camera")
-    page.wait_for_timeout(2500)  # texture upload in software WebGL
+    _photo_shown(page, sess)
 
 
 def _click_pixel(page, sess, u, v, *, changed):

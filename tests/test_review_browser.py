@@ -8,7 +8,7 @@ import json
 
 import numpy as np
 import pytest
-from test_labeler_browser import _screen, _wait, app_in_browser
+from test_labeler_browser import _photo_shown, _screen, _wait, app_in_browser
 
 from datasets.export import export_workspace
 from datasets.patrol import store_reading
@@ -64,8 +64,8 @@ def test_correct_one_keypoint_and_accept(tmp_path):
         assert rv.current.reading_id == rid
         page.get_by_text("flagged readings to review").wait_for()
         assert rv.click_moves.value == "tip"
-        page.wait_for_timeout(2500)  # camera move and texture upload in software WebGL
         _wait(lambda: np.allclose(sess.client.camera.wxyz, [1, 0, 0, 0], atol=1e-3), what="face-on camera")
+        _photo_shown(page, sess)
         tip = kp[4, :2]
         for _attempt in range(3):
             x, y = _screen(sess.client.camera, world_from_pixel(*tip, sess.image_wh))
