@@ -62,9 +62,27 @@ def installed(tmp_path_factory):
         timeout=300,
     )
     assert inst.returncode == 0, inst.stderr
-    # The installed copy comes first on the path; run away from the source tree.
+    # The installed copy comes first on the path, run away from the source tree, and
+    # the editable install's import hook (which would quietly supply any module the
+    # wheel lacks from the source tree) taken out first.
+    (tmp / "launch.py").write_text(LAUNCH)
     env = {**os.environ, "PYTHONPATH": str(site), "HOME": str(tmp / "home")}
     return wheel, site, env, tmp
+
+
+LAUNCH = """
+import runpy, sys
+sys.meta_path[:] = [f for f in sys.meta_path if not getattr(f, "__module__", "").startswith("__editable__")]
+sys.path_hooks[:] = [h for h in sys.path_hooks if "__editable__" not in getattr(h, "__module__", "")]
+sys.path_importer_cache.clear()
+for name in [m for m in sys.modules if m.split(".")[0] in ("pipeline", "labeler", "datasets", "benchmarks")]:
+    del sys.modules[name]
+sys.argv = sys.argv[1:]
+runpy.run_path(sys.argv[0], run_name="__main__") if sys.argv[0].endswith(".py") else runpy.run_module(
+    sys.argv[0], run_name="__main__", alter_sys=True
+)
+"""
+"""Runs a module (``-m`` style) or a script with the editable install's finder removed."""
 
 
 def test_the_wheel_holds_the_bundled_assets(installed):
@@ -82,18 +100,32 @@ def test_the_wheel_holds_the_bundled_assets(installed):
 
 def test_installed_wheel_reads_a_sample_with_its_own_models(installed):
     _, site, env, tmp = installed
-    code = (
-        "import json, pipeline, pipeline.config as c, sys; "
-        "print(json.dumps([pipeline.__file__, str(c.DEFAULT_MODEL), str(c.SAMPLES_DIR)]))"
+    (tmp / "where.py").write_text(
+        "import json, pipeline, pipeline.config as c, pipeline.dial, labeler.cli\n"
+        "where = [pipeline.__file__, str(c.DEFAULT_MODEL), str(c.SAMPLES_DIR), pipeline.dial.__file__]\n"
+        "print(json.dumps(where))\n"
     )
     out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp, timeout=60
+        [sys.executable, "launch.py", "where.py"],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp,
+        timeout=60,
     )
     assert out.returncode == 0, out.stderr
-    pkg, model, samples = json.loads(out.stdout)
-    assert pkg.startswith(str(site)) and model.startswith(str(site))
+    pkg, model, samples, dial = json.loads(out.stdout)
+    assert all(p.startswith(str(site)) for p in (pkg, model, dial))
+    sample = str(Path(samples) / "synthetic-0.jpg")
     read = subprocess.run(
-        [sys.executable, "-m", "labeler.cli", "read", str(Path(samples) / "synthetic-0.jpg"), "--json"],
+        [
+            sys.executable,
+            "launch.py",
+            "labeler.cli",
+            "read",
+            sample,
+            "--json",
+        ],
         capture_output=True,
         text=True,
         env=env,
@@ -108,7 +140,7 @@ def test_installed_wheel_reads_a_sample_with_its_own_models(installed):
 def test_installed_wheel_serves_the_demo(installed):
     _, _, env, tmp = installed
     proc = subprocess.Popen(
-        [sys.executable, "-m", "labeler.cli", "app", "--port", "0"],
+        [sys.executable, "launch.py", "labeler.cli", "app", "--port", "0"],
         cwd=tmp,
         env=env,
         stdout=subprocess.PIPE,
