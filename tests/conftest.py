@@ -48,6 +48,31 @@ def run_gauge(*args, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.CompletedProcess(["gauge", *map(str, args)], rc, out, err)
 
 
+def serves_the_demo(cmd: list[str], *, cwd: Path, home: Path, env: dict | None = None) -> str:
+    """Start ``cmd`` (``gauge app --port 0`` in some form) with ``HOME=home``: it must
+    print its 127.0.0.1 address within 2 minutes, answer there, and have built the
+    demo workspace under ``home``.  Stops it; returns the address."""
+    import time
+    import urllib.request
+
+    env = {**(env or os.environ), "HOME": str(home)}
+    proc = subprocess.Popen(
+        cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    try:
+        line, t0 = "", time.time()
+        while "open http://" not in line and time.time() - t0 < 120:
+            line = proc.stdout.readline()
+        assert "open http://127.0.0.1:" in line, line
+        url = line.split("open ")[1].strip()
+        assert urllib.request.urlopen(url, timeout=10).status == 200
+        assert (home / ".local" / "share" / "gauge-reader" / "demo-workspace" / "workspace.sqlite").is_file()
+        return url
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
+
+
 def run_python(code: str, *, timeout: float = 120) -> subprocess.CompletedProcess:
     """Python ``code`` in a fresh interpreter (e.g. one that gets killed mid-way)."""
     return subprocess.run(

@@ -1,11 +1,10 @@
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import gauge_main
+from conftest import gauge_main, serves_the_demo
 
 ROOT = Path(__file__).resolve().parents[1]
 FIX = ROOT / "tests" / "fixtures" / "detector"
@@ -148,33 +147,7 @@ def test_pick_spec_by_marker_then_class():
 
 
 def test_gauge_app_starts_on_the_demo_and_binds_localhost(tmp_path):
-    import os
-    import time
-    import urllib.request
-
-    env = {**os.environ, "HOME": str(tmp_path)}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "labeler.cli", "app", "--port", "0"],
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    try:
-        line = ""
-        t0 = time.time()
-        while "open http://" not in line and time.time() - t0 < 60:
-            line = proc.stdout.readline()
-        assert "open http://127.0.0.1:" in line, line
-        url = line.split("open ")[1].strip()
-        assert urllib.request.urlopen(url, timeout=10).status == 200
-        assert (
-            tmp_path / ".local" / "share" / "gauge-reader" / "demo-workspace" / "workspace.sqlite"
-        ).is_file()
-    finally:
-        proc.terminate()
-        proc.wait(timeout=20)
+    serves_the_demo([sys.executable, "-m", "labeler.cli", "app", "--port", "0"], cwd=ROOT, home=tmp_path)
 
 
 def test_synth_writes_needles_at_rest_when_asked(tmp_path):

@@ -10,12 +10,11 @@ import os
 import shutil
 import subprocess
 import sys
-import time
-import urllib.request
 import zipfile
 from pathlib import Path
 
 import pytest
+from conftest import serves_the_demo
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -85,6 +84,10 @@ runpy.run_path(sys.argv[0], run_name="__main__") if sys.argv[0].endswith(".py") 
 """Runs a module (``-m`` style) or a script with the editable install's finder removed."""
 
 
+def run(cmd: list[str], env: dict, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd, timeout=120)
+
+
 def test_the_wheel_holds_the_bundled_assets(installed):
     wheel, *_ = installed
     names = set(zipfile.ZipFile(wheel).namelist())
@@ -105,33 +108,12 @@ def test_installed_wheel_reads_a_sample_with_its_own_models(installed):
         "where = [pipeline.__file__, str(c.DEFAULT_MODEL), str(c.SAMPLES_DIR), pipeline.dial.__file__]\n"
         "print(json.dumps(where))\n"
     )
-    out = subprocess.run(
-        [sys.executable, "launch.py", "where.py"],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=tmp,
-        timeout=60,
-    )
+    out = run([sys.executable, "launch.py", "where.py"], env, tmp)
     assert out.returncode == 0, out.stderr
     pkg, model, samples, dial = json.loads(out.stdout)
     assert all(p.startswith(str(site)) for p in (pkg, model, dial))
     sample = str(Path(samples) / "synthetic-0.jpg")
-    read = subprocess.run(
-        [
-            sys.executable,
-            "launch.py",
-            "labeler.cli",
-            "read",
-            sample,
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=tmp,
-        timeout=120,
-    )
+    read = run([sys.executable, "launch.py", "labeler.cli", "read", sample, "--json"], env, tmp)
     assert read.returncode == 0, read.stderr
     rows = [json.loads(line) for line in read.stdout.splitlines()]
     assert rows and all(r["image"].endswith("synthetic-0.jpg") for r in rows)
@@ -139,22 +121,5 @@ def test_installed_wheel_reads_a_sample_with_its_own_models(installed):
 
 def test_installed_wheel_serves_the_demo(installed):
     _, _, env, tmp = installed
-    proc = subprocess.Popen(
-        [sys.executable, "launch.py", "labeler.cli", "app", "--port", "0"],
-        cwd=tmp,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    try:
-        line, t0 = "", time.time()
-        while "open http://" not in line and time.time() - t0 < 120:
-            line = proc.stdout.readline()
-        assert "open http://127.0.0.1:" in line, line
-        assert urllib.request.urlopen(line.split("open ")[1].strip(), timeout=10).status == 200
-        demo = tmp / "home" / ".local" / "share" / "gauge-reader" / "demo-workspace" / "workspace.sqlite"
-        assert demo.is_file()
-    finally:
-        proc.terminate()
-        proc.wait(timeout=20)
+    cmd = [sys.executable, "launch.py", "labeler.cli", "app", "--port", "0"]
+    serves_the_demo(cmd, cwd=tmp, home=tmp / "home", env=env)
