@@ -1,7 +1,8 @@
 """A wheel, not only an editable install, carries the models, the demo and the
 samples (``pipeline/static``, found through importlib.resources): built from this
 tree, installed into a folder of its own and run from elsewhere, it reads a
-sample photo and serves the demo workspace."""
+sample photo and serves the demo workspace.  Built without build isolation (no
+network), with the setuptools the test extra installs (>= 77: the licence string)."""
 
 from __future__ import annotations
 
