@@ -86,7 +86,7 @@ def read_workspace(
     # (two gauges of one type on a site differ by design).
     last = ws.readings.last_ok_normalized_by_point()
 
-    def flags_for(reading: Reading, js: dict, type_id: int | None, point_id: int | None) -> list[str]:
+    def flags_for(reading: Reading, js: dict, point_id: int | None) -> list[str]:
         previous = last.get(point_id) if point_id is not None else None
         out = flag_reading(js, previous_normalized=previous, settings=settings)
         if point_id is not None and reading.ok and reading.normalized is not None:
@@ -94,7 +94,7 @@ def read_workspace(
         return out
 
     def record_row(im, reading, js, time_ms, *, type_id=None, point_id=None):
-        flags = flags_for(reading, js, type_id, point_id)
+        flags = flags_for(reading, js, point_id)
         return NewReading(im.id, mid, js, time_ms, tuple(flags), gauge_type_id=type_id, point_id=point_id)
 
     def row(im, reading, extra, time_ms):

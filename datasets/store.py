@@ -57,9 +57,6 @@ class StaleWriteError(WorkspaceError):
     (changed or deleted meanwhile, e.g. in another browser tab): nothing was written."""
 
 
-_now = now_iso
-
-
 @dataclass(frozen=True)
 class ImageRow:
     id: int
@@ -226,7 +223,7 @@ class Workspace:
                 c.execute(
                     "INSERT INTO images (sha256, file, original_path, width, height, imported_at, "
                     "captured_at) VALUES (?, ?, ?, ?, ?, ?, ?)",
-                    (digest, name, str(Path(p).resolve()), w, h, _now(), exif_capture_time(data)),
+                    (digest, name, str(Path(p).resolve()), w, h, now_iso(), exif_capture_time(data)),
                 )
             added.append(Path(p))
         return ImportReport(added, dups, failed)
@@ -282,7 +279,7 @@ class Workspace:
             c.execute(
                 "INSERT OR REPLACE INTO reading_claims (image_id, model_id, pid, host, claimed_at) "
                 "VALUES (?, ?, ?, ?, ?)",
-                (image_id, model_id, me, host, _now()),
+                (image_id, model_id, me, host, now_iso()),
             )
             return True
 
@@ -296,7 +293,7 @@ class Workspace:
             with self.transaction() as c:
                 cur = c.execute(
                     "INSERT INTO gauge_types (name, spec_json, created_at, updated_at) VALUES (?, ?, ?, ?)",
-                    (spec.name, spec.model_dump_json(), _now(), _now()),
+                    (spec.name, spec.model_dump_json(), now_iso(), now_iso()),
                 )
                 return int(cur.lastrowid)
         except sqlite3.IntegrityError as e:
@@ -307,7 +304,7 @@ class Workspace:
             with self.transaction() as c:
                 cur = c.execute(
                     "UPDATE gauge_types SET name = ?, spec_json = ?, updated_at = ? WHERE id = ?",
-                    (spec.name, spec.model_dump_json(), _now(), type_id),
+                    (spec.name, spec.model_dump_json(), now_iso(), type_id),
                 )
                 if cur.rowcount == 0:
                     raise WorkspaceError(f"no gauge type with id {type_id}")
@@ -545,7 +542,7 @@ def _stale(instance_id: int, version: int | None) -> StaleWriteError:
 
 def _instance_values(kp, box, manual: bool, source: str, author: str, unverified) -> tuple:
     """keypoints, box, box_manual, source, author, created, updated, unverified: as stored."""
-    now = _now()
+    now = now_iso()
     return (
         json.dumps([[float(x), float(y), int(v)] for x, y, v in kp]),
         json.dumps([float(v) for v in box]),

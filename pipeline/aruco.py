@@ -24,8 +24,6 @@ from .geometry import find_homography_dlt
 from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
 from .schema import GaugeSpec, Method, Reading, Reason, Skeleton, unavailable
 
-DEFAULT_DICTIONARY = ARUCO_DICTIONARY
-DEFAULT_MARKER_SIDE_MM = MARKER_SIDE_MM
 MARKER_FRAME_SIDE_PX = 100.0
 
 
@@ -66,7 +64,7 @@ class ArucoResult(BaseModel):
         }
 
 
-def get_dictionary(name: str = DEFAULT_DICTIONARY) -> cv2.aruco.Dictionary:
+def get_dictionary(name: str = ARUCO_DICTIONARY) -> cv2.aruco.Dictionary:
     """OpenCV's predefined dictionary ``name`` (e.g. ``DICT_4X4_50``); ValueError if unknown."""
     code = getattr(cv2.aruco, name, None)
     if not name.startswith("DICT_") or not isinstance(code, int):
@@ -86,7 +84,7 @@ def _plausible(corners: np.ndarray) -> bool:
     return bool(sides.min() >= MIN_MARKER_SIDE_PX and sides.max() <= MAX_MARKER_SIDE_RATIO * sides.min())
 
 
-def detect_markers(image: np.ndarray, *, dictionary: str = DEFAULT_DICTIONARY) -> list[Marker]:
+def detect_markers(image: np.ndarray, *, dictionary: str = ARUCO_DICTIONARY) -> list[Marker]:
     """All markers of ``dictionary`` in a BGR or grayscale image, sorted by id.
     Detections with a side under 8 px or sides more than 4× apart are dropped."""
     gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
@@ -130,7 +128,7 @@ def rpy_from_rotation(R: np.ndarray) -> tuple[float, float, float]:
 def marker_pose(
     marker: Marker,
     *,
-    side_mm: float = DEFAULT_MARKER_SIDE_MM,
+    side_mm: float = MARKER_SIDE_MM,
     K: np.ndarray | None = None,
     image_wh: tuple[int, int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -161,8 +159,8 @@ def read_with_marker(
     markers: list[Marker] | None = None,
     keypoint_reading: Reading | None = None,
     gauge_center: np.ndarray | None = None,
-    dictionary: str = DEFAULT_DICTIONARY,
-    side_mm: float = DEFAULT_MARKER_SIDE_MM,
+    dictionary: str = ARUCO_DICTIONARY,
+    side_mm: float = MARKER_SIDE_MM,
     K: np.ndarray | None = None,
     image_wh: tuple[int, int] | None = None,
     params: ValidityParams = DEFAULT_PARAMS,

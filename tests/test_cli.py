@@ -12,8 +12,7 @@ SAMPLES = ROOT / "static" / "samples" / "skeletons.jsonl"
 CONTRACT = {"image", "status", "reason", "value", "normalized", "unit", "confidence", "method", "keypoints"}
 
 
-def gauge(*args, cwd=None):
-    return gauge_main(*args, cwd=cwd)
+gauge = gauge_main
 
 
 def json_lines(out):
