@@ -7,7 +7,10 @@ centre (the detector run with a low threshold, ``--conf``: on real photos its
 scores are low, see its model card); the crop model reads that box.  Errors are
 in % of the labelled needle length, the needle direction in degrees.  A row with
 the label's own box (a square about the labelled centre) is shown for reference
-only: it hands the model the centre.
+only: it hands the model the centre.  The labelled centre is the needle
+polygon's wide end, short of the pivot the needle turns about (the model is
+taught the pivot); a second table measures the centre against the pivot as
+:func:`datasets.real_needles.with_marks_pivots` estimates it, where it does.
 
 Synthetic: fresh scenes (seeds not trained on), the training style and the
 held-out style; keypoint errors in % of the tick-arc radius, with the true boxes
@@ -24,6 +27,7 @@ import numpy as np
 from benchmarks.gate import print_gate_calibration, reading_rates
 from benchmarks.model import direction_err_deg as _direction_err_deg
 from datasets.crop_model import box_holding
+from datasets.real_needles import with_marks_pivots
 from pipeline.detector import CropKeypointModel, PoseModel
 from pipeline.errors import GeometryError
 from pipeline.reader import DEFAULT_PARAMS
@@ -51,6 +55,7 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     from pipeline.schema import GaugeSpec, Method
 
     names = (
+        "crop_median_keypoints",
         "detector",
         "detector_needle",
         "crop",
@@ -59,7 +64,7 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
         "crop_polished",
         "crop_label_box",
     )
-    rows: dict[str, dict[str, list]] = {k: {"c": [], "t": [], "d": []} for k in names}
+    rows: dict[str, dict[str, list]] = {k: {"c": [], "t": [], "d": [], "p": []} for k in names}
     spread_vs_err: list[tuple[float, float]] = []
     gate_vs_err: list[tuple[float, float]] = []
     measure = ValidityParams(max_spread_fs=None)
@@ -67,9 +72,11 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     for smp in samples:
         img = load_image(smp.image_path)
         dets = detector.predict(img, conf=conf)
-        for lbl in smp.labels:
+        pivots = with_marks_pivots(img, smp.labels, smp.image_path.parents[2].name)[0]
+        for lbl, piv in zip(smp.labels, pivots, strict=True):
             n += 1
             c, t = lbl.keypoints[3], lbl.keypoints[4]
+            pivot = piv.keypoints[3] if piv.visibility[3] > 0 else None
             length = float(np.linalg.norm(t - c))
             ref = crop.predict(img, lbl.box_xyxy[None])[0].keypoints_xy
             cands = [("crop_label_box", ref[3], ref[4])]
@@ -91,6 +98,13 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
                 med = rd.keypoints_xy
                 cands += [("detector", d.keypoints_xy[3], d.keypoints_xy[4]), ("crop", k[3], k[4])]
                 cands.append(("crop_median", med[3], med[4]))
+                if crop.needle_from_mask:  # the same crops, the tip left where the keypoints put it
+                    crop.needle_from_mask = False
+                    try:
+                        (kd,) = crop.refine_detections(img, [d])
+                    finally:
+                        crop.needle_from_mask = True
+                    cands.append(("crop_median_keypoints", kd.keypoints_xy[3], kd.keypoints_xy[4]))
             # The dial refinement's needle line (found over all directions), seeded by
             # either centre; "polished": the crop model's centre, its needle turned to
             # the line's direction where the two agree within 10 degrees.
@@ -110,13 +124,16 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
                         tip = k[3] + u * float(np.linalg.norm(k[4] - k[3]))
                     cands.append(("crop_polished", k[3], tip))
             for name, pc, pt in cands:
+                rows[name]["p"].append(np.nan if pivot is None else np.linalg.norm(pc - pivot) / length * 100)
                 rows[name]["c"].append(np.linalg.norm(pc - c) / length * 100)
                 rows[name]["t"].append(np.linalg.norm(pt - t) / length * 100)
                 rows[name]["d"].append(_direction_err_deg(pc, pt, c, t))
     out = {}
     for name, r in rows.items():
-        ce, te, de = (np.array(r[k]) for k in "ctd")
+        ce, te, de, pe = (np.array(r[k]) for k in "ctdp")
         both = (ce <= 10) & (te <= 10)
+        has_pivot = np.isfinite(pe)
+        n_pivot = int(has_pivot.sum())
         out[name] = {
             "n": n,
             "found": int(ce.size),
@@ -128,6 +145,13 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
             "centre_median": float(np.median(ce)) if ce.size else float("nan"),
             "tip_median": float(np.median(te)) if te.size else float("nan"),
             "direction_median": float(np.median(de)) if de.size else float("nan"),
+            "pivot_n": n_pivot,
+            "pivot_within_10": float(np.sum(pe[has_pivot] <= 10) / max(n_pivot, 1) * 100),
+            "pivot_both_within_10": float(
+                np.sum((pe[has_pivot] <= 10) & (te[has_pivot] <= 10)) / max(n_pivot, 1) * 100
+            ),
+            "pivot_median": float(np.median(pe[has_pivot])) if n_pivot else float("nan"),
+            "base_within_10_same": float(np.sum(ce[has_pivot] <= 10) / max(n_pivot, 1) * 100),
         }
     out["spread_vs_error"] = spread_vs_err
     out["gate_vs_error"] = gate_vs_err
@@ -266,6 +290,34 @@ def print_spread_calibration(pairs: list[tuple[float, float]]) -> None:
         print(f"rank correlation of spread and error: {rho:+.2f} over {err.size} needles")
 
 
+def print_pivot_table(res: dict) -> None:
+    """The centre against the pivot estimate (not the polygon's wide end), the rows
+    that place a centre of their own."""
+    r0 = res["crop_median"]
+    print(
+        f"\nThe centre against the needle's pivot, on the {r0['pivot_n']} needles whose pivot "
+        "datasets.real_needles.with_marks_pivots estimates (the marks' centre, else the source's "
+        "median offset behind the polygon): % of the labelled needle length"
+    )
+    print(
+        "| keypoints from | centre ≤10 % of the pivot | of the polygon's end "
+        "| both ≤10 % (pivot) | median % |"
+    )
+    print("|---|---|---|---|---|")
+    for name, label in (
+        ("detector", "detector"),
+        ("crop", "crop model on the detector's box"),
+        ("crop_median", "crop model, median of 7 perturbed crops (the reader's)"),
+        ("crop_label_box", "crop model on the label's box (reference)"),
+    ):
+        r = res[name]
+        if r["pivot_n"]:
+            print(
+                f"| {label} | {r['pivot_within_10']:.1f} % | {r['base_within_10_same']:.1f} % "
+                f"| {r['pivot_both_within_10']:.1f} % | {r['pivot_median']:.1f} |"
+            )
+
+
 def main(
     *,
     detector_path: Path,
@@ -301,17 +353,21 @@ def main(
             ("detector_needle", "needle line fit from the detector's centre (refine.find_needle)"),
             ("crop", "crop model on the detector's box"),
             ("crop_median", "crop model, median of the 7 perturbed crops (the reader's keypoints)"),
+            ("crop_median_keypoints", "the same, the tip where the keypoint head puts it (no needle mask)"),
             ("crop_needle", "needle line fit from the crop model's centre"),
             ("crop_polished", "crop model, needle turned to the line fit where they agree within 10°"),
             ("crop_label_box", "crop model on the label's box (reference)"),
         ):
             r = res[name]
+            if not r["found"]:
+                continue
             print(
                 f"| {label} | {r['found']} / {r['n']} | {r['centre_within_10']:.1f} % "
                 f"| {r['tip_within_10']:.1f} % | {r['both_within_10']:.1f} % "
                 f"| {r['direction_within_3']:.1f} % | {r['direction_within_10']:.1f} % "
                 f"| {r['centre_median']:.1f} / {r['tip_median']:.1f} | {r['direction_median']:.1f} |"
             )
+        print_pivot_table(res)
         print_spread_calibration(res["spread_vs_error"])
         print_real_gate(res["gate_vs_error"], DEFAULT_PARAMS.max_spread_fs)
     for family in ("train", "heldout") if n > 0 else ():

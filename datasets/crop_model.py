@@ -21,7 +21,9 @@ with onnxruntime only (:class:`pipeline.detector.CropKeypointModel`).
   shift, rotation: stage-1 boxes as they really are) — rendering does not compete
   with training for the two cores.  Synthetic scenes (:mod:`datasets.scene`) give
   all five points; real photos (``../shared/data/real-needles``, train split only)
-  give the centre and tip, the marks masked (not labelled).
+  give the centre and tip, the marks masked (not labelled).  The needle mask is
+  supervised by the real needles' own polygons, and on synthetic crops by a
+  tapered quad from the hub's edge to the tip (:func:`needle_quad`).
 - **Resumable**: a checkpoint (weights, optimiser, step, pools' names) after every
   ``checkpoint_every`` steps; :func:`train` continues from ``last.pt``.
 """
@@ -37,10 +39,11 @@ import cv2
 import numpy as np
 
 from pipeline.crop import crop_affine, crop_pixels, crops_to_input, image_to_crop_xy
+from pipeline.detector import CROP_OUTPUTS
 from pipeline.errors import GeometryError
 from pipeline.schema import KEYPOINT_NAMES
 
-from .crop_net import CROP_SIZE, build_net, loss_terms
+from .crop_net import CROP_SIZE, STRIDE, build_net, loss_terms, mask_loss
 
 CROP_MARGIN = 0.25
 CONTEXT_SIZE = 256
@@ -69,7 +72,8 @@ class Pool:
     """Context crops with keypoints: ``images`` (N, S, S, 3) uint8 BGR, ``keypoints``
     (N, 5, 2) context pixels, ``labelled`` (N, 5) 1 where a keypoint is labelled,
     ``visible`` (N, 5) 1 visible / 0 outside, ``boxes`` (N, 4) the box in context
-    pixels, ``real`` (N,) 1 for real photos."""
+    pixels, ``real`` (N,) 1 for real photos, ``needles`` (N, NEEDLE_POINTS, 2) the needle's
+    outline in context pixels (pools saved without it take :func:`needle_quad`)."""
 
     images: np.ndarray
     keypoints: np.ndarray
@@ -77,6 +81,7 @@ class Pool:
     visible: np.ndarray
     boxes: np.ndarray
     real: np.ndarray
+    needles: np.ndarray
 
     def __len__(self) -> int:
         return len(self.images)
@@ -90,17 +95,71 @@ class Pool:
     @classmethod
     def load(cls, path: Path) -> Pool:
         with np.load(path) as z:
-            return cls(**{k: z[k] for k in ("images", "keypoints", "labelled", "visible", "boxes", "real")})
+            fields = {k: z[k] for k in ("images", "keypoints", "labelled", "visible", "boxes", "real")}
+            if "needles" in z:
+                fields["needles"] = z["needles"]
+            else:
+                kp = fields["keypoints"]
+                fields["needles"] = (
+                    np.stack([needle_quad(k[3], k[4]) for k in kp])
+                    if len(kp)
+                    else np.zeros((0, NEEDLE_POINTS, 2))
+                )
+        return cls(**fields)
 
     @classmethod
     def concat(cls, pools: list[Pool]) -> Pool:
         return cls(**{k: np.concatenate([getattr(p, k) for p in pools]) for k in cls.__dataclass_fields__})
 
 
-def _context(image: np.ndarray, box: np.ndarray, kp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+NEEDLE_QUAD = (0.1, 0.03, 0.012)
+"""The synthetic needle's outline for the mask: from this fraction of the way out
+from the pivot (the hub's edge, where the real polygons start), half-widths at
+that end and at the tip in needle lengths (the renderer's needles are 2-6 % of
+the dial radius wide)."""
+
+
+NEEDLE_POINTS = 8
+"""A pool's needle outlines have this many points (the real polygons 4 or 5 and their
+first repeated; shorter outlines repeat their last point, which draws the same)."""
+
+
+def needle_outline(points: np.ndarray) -> np.ndarray:
+    """(NEEDLE_POINTS, 2) of an outline of at most that many points."""
+    pts = np.asarray(points, float).reshape(-1, 2)
+    if not 1 <= len(pts) <= NEEDLE_POINTS:
+        raise ValueError(f"a needle outline has 1-{NEEDLE_POINTS} points, got {len(pts)}")
+    return np.concatenate([pts, np.repeat(pts[-1:], NEEDLE_POINTS - len(pts), axis=0)])
+
+
+def needle_quad(centre: np.ndarray, tip: np.ndarray) -> np.ndarray:
+    """(NEEDLE_POINTS, 2) a tapered quad from the hub's edge to the tip (:data:`NEEDLE_QUAD`)."""
+    start, w0, w1 = NEEDLE_QUAD
+    d = np.asarray(tip, float) - np.asarray(centre, float)
+    n = np.array([-d[1], d[0]])
+    base = centre + start * d
+    return needle_outline(np.array([base + w0 * n, tip + w1 * n, tip - w1 * n, base - w0 * n]))
+
+
+def needle_mask_target(quad_px: np.ndarray, size: int = CROP_SIZE, stride: int = STRIDE) -> np.ndarray:
+    """(size / stride)² the area of the needle outline ``quad_px`` (crop pixels) in each
+    heatmap cell, 0-1: filled and outlined anti-aliased at the crop's resolution (the
+    outline, so that a needle thinner than a pixel still marks its cells), then averaged."""
+    canvas = np.zeros((size, size), np.uint8)
+    pts = np.round(np.asarray(quad_px, float) * 16).astype(np.int32)
+    cv2.fillPoly(canvas, [pts], 255, lineType=cv2.LINE_AA, shift=4)
+    cv2.polylines(canvas, [pts], True, 255, 1, cv2.LINE_AA, shift=4)
+    cells = size // stride
+    return cv2.resize(canvas.astype(np.float32) / 255.0, (cells, cells), interpolation=cv2.INTER_AREA)
+
+
+def _context(
+    image: np.ndarray, box: np.ndarray, kp: np.ndarray, needle: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     A = crop_affine(box, size_px=CONTEXT_SIZE, margin=CONTEXT_MARGIN)
     corners = image_to_crop_xy(A, box.reshape(2, 2))
-    return crop_pixels(image, A, CONTEXT_SIZE), image_to_crop_xy(A, kp), corners.reshape(4)
+    crop = crop_pixels(image, A, CONTEXT_SIZE)
+    return crop, image_to_crop_xy(A, kp), corners.reshape(4), image_to_crop_xy(A, needle)
 
 
 def synthetic_pool(seeds: range, *, params=None, progress=None) -> Pool:
@@ -113,7 +172,9 @@ def synthetic_pool(seeds: range, *, params=None, progress=None) -> Pool:
         scene = render_scene(np.random.default_rng(seed), p)
         for g in scene.gauges:
             try:
-                img, kp, box = _context(scene.image, g.box_xyxy, g.keypoints)
+                img, kp, box, quad = _context(
+                    scene.image, g.box_xyxy, g.keypoints, needle_quad(g.keypoints[3], g.keypoints[4])
+                )
             except GeometryError:
                 continue
             out["images"].append(img)
@@ -122,13 +183,20 @@ def synthetic_pool(seeds: range, *, params=None, progress=None) -> Pool:
             out["visible"].append((g.visibility > 0).astype(float))
             out["boxes"].append(box)
             out["real"].append(0.0)
+            out["needles"].append(quad)
         if progress is not None:
             progress(n, len(seeds))
     return Pool(**{k: np.asarray(v) for k, v in out.items()})
 
 
-def real_pool(root: Path, split: str = "train", *, detector: Path | None = None, conf: float = 0.05) -> Pool:
-    """Context crops of the real needle photos of ``root/*/split`` (centre and tip).
+def real_pool(
+    root: Path, split: str = "train", *, detector: Path | None = None, conf: float = 0.05, pivots: bool = True
+) -> Pool:
+    """Context crops of the real needle photos of ``root/*/split`` (centre, tip and the
+    needle's polygon).  With ``pivots``, each centre is the needle's pivot as
+    :func:`datasets.real_needles.with_marks_pivots` estimates it (the synthetic
+    crops' centre), not the polygon's wide end, which lies short of it: the two
+    taught different points before.
 
     Each needle is cut about its square needle box (the sources have no gauge
     boxes); with ``detector`` (a stage-1 ONNX model) also about the stage-1 box that
@@ -137,7 +205,7 @@ def real_pool(root: Path, split: str = "train", *, detector: Path | None = None,
     detector's boxes than on the needle boxes it was trained on: 61 against 48 %)."""
     from pipeline.detector import PoseModel
 
-    from .real_needles import load_split
+    from .real_needles import load_split, with_marks_pivots
 
     stage1 = PoseModel(detector) if detector is not None else None
     out: dict[str, list] = {k: [] for k in Pool.__dataclass_fields__}
@@ -145,14 +213,15 @@ def real_pool(root: Path, split: str = "train", *, detector: Path | None = None,
         for sample in load_split(source, split):
             image = cv2.imread(str(sample.image_path), cv2.IMREAD_COLOR)
             dets = stage1.predict(image, conf=conf) if stage1 is not None else []
-            for lb in sample.labels:
+            labels = with_marks_pivots(image, sample.labels, source.name)[0] if pivots else sample.labels
+            for lb, polygon in zip(labels, sample.polygons, strict=True):
                 boxes = [lb.box_xyxy]
                 holding = box_holding(dets, lb.keypoints[3])
                 if holding is not None:
                     boxes.append(holding.box_xyxy)
                 for box in boxes:
                     try:
-                        img, kp, ctx_box = _context(image, box, lb.keypoints)
+                        img, kp, ctx_box, quad = _context(image, box, lb.keypoints, needle_outline(polygon))
                     except GeometryError:
                         continue
                     out["images"].append(img)
@@ -161,6 +230,7 @@ def real_pool(root: Path, split: str = "train", *, detector: Path | None = None,
                     out["visible"].append((lb.visibility > 0).astype(float))
                     out["boxes"].append(ctx_box)
                     out["real"].append(1.0)
+                    out["needles"].append(quad)
     return Pool(**{k: np.asarray(v) for k, v in out.items()})
 
 
@@ -176,9 +246,10 @@ def box_holding(dets, xy: np.ndarray):
 
 def jittered_crop(
     pool: Pool, i: int, rng: np.random.Generator, jitter: Jitter | None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One training crop of pool item ``i``: (CROP_SIZE², 3) uint8, keypoints (5, 2)
-    crop pixels, and the loss mask (5,) of keypoints labelled inside the crop."""
+    crop pixels, the loss mask (5,) of keypoints labelled inside the crop, and the
+    needle's outline (NEEDLE_POINTS, 2) crop pixels."""
     if jitter is None:
         A = crop_affine(pool.boxes[i], size_px=CROP_SIZE, margin=CROP_MARGIN)
     else:
@@ -195,7 +266,7 @@ def jittered_crop(
     )
     kp = image_to_crop_xy(A, pool.keypoints[i])
     inside = np.all((kp >= 0) & (kp <= CROP_SIZE - 1), axis=1)
-    return img, kp, pool.labelled[i] * inside
+    return img, kp, pool.labelled[i] * inside, image_to_crop_xy(A, pool.needles[i])
 
 
 def photometric(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -220,13 +291,13 @@ def photometric(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 def _batch(pools, rng, batch: int, real_fraction: float):
     syn, real = pools
-    imgs, kps, masks, vis = [], [], [], []
+    imgs, kps, masks, vis, needles, needle_known = [], [], [], [], [], []
     for _ in range(batch):
         use_real = real is not None and len(real) and rng.random() < real_fraction
         pool = real if use_real else syn
         jitter = REAL_JITTER if use_real else SYNTHETIC_JITTER
         i = int(rng.integers(0, len(pool)))
-        img, kp, mask = jittered_crop(pool, i, rng, jitter)
+        img, kp, mask, quad = jittered_crop(pool, i, rng, jitter)
         imgs.append(photometric(img, rng))
         kps.append(kp)
         masks.append(mask)
@@ -234,7 +305,18 @@ def _batch(pools, rng, batch: int, real_fraction: float):
         # real ones only where labelled.
         v = np.where(pool.labelled[i] > 0, pool.visible[i] * (mask > 0), -1.0)
         vis.append(v)
-    return crops_to_input(np.stack(imgs)), np.stack(kps), np.stack(masks), np.stack(vis)
+        needles.append(needle_mask_target(quad))
+        # A needle is known where its tip is labelled (a tip outside the crop or
+        # hidden leaves the mask unsupervised rather than taught "no needle").
+        needle_known.append(float(mask[4] > 0 and pool.visible[i][4] > 0))
+    return (
+        crops_to_input(np.stack(imgs)),
+        np.stack(kps),
+        np.stack(masks),
+        np.stack(vis),
+        np.stack(needles),
+        np.array(needle_known),
+    )
 
 
 def _load_shards(paths: list[Path]) -> Pool:
@@ -285,10 +367,13 @@ def train(
     checkpoint_every: int = 200,
     threads: int = 2,
     seed: int = 0,
+    init_from: Path | None = None,
     log=print,
 ) -> Path:
     """Train (or resume from ``out/last.pt``) for ``minutes`` of wall time on the pools
     ``synthetic`` and ``real`` (.npz, :class:`Pool`); returns the checkpoint path.
+    A new run may start from the weights of ``init_from`` (a checkpoint of an earlier
+    run; the layers it lacks start fresh, with a fresh optimiser).
     ``synthetic`` may be a glob pattern: shards that appear while training (rendered
     by another process) join the pool every ``checkpoint_every`` steps.  AdamW with a
     cosine schedule over wall time (the pace changes while shards are rendered
@@ -322,6 +407,14 @@ def train(
         opt.load_state_dict(state["optimizer"])
         step, history, trained_s = state["step"], state["history"], state.get("seconds", 0.0)
         log(f"resumed at step {step} ({trained_s / 60:.0f} min trained)")
+    elif init_from is not None:
+        missing, unexpected = net.load_state_dict(
+            torch.load(init_from, weights_only=False)["model"], strict=False
+        )
+        if unexpected:
+            raise ValueError(f"{init_from}: weights this network does not have: {unexpected}")
+        fresh = ", ".join(sorted({m.split(".")[0] for m in missing})) or "none"
+        log(f"started from the weights of {init_from} (fresh: {fresh})")
     budget_s = trained_s + minutes * 60
     # channels_last: 0.94 against 1.06 s a step of 32 crops on these CPUs
     # (torch.compile measured no faster, after 70 s of compiling).
@@ -332,20 +425,21 @@ def train(
     net.train()
     try:
         while time.perf_counter() - t0 < minutes * 60:
-            x, kp, mask, vis = (torch.from_numpy(a).float() for a in producer.next())
+            x, kp, mask, vis, needle, needle_known = (torch.from_numpy(a).float() for a in producer.next())
             x = x.contiguous(memory_format=torch.channels_last)
             done = (trained_s + time.perf_counter() - t0) / budget_s
             for g in opt.param_groups:
                 warm = min(1.0, (step + 1) / 200)
                 g["lr"] = lr * warm * 0.5 * (1 + np.cos(np.pi * min(done, 1.0)))
-            logits, vis_logits = net(x)
+            logits, vis_logits, mask_logits = net(x)
             l1, ce, bce = loss_terms(logits, vis_logits, kp, mask, vis)
-            loss = l1 * 10 + ce * 0.1 + bce * 0.1
+            lm = mask_loss(mask_logits, needle, needle_known)
+            loss = l1 * 10 + ce * 0.1 + bce * 0.1 + lm * MASK_WEIGHT
             opt.zero_grad()
             loss.backward()
             opt.step()
             step += 1
-            history.append([step, l1.item() * CROP_SIZE, ce.item(), bce.item()])
+            history.append([step, l1.item() * CROP_SIZE, ce.item(), bce.item(), lm.item()])
             if step % checkpoint_every == 0:
                 _save(ckpt, net, opt, step, history, trained_s + time.perf_counter() - t0)
                 if shard_paths() != shards:
@@ -359,12 +453,18 @@ def train(
                 log(
                     f"step {step} ({done * 100:.0f} % of the schedule): coordinate error "
                     f"{recent[:, 1].mean():.2f} crop px, heatmap CE {recent[:, 2].mean():.3f}, "
+                    f"needle mask BCE {recent[:, -1].mean():.3f}, "
                     f"{rate:.1f} crops/s"
                 )
     finally:
         producer.close()
     _save(ckpt, net, opt, step, history, trained_s + time.perf_counter() - t0)
     return ckpt
+
+
+MASK_WEIGHT = 1.0
+"""The needle mask's BCE in the training loss, beside 10 x the coordinates' L1 (crop
+fractions) and 0.1 x the heatmap cross-entropy."""
 
 
 def _save(path: Path, net, opt, step: int, history: list, seconds: float) -> None:
@@ -394,7 +494,7 @@ def load_decoded(checkpoint: Path | dict):
 
 
 def export_onnx(checkpoint: Path, dest: Path, *, status: str = "preview") -> Path:
-    """The decoded network (crop pixels, spread, visibility) as ONNX opset 17 at ``dest``,
+    """The decoded network (crop pixels, spread, visibility, needle mask) as ONNX opset 17 at ``dest``,
     with the metadata the reader checks (:class:`pipeline.detector.CropKeypointModel`)."""
     import onnx
     import torch
@@ -408,13 +508,8 @@ def export_onnx(checkpoint: Path, dest: Path, *, status: str = "preview") -> Pat
         (x,),
         str(dest),
         input_names=["crops"],
-        output_names=["keypoints_xy", "spread_px", "visibility"],
-        dynamic_axes={
-            "crops": {0: "n"},
-            "keypoints_xy": {0: "n"},
-            "spread_px": {0: "n"},
-            "visibility": {0: "n"},
-        },
+        output_names=list(CROP_OUTPUTS),
+        dynamic_axes={"crops": {0: "n"}, **{k: {0: "n"} for k in CROP_OUTPUTS}},
         opset_version=17,
         dynamo=False,
     )
@@ -427,6 +522,7 @@ def export_onnx(checkpoint: Path, dest: Path, *, status: str = "preview") -> Pat
         "keypoint_names": json.dumps(list(KEYPOINT_NAMES)),
         "gauge_reader_status": status,
         "step": str(state["step"]),
+        "needle_mask_stride": str(STRIDE),
     }
     del m.metadata_props[:]
     for k, v in meta.items():
@@ -447,6 +543,10 @@ def render_shards(out: Path, seeds: range, *, shard: int = 400) -> None:
             synthetic_pool(range(a, min(a + shard, seeds.stop))).save(path)
 
 
+def _save_real_pool(real: Path, dest: Path, detector: Path | None) -> None:
+    real_pool(real, "train", detector=detector).save(dest)
+
+
 def run(
     run_dir: Path,
     *,
@@ -458,13 +558,15 @@ def run(
     shard: int = 400,
     real_fraction: float = 0.25,
     detector: Path | None = None,
+    init_from: Path | None = None,
     log=print,
 ) -> Path:
     """The recipe of the bundled crop model: ``workers`` processes render the synthetic
     pool (``scenes`` scenes from seed ``seed``, in shards) while the training takes the
     shards as they appear; the real pool is built from ``real``'s ``train`` splits
     (with ``detector``, also on its boxes: :func:`real_pool`), ``real_fraction`` of
-    each batch.  Resumes where a previous call stopped.  Returns the checkpoint."""
+    each batch; a new run may start from ``init_from``'s weights.  Resumes where a
+    previous call stopped.  Returns the checkpoint."""
     import multiprocessing as mp
 
     pool_dir = run_dir / "pool"
@@ -473,7 +575,16 @@ def run(
     if real is not None:
         real_path = pool_dir / ("real-train.npz" if detector is None else "real-train-stage1.npz")
         if not real_path.exists():
-            real_pool(real, "train", detector=detector).save(real_path)
+            # In a process of its own: OpenCV's and onnxruntime's thread pools used in
+            # this one would deadlock the batch producer forked from it (measured: the
+            # producer hung after the real pool was built in the training process).
+            builder = mp.get_context("spawn").Process(
+                target=_save_real_pool, args=(real, real_path, detector), daemon=True
+            )
+            builder.start()
+            builder.join()
+            if builder.exitcode != 0:
+                raise RuntimeError(f"building the real pool {real_path} failed (exit code {builder.exitcode})")
     per = -(-scenes // workers)
     procs = [
         mp.get_context("spawn").Process(
@@ -493,6 +604,7 @@ def run(
             real=real_path,
             minutes=minutes,
             real_fraction=real_fraction,
+            init_from=init_from,
             log=log,
         )
     finally:

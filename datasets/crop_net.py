@@ -3,9 +3,11 @@
 :func:`build_net`: plain 3 x 3 convolutions down to stride 32 and an FPN-style
 decoder back to stride ``STRIDE``, one heatmap per keypoint; :func:`soft_argmax`
 (integral regression) gives sub-pixel coordinates and the heatmap's spread, and a
-small head on the pooled features a visibility logit per keypoint.
+small head on the pooled features a visibility logit per keypoint, and a second
+head on the stride-4 features the needle's mask (one logit a cell).
 :func:`loss_terms`: L1 on the coordinates, a cross-entropy to a small Gaussian at
-the target (keeps the heatmaps unimodal), the visibility's BCE.
+the target (keeps the heatmaps unimodal), the visibility's BCE;
+:func:`mask_loss`: the needle mask's BCE against the needle's area in each cell.
 """
 
 from __future__ import annotations
@@ -59,6 +61,12 @@ def build_net(width: tuple[int, ...] = (24, 48, 96, 160, 224), fpn: int = 64):
                 nn.Conv2d(fpn, len(KEYPOINT_NAMES), 1),
             )
             self.vis = nn.Linear(width[-1], len(KEYPOINT_NAMES))
+            self.mask = nn.Sequential(
+                nn.Conv2d(fpn, fpn, 3, 1, 1, bias=False),
+                nn.BatchNorm2d(fpn),
+                nn.ReLU(inplace=True),
+                nn.Conv2d(fpn, 1, 1),
+            )
 
         def forward(self, x):
             feats = []
@@ -71,19 +79,20 @@ def build_net(width: tuple[int, ...] = (24, 48, 96, 160, 224), fpn: int = 64):
                 y = nn.functional.interpolate(y, size=f.shape[-2:], mode="nearest") + lat(f)
             logits = self.head(y)
             vis = self.vis(feats[-1].mean(dim=(2, 3)))
-            return logits, vis
+            return logits, vis, self.mask(y)[:, 0]
 
     class Decoded(nn.Module):
-        """The exported graph: crop pixels (N, 5, 2), spread (N, 5) crop px, visibility (N, 5)."""
+        """The exported graph: crop pixels (N, 5, 2), spread (N, 5) crop px, visibility
+        (N, 5), the needle mask's probability (N, h, w) on the stride-4 grid."""
 
         def __init__(self, net) -> None:
             super().__init__()
             self.net = net
 
         def forward(self, x):
-            logits, vis = self.net(x)
+            logits, vis, mask = self.net(x)
             xy, spread = soft_argmax(logits)
-            return xy, spread, torch.sigmoid(vis)
+            return xy, spread, torch.sigmoid(vis), torch.sigmoid(mask)
 
     return CropNet(), Decoded
 
@@ -134,3 +143,20 @@ def loss_terms(logits, vis_logits, kp_px, mask, visible):
         vis_logits[known], visible[known].clamp(min=0), reduction="mean"
     )
     return l1, ce, bce
+
+
+MASK_POS_WEIGHT = 4.0
+"""Weight of the needle's cells in the mask's BCE (the needle covers a few % of the crop)."""
+
+
+def mask_loss(mask_logits, target, known):
+    """The needle mask's BCE against ``target`` (N, h, w), the needle's area in each
+    cell, over the crops where the needle is ``known`` (N,)."""
+    import torch
+
+    if not bool(known.any()):
+        return mask_logits.sum() * 0.0
+    pos = torch.tensor(MASK_POS_WEIGHT, dtype=mask_logits.dtype)
+    return torch.nn.functional.binary_cross_entropy_with_logits(
+        mask_logits[known > 0], target[known > 0], pos_weight=pos, reduction="mean"
+    )

@@ -37,6 +37,8 @@ BOX_HALF_NEEDLES = 1.35
 class NeedleSample:
     image_path: Path
     labels: list[PoseLabel]
+    polygons: list[np.ndarray]
+    """Each label's needle polygon (N, 2) in pixels, as the source drew it."""
 
 
 def needle_box(centre: np.ndarray, tip: np.ndarray, image_wh: tuple[int, int]) -> np.ndarray:
@@ -147,7 +149,7 @@ def load_split(root: Path, split: str) -> list[NeedleSample]:
         if img is None:
             continue
         h, w = img.shape[:2]
-        labels = []
+        labels, polygons = [], []
         for lineno, line in enumerate(lbl.read_text().splitlines(), 1):
             vals = line.split()
             if len(vals) < 7 or (len(vals) - 1) % 2:
@@ -156,6 +158,7 @@ def load_split(root: Path, split: str) -> list[NeedleSample]:
                 )
             poly = np.array(vals[1:], float).reshape(-1, 2) * [w, h]
             center, tip = needle_keypoints(poly)
+            polygons.append(poly)
             box = needle_box(center, tip, (w, h))
             kpts = np.zeros((5, 2))
             kpts[3], kpts[4] = center, tip
@@ -163,5 +166,5 @@ def load_split(root: Path, split: str) -> list[NeedleSample]:
                 PoseLabel(class_id=0, box_xyxy=box, keypoints=kpts, visibility=np.array([0, 0, 0, 2, 2]))
             )
         if labels:
-            out.append(NeedleSample(image_path=img_path, labels=labels))
+            out.append(NeedleSample(image_path=img_path, labels=labels, polygons=polygons))
     return out

@@ -42,6 +42,7 @@ def _cmd_train_crop(args: argparse.Namespace) -> int:
         workers=args.workers,
         real_fraction=args.real_fraction,
         detector=Path(args.detector) if args.detector else None,
+        init_from=Path(args.init_from) if args.init_from else None,
         log=lambda m: print(m, file=sys.stderr, flush=True),
     )
     print(f"checkpoint: {ckpt}")
@@ -293,6 +294,11 @@ def add_parsers(sub) -> None:
         "--detector",
         metavar="FILE.onnx",
         help="also cut the real photos about this stage-1 model's boxes (e.g. the bundled gauge-pose.onnx)",
+    )
+    tc.add_argument(
+        "--init-from",
+        metavar="FILE.pt",
+        help="a new run starts from this checkpoint's weights (layers it lacks start fresh)",
     )
     tc.add_argument("--export", metavar="FILE.onnx", help="export the checkpoint to ONNX here")
     tc.add_argument("--status", default="preview", help="model status in the ONNX metadata")

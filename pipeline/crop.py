@@ -131,3 +131,47 @@ def crops_to_input(crops_bgr: np.ndarray) -> np.ndarray:
     """(N, S, S, 3) uint8 BGR crops -> (N, 3, S, S) float32 RGB in [0, 1]: the crop
     model's input (metadata ``normalisation``: RGB, /255)."""
     return np.ascontiguousarray(crops_bgr[..., ::-1].transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
+
+
+NEEDLE_CONE_DEG = 20.0
+"""The needle mask's cells count within this angle of the keypoints' needle (the
+mask turns the needle, it does not pick another one)."""
+NEEDLE_RADII = (0.25, 1.1)
+"""... and between these fractions of the keypoints' needle length from the centre
+(the hub and the face beyond the tip are not the needle's direction)."""
+NEEDLE_MIN_MASS = 2.0
+"""Below this much mask probability (cells) in the cone, the keypoints' tip stays."""
+
+
+def needle_tip_from_mask(
+    mask: np.ndarray, centre_xy: np.ndarray, tip_xy: np.ndarray, stride: int
+) -> np.ndarray | None:
+    """The tip (2,) turned to the needle mask's direction about ``centre_xy``, its
+    distance from the centre kept; None when the mask holds too little needle in the
+    cone about the keypoints' direction (:data:`NEEDLE_MIN_MASS`).
+
+    ``mask`` (h, w): the needle's probability in each cell of a stride-``stride``
+    grid over the crop (cell (i, j) centred on crop pixel ``stride * j +
+    (stride - 1) / 2``); points in crop pixels.  The direction is the mean of the
+    cells' directions weighted by probability times distance (farther cells fix
+    the angle better): the whole visible needle, not one tip point."""
+    c, t = np.asarray(centre_xy, float), np.asarray(tip_xy, float)
+    length = float(np.linalg.norm(t - c))
+    if not np.isfinite(length) or length < stride:
+        return None
+    h, w = mask.shape
+    xs = np.arange(w) * stride + (stride - 1) / 2
+    ys = np.arange(h) * stride + (stride - 1) / 2
+    dx, dy = xs[None, :] - c[0], ys[:, None] - c[1]
+    r = np.hypot(dx, dy)
+    base = np.arctan2(t[1] - c[1], t[0] - c[0])
+    rel = (np.arctan2(dy, dx) - base + np.pi) % (2 * np.pi) - np.pi
+    lo, hi = NEEDLE_RADII
+    inside = (r >= lo * length) & (r <= hi * length) & (np.abs(rel) <= np.radians(NEEDLE_CONE_DEG))
+    p = np.where(inside, mask, 0.0)
+    if float(p.sum()) < NEEDLE_MIN_MASS:
+        return None
+    wr = p * r
+    turn = float(np.arctan2((wr * np.sin(rel)).sum(), (wr * np.cos(rel)).sum()))
+    a = base + turn
+    return c + length * np.array([np.cos(a), np.sin(a)])

@@ -383,6 +383,8 @@ all of them is one it has learnt."""
 
 CROP_KIND = "crop_keypoints"
 """ONNX metadata ``gauge_reader_kind`` of a second-stage crop keypoint model."""
+CROP_OUTPUTS = ("keypoints_xy", "spread_px", "visibility", "needle_mask")
+"""The crop model's outputs; a model without the last (before the needle mask) still reads."""
 
 
 @dataclass(frozen=True)
@@ -409,7 +411,9 @@ class CropKeypointModel:
     >>> crop.predict(image_bgr, detection.box_xyxy)                  # doctest: +SKIP
     """
 
-    def __init__(self, path: str | os.PathLike, *, threads: int | None = None) -> None:
+    def __init__(
+        self, path: str | os.PathLike, *, threads: int | None = None, needle_from_mask: bool = True
+    ) -> None:
         self.path = Path(path)
         self.session = _session(self.path, threads)
         meta = dict(self.session.get_modelmeta().custom_metadata_map)
@@ -430,11 +434,14 @@ class CropKeypointModel:
             )
         self.metadata = meta
         self.status = meta.get(STATUS_KEY, "")
-        outputs = [o.name for o in self.session.get_outputs()]
-        if outputs != ["keypoints_xy", "spread_px", "visibility"]:
-            raise ModelFileError(
-                f"{self.path}: outputs must be keypoints_xy, spread_px, visibility; got {outputs}"
-            )
+        outputs = tuple(o.name for o in self.session.get_outputs())
+        if outputs not in (CROP_OUTPUTS, CROP_OUTPUTS[:3]):
+            raise ModelFileError(f"{self.path}: outputs must be {', '.join(CROP_OUTPUTS)}; got {outputs}")
+        self.has_mask = len(outputs) == 4
+        self.mask_stride = int(meta.get("needle_mask_stride", "4"))
+        self.needle_from_mask = needle_from_mask and self.has_mask
+        """Turn each crop's tip to the needle mask's direction
+        (:func:`pipeline.crop.needle_tip_from_mask`)."""
         self.input_name = self.session.get_inputs()[0].name
 
     def __repr__(self) -> str:
@@ -443,10 +450,19 @@ class CropKeypointModel:
     def infer(self, crops_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Bare inference on (N, S, S, 3) uint8 BGR crops: keypoints (N, 5, 2) and spread
         (N, 5) in crop pixels, visibility (N, 5)."""
+        xy, spread, vis, _ = self.infer_with_mask(crops_bgr)
+        return xy, spread, vis
+
+    def infer_with_mask(
+        self, crops_bgr: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """:meth:`infer` and the needle mask (N, h, w), its probability a cell on the
+        stride-``mask_stride`` grid (None for a model without one)."""
         from .crop import crops_to_input
 
-        xy, spread, vis = self.session.run(None, {self.input_name: crops_to_input(crops_bgr)})
-        return xy.astype(np.float64), spread.astype(np.float64), vis.astype(np.float64)
+        out = self.session.run(None, {self.input_name: crops_to_input(crops_bgr)})
+        xy, spread, vis = (a.astype(np.float64) for a in out[:3])
+        return xy, spread, vis, (out[3].astype(np.float64) if self.has_mask else None)
 
     def affine(self, box_xyxy: np.ndarray, rotation_deg=0.0, scale=1.0, shift_xy=(0.0, 0.0)) -> np.ndarray:
         """Image → crop pixels (2, 3) of this model's crop of ``box_xyxy``, turned, scaled
@@ -468,14 +484,19 @@ class CropKeypointModel:
         """Keypoints in image pixels of the crops ``affines`` (image → crop, (2, 3) each)
         of ``image_bgr``, in one batch.  Each run of ``group`` affines (the perturbed
         crops of one box) is cut from one shrunk copy of the image under them."""
-        from .crop import crop_to_image_xy, crops_pixels
+        from .crop import crop_to_image_xy, crops_pixels, needle_tip_from_mask
 
         if not affines:
             return []
         crops = []
         for a in range(0, len(affines), group):
             crops += crops_pixels(image_bgr, affines[a : a + group], self.input_size)
-        xy, spread, vis = self.infer(np.stack(crops))
+        xy, spread, vis, masks = self.infer_with_mask(np.stack(crops))
+        if self.needle_from_mask:
+            for k, m in zip(xy, masks, strict=True):
+                tip = needle_tip_from_mask(m, k[3], k[4], self.mask_stride)
+                if tip is not None:
+                    k[4] = tip
         out = []
         for A, k, s, v in zip(affines, xy, spread, vis, strict=True):
             px_per_crop = 1.0 / float(np.sqrt(abs(np.linalg.det(A[:, :2]))))
