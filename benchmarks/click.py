@@ -60,7 +60,7 @@ def main(*, images: int = 3) -> int:
                 page.goto(f"http://127.0.0.1:{app.port}")
                 _wait(lambda: app.sessions and next(iter(app.sessions.values())).image_handle is not None)
                 sess = next(iter(app.sessions.values()))
-                _wait(lambda: sess._camera_fixed)
+                _wait(lambda: sess.view.camera_fixed)
                 for _ in range(images):
                     sess.go("Next unlabelled")
                     page.wait_for_timeout(3000)  # the texture upload

@@ -584,7 +584,7 @@ def run(
             builder.start()
             builder.join()
             if builder.exitcode != 0:
-                raise RuntimeError(f"building the real pool {real_path} failed (exit code {builder.exitcode})")
+                raise RuntimeError(f"building the real pool {real_path} failed (exit {builder.exitcode})")
     per = -(-scenes // workers)
     procs = [
         mp.get_context("spawn").Process(

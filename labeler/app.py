@@ -13,7 +13,6 @@ move viser's camera.
 from __future__ import annotations
 
 import threading
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -22,38 +21,28 @@ import numpy as np
 from datasets.store import StaleWriteError, Workspace
 from pipeline.config import DEFAULT_CROP_MODEL, DEFAULT_MODEL
 from pipeline.detector import CropKeypointModel, PoseModel
-from pipeline.layout import derive_box
 from pipeline.schema import KEYPOINT_NAMES
 
 from . import image_list
 from . import state as st
+from .label_scene import LabelScene
 from .markup import md_text
 from .model import (
-    KP_COLOURS,
     MAX_DISPLAY_SIDE,
     RENDER_WIDTH,
     drafts_from_db,
     live_reading_text,
+    next_click_text,
     pixel_from_ray,
     pixel_from_world,
     prelabel_drafts,
     save_state,
-    view_height,
-    world_from_pixel,
 )
 from .panels import ExportPanel, TypePanel
+from .photo_view import PhotoView
 from .review_view import ReviewView
 
-FOV_DEG = 20.0
-MARKER_RADIUS = 0.005
-"""Keypoint marker radius as a share of the photo's width, at marker size 1 (was 0.008,
-which hid thin needles and numerals)."""
-LINE_THICKNESS = 1.5
-"""Skeleton line thickness, screen pixels."""
-VIS_NAMES = {2: "visible", 1: "occluded", 0: "not labelled"}
 PICK_IMAGE = "(pick an image)"
-GUI_FREE_FRACTION = 0.72
-"""Share of the view's width left of the control panel (viser's large control width)."""
 
 
 class ClientSession:
@@ -76,15 +65,8 @@ class ClientSession:
         self.image: np.ndarray | None = None
         self.image_wh = (1, 1)
         self.image_handle = None
-        self.point_handles: list = []
         client.scene.set_up_direction("-y")
-        # Left-drag never orbits: on the photo it pans (the image's own drag handler),
-        # beside it it draws a box to zoom to.
-        self._pan_from = None
-        self._panned_at = -1e9
-        self._box_armed = False
-        self.box_handle = None
-        client.scene.on_rect_select()(self._on_box)
+        self.marks = LabelScene(self)
         gui = client.gui
         self.mode = "Label"
         modes = gui.add_button_group("Mode", options=("Label", "Review"))
@@ -125,7 +107,7 @@ class ClientSession:
             box_ops = gui.add_button_group("Box", options=("Draw box", "Derive box"))
             box_ops.on_click(lambda e: self._box_op(e.target.value))
             view = gui.add_button_group("View", options=("Fit image", "Zoom to gauge"))
-            view.on_click(lambda e: self._view(e.target.value))
+            view.on_click(lambda e: self.view.show(e.target.value))
             # Markers small enough to leave the needle and numerals readable; the lines
             # can be hidden altogether.
             self.marker_size = gui.add_slider("Marker size", min=0.3, max=2.0, step=0.1, initial_value=1.0)
@@ -173,11 +155,8 @@ class ClientSession:
             for label, key, fn in keys:
                 cmd = gui.add_command(label, hotkey=key)
                 cmd.on_trigger(lambda _e, mode=mode, fn=fn: self._in_mode(mode, fn))
-        self.skeleton_handle = None
-        self.next_handle = None
-        self.next_text = ""
-        self._camera_fixed = False
-        client.camera.on_update(self._first_camera_report)
+        # Left-drag never orbits: on the photo it pans, beside it it draws a box to zoom to.
+        self.view = PhotoView(self)
         self.open_image(0)
 
     # -- helpers --------------------------------------------------------------------------------
@@ -202,15 +181,10 @@ class ClientSession:
                 self.open_image(self.index)
 
     def _clear_label_scene(self) -> None:
-        for hnd in self.point_handles:
-            if hnd is not None:
-                hnd.remove()
-        self.point_handles = []
-        for attr in ("image_handle", "skeleton_handle", "next_handle", "box_handle"):
-            hnd = getattr(self, attr)
-            if hnd is not None:
-                hnd.remove()
-                setattr(self, attr, None)
+        self.marks.clear()
+        if self.image_handle is not None:
+            self.image_handle.remove()
+            self.image_handle = None
 
     def _type_options(self) -> tuple[str, ...]:
         return ("(none)", *[f"{i}: {s.name}" for i, s in self.app.ws.gauge_types().items()])
@@ -295,109 +269,13 @@ class ClientSession:
             "/image", rgb, render_width=RENDER_WIDTH, render_height=rh, format="jpeg"
         )
         self.image_handle.on_click(self._on_click)
-        self.image_handle.on_drag("left")(self._on_pan)
-        self._face_on_camera()
+        self.image_handle.on_drag("left")(self.view.on_pan)
+        self.view.face_on()
         name = Path(self.app.ws.image(image_id).original_path).name
         self.title.content = (
             f"**Image {self.index + 1} / {len(self.image_ids)}** — {md_text(name)} (id {image_id}), {w} × {h}"
         )
         self._redraw()
-
-    def _face_on_camera(self, box_xyxy: np.ndarray | None = None, *, fill: float = 1.15) -> None:
-        """Look at the image plane face-on with a narrow field of view (nearly
-        orthographic), framing the whole image or ``box_xyxy`` (pixels) with ``fill``
-        times its size in view."""
-        w, h = self.image_wh
-        box = np.array([0.0, 0.0, w, h]) if box_xyxy is None else np.asarray(box_xyxy, float)
-        cx, cy, _ = world_from_pixel((box[0] + box[2]) / 2, (box[1] + box[3]) / 2, self.image_wh)
-        cam = self.client.camera
-        try:
-            aspect = float(cam.aspect)
-        except Exception:  # no report from the browser yet
-            aspect = 1.5
-        # The control panel covers about the right quarter of the view: fit the box in
-        # the rest and shift it left of the panel.
-        free = GUI_FREE_FRACTION
-        box_w = (box[2] - box[0]) / w * RENDER_WIDTH
-        box_h = (box[3] - box[1]) / w * RENDER_WIDTH
-        half_h = max(box_h / 2, box_w / 2 / (aspect * free))
-        d = (half_h * fill) / np.tan(np.radians(FOV_DEG / 2))
-        cx += (1 - free) / 2 * 2 * half_h * fill * aspect
-        # Order matters: position moves look_at, and up last keeps the view unrolled.
-        cam.fov = np.radians(FOV_DEG)
-        cam.position = (cx, cy, -d)
-        cam.look_at = (cx, cy, 0.0)
-        cam.up_direction = (0.0, -1.0, 0.0)
-
-    def _view(self, what: str) -> None:
-        g = self.state.active_gauge if self.state is not None else None
-        if what == "Zoom to gauge" and g is not None and g.labelled().any():
-            # The dial itself (its tick arc's ellipse and a little housing), not the
-            # points' bounds, so that it fills the view.
-            self._face_on_camera(derive_box(g.keypoints, self.image_wh, housing=0.12), fill=1.02)
-        else:
-            self._face_on_camera()
-
-    def _on_pan(self, event) -> None:
-        """Left-drag on the photo pans it (the photo follows the pointer, never tilts):
-        the camera moves opposite to the pointer's travel on the screen since the drag
-        started, at the scale of the camera it started with."""
-        cam = self.client.camera
-        if self._box_armed:  # the drag draws the gauge's box instead
-            return
-        if event.phase == "start":
-            self._pan_from = (np.array(cam.position), np.array(cam.look_at), tuple(event.end_screen_pos))
-            self._panned_at = time.monotonic()
-            return
-        if self._pan_from is None:
-            return
-        pos0, look0, s0 = self._pan_from
-        view_h = view_height(pos0, look0, float(cam.fov))
-        dx, dy = (event.end_screen_pos[0] - s0[0]), (event.end_screen_pos[1] - s0[1])
-        shift = np.array([dx * view_h * float(cam.aspect), dy * view_h, 0.0])
-        cam.position = tuple(pos0 - shift)
-        cam.look_at = tuple(look0 - shift)
-        cam.up_direction = (0.0, -1.0, 0.0)
-        self._panned_at = time.monotonic()
-        if event.phase == "end":
-            self._pan_from = None
-
-    def _on_box(self, event) -> None:
-        """A left-drag that starts beside the photo (or the review panels) draws a box:
-        zoom to it.  (A drag on them pans; viser reports it here too, so a drag that just
-        panned is not a box.)"""
-        if time.monotonic() - self._panned_at < 1.0:
-            return
-        u0, v0 = self._screen_to_pixel(*event.screen_min)
-        u1, v1 = self._screen_to_pixel(*event.screen_max)
-        if abs(u1 - u0) < 4 or abs(v1 - v0) < 4:
-            return
-        if self._box_armed and self.mode == "Label":
-            self._box_armed = False
-            w, h = self.image_wh
-            box = (max(0.0, min(u0, u1)), max(0.0, min(v0, v1)), min(w, max(u0, u1)), min(h, max(v0, v1)))
-            self._do(lambda s: st.set_box(s, box))
-            return
-        self._face_on_camera(np.array([min(u0, u1), min(v0, v1), max(u0, u1), max(v0, v1)]), fill=1.0)
-
-    def _screen_to_pixel(self, sx: float, sy: float) -> tuple[float, float]:
-        """Image pixel under the normalised screen point (sx, sy) (0-1, OpenCV axes)."""
-        cam = self.client.camera
-        look = np.array(cam.look_at)
-        view_h = view_height(np.array(cam.position), look, float(cam.fov))
-        x = look[0] + (sx - 0.5) * view_h * float(cam.aspect)
-        y = look[1] + (sy - 0.5) * view_h
-        return pixel_from_world(x, y, self.image_wh)
-
-    def _first_camera_report(self, _camera) -> None:
-        # The browser reports its own initial camera once it is up; that report can
-        # overwrite the pose set at connect time, so set it again once.
-        if not self._camera_fixed:
-            self._camera_fixed = True
-            if self.mode == "Review":
-                self.review.frame()
-            else:
-                self._face_on_camera()
 
     def _refresh_filter_options(self) -> None:
         """*Show images* offers the fixed filters and every registered gauge type."""
@@ -467,9 +345,7 @@ class ClientSession:
         if not (0 <= u <= w and 0 <= v <= h):
             return
         if event.phase == "update":
-            handle = self.point_handles[gauge * st.N_KPT + k]
-            if handle is not None:
-                handle.position = world_from_pixel(u, v, self.image_wh, z=-0.002)
+            self.marks.move_marker(gauge, k, u, v)
             return
         self._do(lambda s: st.move(s, gauge, k, u, v))
 
@@ -515,12 +391,12 @@ class ClientSession:
             self.client.add_notification("No gauge", "Select or start a gauge first.", auto_close_seconds=3.0)
             return
         if op == "Draw box":
-            self._box_armed = True
+            self.view.box_armed = True
             self.client.add_notification(
                 "Draw the box", "Drag a box round the gauge's housing.", auto_close_seconds=4.0
             )
         else:
-            self._box_armed = False
+            self.view.box_armed = False
             self._do(lambda s: st.set_box(s, None))
 
     def _gauge_op(self, op: str) -> None:
@@ -564,90 +440,12 @@ class ClientSession:
             self.redraws += 1
 
     def _draw(self) -> None:
+        """The photo's markers (:class:`LabelScene`) and the panel, from the state."""
         s = self.state
         if s is None:
             return
-        scene = self.client.scene
-        for hnd in self.point_handles:
-            if hnd is not None:
-                hnd.remove()
-        self.point_handles = []
-        if self.skeleton_handle is not None:
-            self.skeleton_handle.remove()
-            self.skeleton_handle = None
-        if self.next_handle is not None:
-            self.next_handle.remove()
-            self.next_handle = None
-        radius = MARKER_RADIUS * RENDER_WIDTH * float(self.marker_size.value)
-        segs, cols = [], []
-        for gi, g in enumerate(s.gauges):
-            active = gi == s.active
-            for k in range(st.N_KPT):
-                x, y, v = g.keypoints[k]
-                if v <= 0:
-                    self.point_handles.append(None)
-                    continue
-                colour = KP_COLOURS[k] if active else (160, 160, 160)
-                unconfirmed = k in g.unverified
-                if unconfirmed:  # a model proposal: paler, and marked "?"
-                    colour = tuple(int(c + (255 - c) * 0.55) for c in colour)
-                armed = active and s.armed and k == s.cursor
-                size = (1.0 if v == 2 else 0.7) * (1.8 if armed else 1.0)
-                hnd = scene.add_icosphere(
-                    f"/gauges/{gi}/kp{k}",
-                    radius=radius * size,
-                    color=colour,
-                    position=world_from_pixel(x, y, self.image_wh, z=-0.002),
-                )
-                hnd.on_drag("left")(lambda e, gi=gi, k=k: self._on_drag(gi, k, e))
-                hnd.on_click(lambda e, gi=gi, k=k: self._do(lambda s2: st.select(s2, gi, k)))
-                if active:
-                    text = KEYPOINT_NAMES[k] + ("" if v == 2 else " (occl.)") + (" ?" if unconfirmed else "")
-                    if armed:
-                        text += " → click its new place"
-                    scene.add_label(f"/gauges/{gi}/kp{k}/label", text)
-                self.point_handles.append(hnd)
-            c = g.keypoints[3]
-            for k in (0, 1, 2, 4):
-                if c[2] > 0 and g.keypoints[k, 2] > 0:
-                    segs.append(
-                        [
-                            world_from_pixel(*c[:2], self.image_wh, -0.001),
-                            world_from_pixel(*g.keypoints[k, :2], self.image_wh, -0.001),
-                        ]
-                    )
-                    cols.append([KP_COLOURS[k] if active else (160, 160, 160)] * 2)
-        if self.box_handle is not None:
-            self.box_handle.remove()
-            self.box_handle = None
-        g = s.active_gauge
-        if g is not None and (g.box is not None or g.labelled()[:4].all()):
-            # The box the export writes: drawn by hand (solid white), or derived (grey).
-            x0, y0, x1, y1 = g.box if g.box is not None else derive_box(g.keypoints, self.image_wh)
-            corners = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
-            box_segs = [
-                [
-                    world_from_pixel(*corners[i], self.image_wh, -0.001),
-                    world_from_pixel(*corners[(i + 1) % 4], self.image_wh, -0.001),
-                ]
-                for i in range(4)
-            ]
-            colour = (255, 255, 255) if g.box is not None else (150, 150, 150)
-            self.box_handle = scene.add_line_segments(
-                "/gauge_box",
-                np.array(box_segs),
-                np.array([[colour, colour]] * 4, np.uint8),
-                thickness=1.0,
-                thickness_units="screen",
-            )
-        if segs and self.show_lines.value:
-            self.skeleton_handle = scene.add_line_segments(
-                "/skeleton",
-                np.array(segs),
-                np.array(cols, np.uint8),
-                thickness=LINE_THICKNESS,
-                thickness_units="screen",
-            )
+        nxt = next_click_text(s)
+        self.marks.draw(s, nxt.replace("**", ""))
         options = ("none",) + tuple(f"gauge {i + 1}" for i in range(len(s.gauges)))
         self.gauge_pick.options = options
         self.gauge_pick.value = options[s.active + 1] if s.active >= 0 else "none"
@@ -659,24 +457,6 @@ class ClientSession:
         shown = g.gauge_type_id if g is not None else self.type_default
         match = [o for o in self.type_pick.options if shown is not None and o.startswith(f"{shown}:")]
         self.type_pick.value = match[0] if match else "(none)"
-        if g is None:
-            nxt = f"Next click starts a gauge with **{KEYPOINT_NAMES[s.cursor]}**"
-        elif s.armed:
-            nxt = f"Next click moves **{KEYPOINT_NAMES[s.cursor]}**"
-        elif g.complete:
-            nxt = "All five points placed (drag one, or select it, to move it)"
-        else:
-            k = s.cursor if not g.labelled()[s.cursor] else st.next_cursor(g, s.cursor)
-            nxt = f"Next click places **{KEYPOINT_NAMES[k]}** ({VIS_NAMES[int(g.keypoints[k, 2])]})"
-        # The same on the photo itself, at its top-right corner (viser's notices take the
-        # top-left of the view).
-        self.next_handle = scene.add_label(
-            "/next_click",
-            nxt.replace("**", ""),
-            position=world_from_pixel(self.image_wh[0] - 8.0, 8.0, self.image_wh, z=-0.003),
-            anchor="top-right",
-        )
-        self.next_text = nxt.replace("**", "")
         self.reading.content = nxt + "\n\n" + live_reading_text(s, self.app.ws.gauge_types(), self.image)
 
 

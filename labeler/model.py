@@ -225,3 +225,19 @@ def prelabel_drafts(
             )
         )
     return drafts
+
+
+VIS_NAMES = {2: "visible", 1: "occluded", 0: "not labelled"}
+
+
+def next_click_text(s: st.ImageState) -> str:
+    """What the next click on the photo does (markdown, the keypoint in bold)."""
+    g = s.active_gauge
+    if g is None:
+        return f"Next click starts a gauge with **{KEYPOINT_NAMES[s.cursor]}**"
+    if s.armed:
+        return f"Next click moves **{KEYPOINT_NAMES[s.cursor]}**"
+    if g.complete:
+        return "All five points placed (drag one, or select it, to move it)"
+    k = s.cursor if not g.labelled()[s.cursor] else st.next_cursor(g, s.cursor)
+    return f"Next click places **{KEYPOINT_NAMES[k]}** ({VIS_NAMES[int(g.keypoints[k, 2])]})"

@@ -324,7 +324,7 @@ class ReviewView:
             format="jpeg",
         )
         raw.on_click(self.s._on_click)
-        raw.on_drag("left")(self.s._on_pan)
+        raw.on_drag("left")(self.s.view.on_pan)
         self._set("raw", raw)
 
     def draw(self, *, frame: bool = False) -> None:
@@ -375,7 +375,7 @@ class ReviewView:
                 format="jpeg",
                 position=(x, py, 0.0),
             )
-            hnd.on_drag("left")(self.s._on_pan)
+            hnd.on_drag("left")(self.s.view.on_pan)
             self._set(name, hnd)
         for hnd in self.handles:
             if hnd is not None:
@@ -461,7 +461,7 @@ class ReviewView:
         if self.image is None:
             return
         x0, y0, x1, y1 = self._extent()
-        self.s._face_on_camera(np.array([x0, y0, x1, y1]), fill=1.03)
+        self.s.view.face_on(np.array([x0, y0, x1, y1]), fill=1.03)
 
     def _extent(self) -> tuple[float, float, float, float]:
         """The photo and its panels, in the photo's pixel coordinates (beyond the photo
@@ -513,10 +513,10 @@ class ReviewView:
                 format="png",
                 position=(total / 2 - RENDER_WIDTH / 2, top + height / 2, 0.0),
             )
-            hnd.on_drag("left")(self.s._on_pan)
+            hnd.on_drag("left")(self.s.view.on_pan)
             self._set("trend", hnd)
             y_top = h / 2 + top * ppw
-            self.s._face_on_camera(np.array([x0, y_top, x1, y_top + height * ppw]), fill=1.02)
+            self.s.view.face_on(np.array([x0, y_top, x1, y_top + height * ppw]), fill=1.02)
 
     def download(self, fmt: str) -> None:
         rows, title, _ = self._history_rows()

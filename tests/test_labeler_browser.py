@@ -111,7 +111,7 @@ def test_click_five_keypoints_then_reload(tmp_path):
     with app_in_browser(root) as (app, browser, page, sess):
         sess.go("Next unlabelled")
         assert sess.state.image_id == target_id
-        _wait(lambda: sess._camera_fixed, what="the browser's first camera report")
+        _wait(lambda: sess.view.camera_fixed, what="the browser's first camera report")
         _wait(
             lambda: np.allclose(sess.client.camera.wxyz, [1, 0, 0, 0], atol=1e-3),
             what="the face-on camera",

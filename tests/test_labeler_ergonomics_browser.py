@@ -9,7 +9,7 @@ import numpy as np
 from test_labeler_browser import _screen, _wait, app_in_browser
 from test_labeler_integrity_browser import _ready
 
-from labeler import app as app_module
+from labeler import label_scene
 from labeler.demo import open_demo_workspace
 from labeler.model import page_position, world_from_pixel
 
@@ -24,7 +24,8 @@ def test_the_next_slot_is_on_the_photo_and_lines_can_be_hidden(tmp_path):
     with app_in_browser(root) as (_app, _browser, page, sess):
         _ready(page, sess)
         sess.go("Next unlabelled")
-        _wait(lambda: sess.next_text.startswith("Next click starts a gauge with start"), what="the next slot")
+        starts = "Next click starts a gauge with start"
+        _wait(lambda: sess.marks.next_text.startswith(starts), what="the next slot")
         # Scene labels are drawn in WebGL, not in the page: the photo's top-right corner,
         # where the label stands, changes when the next slot does.
         page.wait_for_timeout(2000)
@@ -33,17 +34,19 @@ def test_the_next_slot_is_on_the_photo_and_lines_can_be_hidden(tmp_path):
         before = _pixels(page, clip)
         page.evaluate("document.activeElement && document.activeElement.blur()")
         page.keyboard.press("4")
-        _wait(lambda: "center" in sess.next_text, what="the slot following the key")
+        _wait(lambda: "center" in sess.marks.next_text, what="the slot following the key")
         _wait(lambda: np.abs(_pixels(page, clip) - before).mean() > 2.0, what="the label redrawn")
         with sess.lock:
             sess.open_image(0)  # back to a labelled image: lines are drawn
-        _wait(lambda: sess.skeleton_handle is not None, what="the skeleton lines")
+        _wait(lambda: sess.marks.skeleton_handle is not None, what="the skeleton lines")
         page.get_by_label("Skeleton lines").click()
-        _wait(lambda: sess.skeleton_handle is None and not sess.show_lines.value, what="the lines hidden")
-        assert any(h is not None for h in sess.point_handles)  # the markers stay
+        _wait(
+            lambda: sess.marks.skeleton_handle is None and not sess.show_lines.value, what="the lines hidden"
+        )
+        assert any(h is not None for h in sess.marks.point_handles)  # the markers stay
         page.get_by_label("Skeleton lines").click()
-        _wait(lambda: sess.skeleton_handle is not None, what="the lines back")
-        assert app_module.MARKER_RADIUS <= 0.005
+        _wait(lambda: sess.marks.skeleton_handle is not None, what="the lines back")
+        assert label_scene.MARKER_RADIUS <= 0.005
 
 
 def test_new_in_the_type_editor_clears_the_form(tmp_path):
@@ -122,7 +125,7 @@ def test_left_drag_pans_the_photo_and_a_box_beside_it_zooms(tmp_path):
         assert np.allclose(np.array(cam.wxyz), wxyz0, atol=1e-3)
         assert len(_instances_of(root)) == 3  # a pan places nothing
         # A box drawn from beside the photo zooms to it.
-        sess._face_on_camera()
+        sess.view.face_on()
         page.wait_for_timeout(1500)
         d0 = float(np.linalg.norm(np.array(cam.position) - np.array(cam.look_at)))
         bx, by = _page_xy(page, cam, world_from_pixel(40.0, sess.image_wh[1] + 0.0, sess.image_wh))
@@ -156,9 +159,10 @@ def test_draw_a_gauges_box_by_hand(tmp_path):
     with app_in_browser(root) as (_app, _browser, page, sess):
         _ready(page, sess)
         image_id = sess.state.image_id
-        assert sess.state.active_gauge is not None and sess.box_handle is not None  # the derived box drawn
+        # The derived box is drawn.
+        assert sess.state.active_gauge is not None and sess.marks.box_handle is not None
         page.get_by_role("button", name="Draw box").click()
-        _wait(lambda: sess._box_armed, what="the box armed")
+        _wait(lambda: sess.view.box_armed, what="the box armed")
         cam = sess.client.camera
         (x0, y0), (x1, y1) = (
             _page_xy(page, cam, world_from_pixel(u, v, sess.image_wh))

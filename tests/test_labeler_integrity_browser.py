@@ -36,7 +36,7 @@ def _shows(page, text: str) -> bool:
 
 
 def _ready(page, sess):
-    _wait(lambda: sess._camera_fixed, what="the browser's first camera report")
+    _wait(lambda: sess.view.camera_fixed, what="the browser's first camera report")
     _wait(lambda: np.allclose(sess.client.camera.wxyz, [1, 0, 0, 0], atol=1e-3), what="the face-on camera")
     _photo_shown(page, sess)
 

@@ -57,7 +57,7 @@ def test_correct_one_keypoint_and_accept(tmp_path):
     root = open_demo_workspace(tmp_path)
     rid, image_id, kp, true_value = _flagged_reading(root)
     with app_in_browser(root, author="reviewer-1") as (_app, _browser, page, sess):
-        _wait(lambda: sess._camera_fixed, what="the browser's first camera report")
+        _wait(lambda: sess.view.camera_fixed, what="the browser's first camera report")
         page.get_by_role("button", name="Review", exact=True).click()
         _wait(lambda: sess.mode == "Review" and sess.review.current is not None, what="the review tab")
         rv = sess.review
@@ -105,7 +105,7 @@ def test_move_a_reading_to_another_gauge_type(tmp_path):
         spec = next(iter(ws.gauge_types().values()))
         other = ws.add_gauge_type(spec.model_copy(update={"id": None, "name": "Steam psi", "unit": "psi"}))
     with app_in_browser(root, author="reviewer-2") as (_app, _browser, page, sess):
-        _wait(lambda: sess._camera_fixed, what="the browser's first camera report")
+        _wait(lambda: sess.view.camera_fixed, what="the browser's first camera report")
         page.get_by_role("button", name="Review", exact=True).click()
         _wait(lambda: sess.mode == "Review" and sess.review.current is not None, what="the review tab")
         assert sess.review.current.reading_id == rid
@@ -131,7 +131,7 @@ def test_the_trend_plot_shows_full_width_under_the_panels(tmp_path):
     root = open_demo_workspace(tmp_path)
     _flagged_reading(root)
     with app_in_browser(root) as (_app, _browser, page, sess):
-        _wait(lambda: sess._camera_fixed, what="the browser's first camera report")
+        _wait(lambda: sess.view.camera_fixed, what="the browser's first camera report")
         page.get_by_role("button", name="Review", exact=True).click()
         _wait(lambda: sess.mode == "Review" and sess.review.current is not None, what="the review tab")
         page.get_by_text("History").first.click()
