@@ -67,8 +67,16 @@ class ClientSession:
         self.image_handle = None
         client.scene.set_up_direction("-y")
         self.marks = LabelScene(self)
-        gui = client.gui
         self.mode = "Label"
+        self._build_panel(client.gui)
+        self.review = ReviewView(self)
+        self._bind_hotkeys(client.gui)
+        # Left-drag never orbits: on the photo it pans, beside it it draws a box to zoom to.
+        self.view = PhotoView(self)
+        self.open_image(0)
+
+    def _build_panel(self, gui) -> None:
+        """Label mode's control panel, fold by fold."""
         modes = gui.add_button_group("Mode", options=("Label", "Review"))
         modes.on_click(lambda e: self.set_mode(e.target.value))
         self.title = gui.add_markdown("")
@@ -123,7 +131,7 @@ class ClientSession:
         self.reading = gui.add_markdown("")
         self._label_gui.append(self.reading)
 
-        self.review = ReviewView(self)
+    def _bind_hotkeys(self, gui) -> None:
         # Hotkeys act in their own mode only.  A, W, S, D, Q, E and the arrows move
         # viser's camera, so review accepts with C (as Label mode confirms).
         for label, key, fn in (
@@ -155,9 +163,6 @@ class ClientSession:
             for label, key, fn in keys:
                 cmd = gui.add_command(label, hotkey=key)
                 cmd.on_trigger(lambda _e, mode=mode, fn=fn: self._in_mode(mode, fn))
-        # Left-drag never orbits: on the photo it pans, beside it it draws a box to zoom to.
-        self.view = PhotoView(self)
-        self.open_image(0)
 
     # -- helpers --------------------------------------------------------------------------------
     def _fold(self, label: str, expand: bool = True):

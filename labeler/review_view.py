@@ -334,10 +334,8 @@ class ReviewView:
         it, img = self.current, self.image
         if it is None or img is None:
             return
-        scene = self.s.client.scene
         h, w = img.shape[:2]
         self.s.image_wh = (w, h)
-        rh = RENDER_WIDTH * h / w
         spec = self._spec()
         if self.kp is not None and np.all(self.kp[:, 2] > 0):
             r_kp = reread(self.ws, it, self.kp, image=img)
@@ -348,12 +346,21 @@ class ReviewView:
             r_kp = r_ar = r_raw = None
         if frame:
             self._show_photo(it, img)
-        # Rectified panels, each as tall as the photo, stacked to its right (the three
-        # fill the view's height rather than a strip across it).
-        side = rh
+        self._draw_panels(img, r_kp, r_ar, spec.unit)
+        self._draw_points((w, h))
+        self.panels_md.content = self._panel_text(it, spec, r_kp, r_raw, r_ar)
+        if frame:
+            self.frame()
+        self.s.redraws += 1
+
+    def _draw_panels(self, img: np.ndarray, r_kp, r_ar, unit: str) -> None:
+        """The keypoint- and ArUco-rectified panels, each as tall as the photo, stacked
+        to its right (the three fill the view's height rather than a strip across it)."""
+        h, w = img.shape[:2]
+        side = RENDER_WIDTH * h / w
         x = RENDER_WIDTH / 2 + PANEL_GAP + side / 2
         kp_img = (
-            rectified_panel(img, r_kp, "keypoints", spec.unit)
+            rectified_panel(img, r_kp, "keypoints", unit)
             if r_kp is not None
             else _message_panel("keypoints\nplace all five points")
         )
@@ -362,12 +369,12 @@ class ReviewView:
         elif r_ar.marker is None:
             ar_img = _message_panel("ArUco\nno marker in this photo")
         else:
-            ar_img = rectified_panel(img, r_ar.reading, f"ArUco #{r_ar.marker.id}", spec.unit)
+            ar_img = rectified_panel(img, r_ar.reading, f"ArUco #{r_ar.marker.id}", unit)
         for name, pimg, py in (
             ("kp", kp_img, -(side + PANEL_GAP) / 2),
             ("aruco", ar_img, (side + PANEL_GAP) / 2),
         ):
-            hnd = scene.add_image(
+            hnd = self.s.client.scene.add_image(
                 f"/review/{name}",
                 pimg[:, :, ::-1].copy(),
                 render_width=side,
@@ -377,6 +384,10 @@ class ReviewView:
             )
             hnd.on_drag("left")(self.s.view.on_pan)
             self._set(name, hnd)
+
+    def _draw_points(self, wh: tuple[int, int]) -> None:
+        """The correction's draggable keypoints and skeleton over the photo."""
+        scene = self.s.client.scene
         for hnd in self.handles:
             if hnd is not None:
                 hnd.remove()
@@ -392,16 +403,13 @@ class ReviewView:
                     f"/review/kp{k}",
                     radius=0.008 * RENDER_WIDTH,
                     color=KP_COLOURS[k],
-                    position=world_from_pixel(xk, yk, (w, h), z=-0.002),
+                    position=world_from_pixel(xk, yk, wh, z=-0.002),
                 )
                 hnd.on_drag("left")(lambda e, k=k: self.drag(k, e))
                 self.handles.append(hnd)
                 if k != 3 and self.kp[3, 2] > 0:
                     segs.append(
-                        [
-                            world_from_pixel(*self.kp[3, :2], (w, h), -0.001),
-                            world_from_pixel(xk, yk, (w, h), -0.001),
-                        ]
+                        [world_from_pixel(*self.kp[3, :2], wh, -0.001), world_from_pixel(xk, yk, wh, -0.001)]
                     )
                     cols.append([KP_COLOURS[k]] * 2)
         self._set(
@@ -416,6 +424,9 @@ class ReviewView:
             if segs
             else None,
         )
+
+    def _panel_text(self, it, spec, r_kp, r_raw, r_ar) -> str:
+        """The three panels' readings side by side, and the stored reading and decision."""
         kp_line = "place all five points" if r_kp is None else md_text(reading_line(r_kp, spec.unit))
         raw_line = "place all five points" if r_raw is None else md_text(reading_line(r_raw, spec.unit))
         fs = spec.max_value - spec.min_value
@@ -441,7 +452,7 @@ class ReviewView:
             else f"\n\nDecided: **{it.decision.action}** by {md_text(it.decision.author or '?')} "
             f"at {it.decision.created_at}"
         )
-        self.panels_md.content = (
+        return (
             f"**Reading #{it.reading_id}** — {md_text(it.original_file)}, {md_text(spec.name)}; "
             f"flags: {', '.join(it.flags) or 'none'}\n\n"
             f"| panel | method | reading | vs keypoint-rectified |\n|---|---|---|---|\n"
@@ -452,9 +463,6 @@ class ReviewView:
             f"{vs_kp(None if r_ar is None else r_ar.reading)} |\n\n"
             f"Stored reading (the model's): {md_text(self._stored(it))}" + decision
         )
-        if frame:
-            self.frame()
-        self.s.redraws += 1
 
     def frame(self) -> None:
         """Frame the photo and the two panels stacked beside it."""
