@@ -183,9 +183,24 @@ def regular_view(pol: Polar, p: RefineParams) -> np.ndarray | None:
     spacings over their median).  Marks that are not evenly spaced (a non-linear
     scale, two scales in one band, numerals) stay uneven in every view and are
     left as they were."""
-    G0, angles, rho = pol.G, pol.angles, pol.rho
-    band, _ = tick_band(pol.hp, rho, p)
-    pos, h, _ = mark_peaks(pol.hp[:, band].mean(axis=1), angles, p)
+    marks = _clear_marks(pol, p)
+    if marks is None:
+        return None
+    x, y = marks
+    Gi = np.linalg.inv(pol.G)
+    C = Gi.T @ np.diag([1.0, 1.0, -1.0]) @ Gi  # the ring: the frame's unit circle
+    q = _even_out(lambda q: _gaps(pol.G, C, x, y, q), p)
+    if q is None:
+        return None
+    c = pol.G @ np.array([q[0], q[1], 1.0])
+    return frame_from_centre(C, c[:2] / c[2])
+
+
+def _clear_marks(pol: Polar, p: RefineParams) -> tuple[np.ndarray, np.ndarray] | None:
+    """Image (x, y) of the band's clear mark peaks at its middle radius, a peak within
+    0.4 of the spacing of a higher one dropped; None when too few are left."""
+    band, _ = tick_band(pol.hp, pol.rho, p)
+    pos, h, _ = mark_peaks(pol.hp[:, band].mean(axis=1), pol.angles, p)
     if len(pos) <= p.regular_min_pairs:
         return None
     for _ in range(2):
@@ -199,73 +214,80 @@ def regular_view(pol: Polar, p: RefineParams) -> np.ndarray | None:
         pos, h = pos[keep], h[keep]
     if len(pos) <= p.regular_min_pairs:
         return None
-    x, y = to_image_xy(G0, pos, np.full(len(pos), float(rho[(band.start + band.stop - 1) // 2])))
-    Gi = np.linalg.inv(G0)
-    C = Gi.T @ np.diag([1.0, 1.0, -1.0]) @ Gi  # the ring: the frame's unit circle
-    nxt = (np.arange(len(pos)) + 1) % len(pos)
+    return to_image_xy(pol.G, pos, np.full(len(pos), float(pol.rho[(band.start + band.stop - 1) // 2])))
 
-    def gaps(q: np.ndarray):
-        """The neighbouring marks' angles apart (degrees) in the frame centred on
-        ``q`` (frame coordinates of ``pol``), or None.  That frame up to a rotation
-        (all the angles apart need; :func:`frame_from_centre` builds it whole):
-        the centre's polar sent to infinity, then the ring made round by a
-        Cholesky factor of its shape."""
-        c = G0 @ np.array([q[0], q[1], 1.0])
-        c = np.array([c[0] / c[2], c[1] / c[2], 1.0])
-        line = C @ c
-        if abs(line[2]) < 1e-12:
+
+def _gaps(G0: np.ndarray, C: np.ndarray, x: np.ndarray, y: np.ndarray, q: np.ndarray):
+    """The neighbouring marks' (x, y) angles apart (degrees) in the frame centred on
+    ``q`` (frame coordinates of ``G0``), or None.  That frame up to a rotation (all
+    the angles apart need; :func:`frame_from_centre` builds it whole): the centre's
+    polar to the ring ``C`` sent to infinity, then the ring made round by a
+    Cholesky factor of its shape."""
+    c = G0 @ np.array([q[0], q[1], 1.0])
+    c = np.array([c[0] / c[2], c[1] / c[2], 1.0])
+    line = C @ c
+    if abs(line[2]) < 1e-12:
+        return None
+    line = line / line[2]
+    inv = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-line[0], -line[1], 1.0]])
+    A = (inv.T @ C @ inv)[:2, :2]
+    if A[0, 0] < 0:
+        A = -A
+    det = A[0, 0] * A[1, 1] - A[0, 1] ** 2
+    if A[0, 0] <= 0 or det <= 0:
+        return None
+    den = line[0] * x + line[1] * y + 1.0
+    dc = line @ c
+    dx, dy = x / den - c[0] / dc, y / den - c[1] / dc
+    sa = np.sqrt(A[0, 0])
+    th = np.degrees(np.arctan2(sa * dx + A[0, 1] / sa * dy, np.sqrt(det) / sa * dy))
+    nxt = (np.arange(len(x)) + 1) % len(x)
+    return circular_distance_deg(th[nxt], th)
+
+
+def _count_steps(d: np.ndarray, min_pairs: int):
+    """Which neighbours are whole spacings apart, and how many; or None."""
+    base = float(np.median(d))
+    for _ in range(2):
+        n = np.round(d / base)
+        pair = (n >= 1) & (n <= 4) & (np.abs(d / base - n) < 0.25)
+        if pair.sum() < min_pairs:
             return None
-        line = line / line[2]
-        inv = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-line[0], -line[1], 1.0]])
-        A = (inv.T @ C @ inv)[:2, :2]
-        if A[0, 0] < 0:
-            A = -A
-        det = A[0, 0] * A[1, 1] - A[0, 1] ** 2
-        if A[0, 0] <= 0 or det <= 0:
-            return None
-        den = line[0] * x + line[1] * y + 1.0
-        dc = line @ c
-        dx, dy = x / den - c[0] / dc, y / den - c[1] / dc
-        sa = np.sqrt(A[0, 0])
-        th = np.degrees(np.arctan2(sa * dx + A[0, 1] / sa * dy, np.sqrt(det) / sa * dy))
-        return circular_distance_deg(th[nxt], th)
+        base = float(np.median(d[pair] / n[pair]))
+    return pair, n
 
-    def count_steps(d: np.ndarray):
-        """Which neighbours are whole spacings apart, and how many; or None."""
-        base = float(np.median(d))
-        for _ in range(2):
-            n = np.round(d / base)
-            pair = (n >= 1) & (n <= 4) & (np.abs(d / base - n) < 0.25)
-            if pair.sum() < p.regular_min_pairs:
-                return None
-            base = float(np.median(d[pair] / n[pair]))
-        return pair, n
 
-    def spread(d: np.ndarray, pair: np.ndarray, n: np.ndarray) -> np.ndarray:
-        s = d[pair] / n[pair]
-        return s / np.median(s) - 1.0
+def _spread(d: np.ndarray, pair: np.ndarray, n: np.ndarray) -> np.ndarray:
+    s = d[pair] / n[pair]
+    return s / np.median(s) - 1.0
 
-    def mad(r: np.ndarray) -> float:
-        return 1.4826 * float(np.median(np.abs(r)))
 
+def _mad(r: np.ndarray) -> float:
+    return 1.4826 * float(np.median(np.abs(r)))
+
+
+def _even_out(gaps, p: RefineParams) -> np.ndarray | None:
+    """The frame centre ``q`` (2,) that evens out the spacings ``gaps(q)`` gives, by
+    Gauss-Newton with the pairs far off the rest weighted down; None when the marks
+    do not get even (``regular_cv``) or much more even than at the start."""
     q, eps = np.zeros(2), 0.003
     d = gaps(q)
-    counted = None if d is None else count_steps(d)
+    counted = None if d is None else _count_steps(d, p.regular_min_pairs)
     if counted is None:
         return None
-    before = mad(spread(d, *counted))
+    before = _mad(_spread(d, *counted))
     for _ in range(3):
         # Gauss-Newton with the Jacobian of the round's start (it hardly changes
         # over a round's steps), the steps between neighbours counted again after.
-        r = spread(d, *counted)
+        r = _spread(d, *counted)
         J = np.empty((len(r), 2))
         for k in range(2):
             dk = gaps(q + eps * np.eye(2)[k])
             if dk is None:
                 return None
-            J[:, k] = (spread(dk, *counted) - r) / eps
+            J[:, k] = (_spread(dk, *counted) - r) / eps
         for _ in range(4):
-            w = np.sqrt(np.minimum(1.0, 2.0 * max(mad(r), 1e-3) / np.maximum(np.abs(r), 1e-12)))
+            w = np.sqrt(np.minimum(1.0, 2.0 * max(_mad(r), 1e-3) / np.maximum(np.abs(r), 1e-12)))
             step = np.linalg.lstsq(J * w[:, None], -r * w, rcond=None)[0]
             q = q + step
             if np.linalg.norm(q) > p.max_tick_shift:
@@ -273,16 +295,15 @@ def regular_view(pol: Polar, p: RefineParams) -> np.ndarray | None:
             d = gaps(q)
             if d is None:
                 return None
-            r = spread(d, *counted)
+            r = _spread(d, *counted)
             if np.linalg.norm(step) < 1e-4:
                 break
-        counted = count_steps(d)
+        counted = _count_steps(d, p.regular_min_pairs)
         if counted is None:
             return None
-        after = mad(spread(d, *counted))
+        after = _mad(_spread(d, *counted))
         if after > 2 * p.regular_cv:
             return None  # far from even after a round: it will not get there (three dev sets: none did)
     if after > p.regular_cv or after > p.regular_gain * before:
         return None
-    c = G0 @ np.array([q[0], q[1], 1.0])
-    return frame_from_centre(C, c[:2] / c[2])
+    return q
