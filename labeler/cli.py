@@ -22,7 +22,7 @@ import sys
 
 from pipeline.errors import GaugeError
 
-from . import cli_read, cli_training, cli_workspace
+from . import cli_read, cli_scale, cli_training, cli_workspace
 from .cli_read import UsageError
 
 
@@ -30,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gauge", description="Read analog gauges from photos.")
     sub = parser.add_subparsers(dest="command", required=True)
     cli_read.add_parsers(sub)
+    cli_scale.add_parsers(sub)
     cli_workspace.add_parsers(sub)
     cli_training.add_parsers(sub)
     return parser

@@ -92,6 +92,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             modes=modes,
             at_rest=args.at_rest,
         )
+    if args.what == "scale":
+        from benchmarks.scale import main as bench_scale
+
+        detector, crop = _bench_model_files(args)
+        return bench_scale(detector_path=detector, crop_path=crop, n=args.n, seed=args.seed)
     if args.what == "crop":
         from benchmarks.crop import main as bench_crop
 
@@ -306,7 +311,8 @@ def add_parsers(sub) -> None:
 
     bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")
     bn.add_argument(
-        "what", choices=["geometry", "model", "augment", "clone", "arch", "crop", "speed", "boxes", "click"]
+        "what",
+        choices=["geometry", "model", "augment", "clone", "arch", "crop", "speed", "boxes", "click", "scale"],
     )
     bn.add_argument(
         "--crop-model", help="'crop', 'model', 'speed': the crop keypoint ONNX model (default: bundled)"

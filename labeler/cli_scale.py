@@ -1,0 +1,103 @@
+"""``gauge scale``: propose each gauge's scale from the numerals on its dial (one JSON
+object per gauge with ``--json``): image, gauge_index, box_xyxy, status, reason,
+min, max, unit, direction, layout {start_deg, mid_deg, end_deg}, ticks [{value,
+angle_deg}], numerals [{text, value, xy, confidence, used}], confidence,
+second_scale, time_ms (:mod:`pipeline.numerals`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from pipeline.config import DEFAULT_CROP_MODEL, DEFAULT_MODEL, DETECTION_CONF
+from pipeline.errors import ImageFileError, ModelFileError
+
+from .cli_read import UsageError
+
+
+def _say(rec: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(rec, allow_nan=False), flush=True)
+        return
+    where = f"{rec['image']}" + ("" if rec.get("gauge_index") is None else f" #{rec['gauge_index']}")
+    if rec["status"] == "ok":
+        lay = rec["layout"]
+        print(
+            f"{where}: {rec['min']:g} to {rec['max']:g} {rec['unit'] or '(unit not read)'}, "
+            f"{rec['direction']}, start {lay['start_deg']:.1f} / mid {lay['mid_deg']:.1f} / "
+            f"end {lay['end_deg']:.1f} deg, confidence {rec['confidence']:.2f}"
+            + (" (a second scale left out)" if rec.get("second_scale") else ""),
+            flush=True,
+        )
+    else:
+        print(f"{where}: no scale proposed: {rec['reason']}", flush=True)
+
+
+def _cmd_scale(args: argparse.Namespace) -> int:
+    from pipeline.detector import CropKeypointModel, PoseModel
+    from pipeline.images import iter_image_paths, load_image
+    from pipeline.numerals import DialOcr, propose_scale
+
+    try:
+        detector = PoseModel(Path(args.model) if args.model else DEFAULT_MODEL)
+        crop = CropKeypointModel(Path(args.crop_model) if args.crop_model else DEFAULT_CROP_MODEL)
+        ocr = DialOcr()
+    except ModelFileError as e:
+        raise UsageError(str(e)) from e
+    paths = iter_image_paths(args.paths)
+    if not paths:
+        raise UsageError(f"no images found in {args.paths}")
+    bad = 0
+    for n, path in enumerate(paths, 1):
+        if not args.json and len(paths) > 1:
+            print(f"[{n}/{len(paths)}] {path}", file=sys.stderr, flush=True)
+        try:
+            image = load_image(path)
+        except ImageFileError as e:
+            bad += 1
+            _say(
+                {"image": str(path), "gauge_index": None, "status": "unavailable", "reason": str(e)},
+                args.json,
+            )
+            continue
+        dets = crop.refine_detections(image, detector.predict(image, conf=args.conf))
+        if not dets:
+            reason = f"no gauge found above confidence {args.conf}"
+            _say(
+                {"image": str(path), "gauge_index": None, "status": "unavailable", "reason": reason},
+                args.json,
+            )
+            continue
+        for i, d in enumerate(dets):
+            t0 = time.perf_counter()
+            kp = d.keypoints_xy
+            tokens = ocr.read_dial(image, d.box_xyxy, kp[3], kp[1])
+            proposal = propose_scale(tokens, kp[3], start_xy=kp[0], end_xy=kp[2])
+            rec = {
+                "image": str(path),
+                "gauge_index": i,
+                "box_xyxy": [round(float(v), 2) for v in d.box_xyxy],
+                **proposal.to_json(),
+                "time_ms": round((time.perf_counter() - t0) * 1000, 1),
+            }
+            _say(rec, args.json)
+    return 1 if bad else 0
+
+
+def add_parsers(sub) -> None:
+    """Add ``gauge scale`` to the ``gauge`` parser's ``sub``."""
+    sc = sub.add_parser(
+        "scale",
+        help="propose each gauge's scale (min, max, unit, layout) from the numerals on its dial",
+    )
+    sc.add_argument("paths", nargs="+", help="image files or folders")
+    sc.add_argument("--json", action="store_true", help="one JSON object per gauge")
+    sc.add_argument("--model", metavar="FILE.onnx", help="detector (default: the bundled model)")
+    sc.add_argument("--crop-model", metavar="FILE.onnx", help="crop keypoint model (default: bundled)")
+    sc.add_argument(
+        "--conf", type=float, default=DETECTION_CONF, help="detection threshold (default %(default)s)"
+    )
+    sc.set_defaults(func=_cmd_scale)

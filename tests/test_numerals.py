@@ -1,0 +1,165 @@
+"""Scale proposals from a dial's numerals (pipeline/numerals.py): parsing the tokens,
+the robust fit of value against angle, and rapidocr's bundled models on a real dial
+with the network cut."""
+
+from __future__ import annotations
+
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.geometry import dial_point
+from pipeline.numerals import Token, fit_scale, parse_number, parse_unit, propose_scale
+
+C = np.array([200.0, 210.0])
+
+
+@pytest.mark.parametrize(
+    "text, value",
+    [
+        ("0", 0.0),
+        ("250", 250.0),
+        ("-1", -1.0),
+        ("−0.5", -0.5),
+        ("2,5", 2.5),
+        ("1,000", 1000.0),
+        ("·200", 200.0),
+        (".5", 0.5),
+        ("psi", None),
+        ("2014a", None),
+        ("1-2", None),
+        ("", None),
+        ("MADE IN CHINA", None),
+    ],
+)
+def test_numbers_are_parsed_and_words_are_not(text, value):
+    assert parse_number(text) == value
+
+
+def test_unit_words_are_recognised():
+    assert parse_unit("psi") == "psi" and parse_unit("kPa") == "kPa" and parse_unit("(bar)") == "bar"
+    assert parse_unit("kg/cm2") == "kg/cm²" and parse_unit("WIKA") is None and parse_unit("10") is None
+
+
+def _tokens(values, angles, radius=100.0, extra=()):
+    pts = dial_point(np.asarray(angles, float), radius, C)
+    toks = [Token(f"{v:g}", p, 0.99) for v, p in zip(values, pts, strict=True)]
+    return toks + [Token(t, np.asarray(xy, float), 0.9) for t, xy in extra]
+
+
+def test_a_clean_scale_gives_its_range_layout_and_direction():
+    values = [0, 50, 100, 150, 200, 250, 300]
+    angles = np.linspace(-135, 135, 7)
+    p = propose_scale(_tokens(values, angles, extra=[("psi", C + (0, 40)), ("HYPRO", C - (0, 40))]), C)
+    assert p.ok and (p.min_value, p.max_value, p.unit) == (0, 300, "psi")
+    assert p.direction.value == "clockwise" and all(n.used for n in p.numerals)
+    assert p.layout.start_deg == pytest.approx(-135, abs=0.05) and p.layout.end_deg == pytest.approx(
+        135, abs=0.05
+    )
+
+
+def test_numbers_off_the_scale_are_left_out_and_a_counter_clockwise_scale_is_found():
+    values = [0, 10, 20, 30, 40, 50, 60]
+    angles = np.linspace(100, -100, 7)  # rising counter-clockwise
+    extra = [("2014", C + (5, 45)), ("12345", C + (-30, -20)), ("7", dial_point(40.0, 100.0, C)[0])]
+    p = propose_scale(_tokens(values, angles, extra=extra), C)
+    assert p.ok and (p.min_value, p.max_value) == (0, 60) and p.direction.value == "counter-clockwise"
+    assert {n.text for n in p.numerals if not n.used} == {"2014", "12345", "7"}
+
+
+def test_the_centre_settles_where_the_numerals_are_evenly_spread():
+    values = [0, 1, 2, 3, 4, 5]
+    angles = np.linspace(-120, 120, 6)
+    off_centre = C + (9.0, -7.0)  # a crop model's centre a few % of the radius off
+    p = propose_scale(_tokens(values, angles), off_centre)
+    assert (
+        p.ok
+        and p.layout.start_deg == pytest.approx(-120, abs=0.5)
+        and p.layout.end_deg == pytest.approx(120, abs=0.5)
+    )
+
+
+def test_too_few_numerals_scattered_ones_or_a_missed_end_give_no_proposal():
+    assert propose_scale([], C).reason == "no numerals read on the dial"
+    two = propose_scale(_tokens([0, 100], [-120, 120]), C)
+    assert not two.ok and "do not fit one scale" in two.reason
+    rng = np.random.default_rng(0)
+    scattered = propose_scale(_tokens(rng.integers(0, 999, 6), rng.uniform(0, 360, 6)), C)
+    assert not scattered.ok
+    # The "0" under the needle was not read: the lowest numeral is one step short of the start mark.
+    values, angles = [50, 100, 150, 200, 250, 300], np.linspace(-90, 135, 6)
+    start, end = dial_point([-135.0, 135.0], 100.0, C)
+    short = propose_scale(_tokens(values, angles), C, start_xy=start, end_xy=end)
+    assert not short.ok and "stop short of the scale's start" in short.reason
+    assert propose_scale(_tokens(values, angles), C).ok  # without the marks it cannot tell
+
+
+def test_fit_scale_needs_a_span():
+    assert fit_scale(np.array([0.0, 1.0, 2.0]), np.array([0.0, 20.0, 40.0]), np.full(3, 100.0)) is None
+    fit = fit_scale(np.array([0.0, 1.0, 2.0, 3.0]), np.array([300.0, 340.0, 20.0, 60.0]), np.full(4, 100.0))
+    assert (
+        fit is not None
+        and fit.slope == pytest.approx(1 / 40)
+        and abs((fit.angle_of(1.5) + 180) % 360 - 180) < 1e-9
+    )
+
+
+def test_rapidocr_reads_a_real_dial_with_the_network_cut(monkeypatch):
+    import cv2
+
+    from pipeline.numerals import DialOcr
+
+    def no_network(*_a, **_k):
+        raise OSError("network cut by the test")
+
+    monkeypatch.setattr(socket.socket, "connect", no_network)
+    img = cv2.imread("static/samples/real-1.jpg")  # a 0-300 psi dial, hub near (205, 182)
+    ocr = DialOcr()
+    tokens = ocr.read_dial(img, np.array([64.0, 41.0, 358.0, 328.0]), np.array([205.0, 182.0]), None)
+    assert {"0", "100", "200", "300", "psi"} <= {t.text for t in tokens}
+    p = propose_scale(tokens, np.array([205.0, 182.0]))
+    assert p.ok and (p.min_value, p.max_value, p.unit) == (0, 300, "psi")
+    # About a centre up to 16 px (a fifth of the numerals' radius) off: right or none, never wrong.
+    outcomes = set()
+    for dx in range(-16, 17, 8):
+        for dy in range(-16, 17, 8):
+            q = propose_scale(tokens, np.array([205.0 + dx, 182.0 + dy]))
+            outcomes.add(
+                "none" if not q.ok else "right" if (q.min_value, q.max_value) == (0, 300) else "wrong"
+            )
+    assert "wrong" not in outcomes and "right" in outcomes
+
+
+def test_gauge_scale_prints_one_record_per_gauge_and_survives_a_bad_file(tmp_path):
+    import json
+
+    from conftest import gauge_main
+
+    bad = tmp_path / "truncated.jpg"
+    bad.write_bytes(Path("static/samples/real-1.jpg").read_bytes()[:500])
+    rc, out, _ = gauge_main("scale", "static/samples/real-1.jpg", str(bad), "--json")
+    recs = [json.loads(line) for line in out.splitlines()]
+    assert rc == 1  # one input could not be read
+    ok_file = [r for r in recs if r["image"].endswith("real-1.jpg")]
+    assert ok_file and {
+        "image",
+        "gauge_index",
+        "box_xyxy",
+        "status",
+        "reason",
+        "min",
+        "max",
+        "unit",
+        "direction",
+        "layout",
+        "ticks",
+        "numerals",
+        "confidence",
+        "second_scale",
+        "time_ms",
+    } <= set(ok_file[0])
+    assert ok_file[0]["status"] in ("ok", "unavailable") and ok_file[0]["numerals"]
+    (broken,) = [r for r in recs if r["image"] == str(bad)]
+    assert broken["status"] == "unavailable" and broken["reason"]
