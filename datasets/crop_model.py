@@ -323,36 +323,84 @@ def _load_shards(paths: list[Path]) -> Pool:
     return Pool.concat([Pool.load(p) for p in paths])
 
 
-def _produce(pools, seed: int, batch: int, real_fraction: float, queue) -> None:
-    """Worker body: cut and colour batches into ``queue`` until killed."""
+def _produce(
+    shards: list[Path], real: Path | None, seed: int, batch: int, real_fraction: float, queue
+) -> None:
+    """Worker body: load the pools, then cut and colour batches into ``queue`` until killed."""
     cv2.setNumThreads(1)
+    pools = (_load_shards(shards), Pool.load(real) if real is not None else None)
+    queue.put(("pool", len(pools[0]), 0 if pools[1] is None else len(pools[1])))
     rng = np.random.default_rng(seed)
     while True:
         queue.put(_batch(pools, rng, batch, real_fraction))
 
 
 class BatchProducer:
-    """Cuts batches in a forked process while the network trains on the previous
+    """Cuts batches in a process of its own while the network trains on the previous
     ones: jitter, colour and JPEG of a batch took 0.25 s beside a 0.94 s step here
-    (2 cores), a fifth of every step when done in line.  The pools reach the
-    process by fork (shared, not copied)."""
+    (2 cores), a fifth of every step when done in line.  Spawned, not forked, and it
+    loads the pools itself: a process forked after OpenCV's (or onnxruntime's)
+    thread pool ran hung on its first OpenCV call (measured twice here)."""
 
-    def __init__(self, pools, seed: int, batch: int, real_fraction: float, depth: int = 3) -> None:
+    def __init__(
+        self,
+        shards: list[Path],
+        real: Path | None,
+        seed: int,
+        batch: int,
+        real_fraction: float,
+        depth: int = 3,
+    ) -> None:
         import multiprocessing as mp
 
-        ctx = mp.get_context("fork")
+        ctx = mp.get_context("spawn")
         self.queue = ctx.Queue(maxsize=depth)
         self.proc = ctx.Process(
-            target=_produce, args=(pools, seed, batch, real_fraction, self.queue), daemon=True
+            target=_produce, args=(list(shards), real, seed, batch, real_fraction, self.queue), daemon=True
         )
         self.proc.start()
+        _, self.synthetic, self.real = self.next()
+        """Crops in the synthetic and real pools."""
 
-    def next(self):
-        return self.queue.get(timeout=600)
+    def next(self, timeout_s: float = 1200.0):
+        """The next batch; raises RuntimeError when the process has died (or stalls)."""
+        import queue
+
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < timeout_s:
+            try:
+                return self.queue.get(timeout=5)
+            except queue.Empty:
+                if not self.proc.is_alive():
+                    raise RuntimeError(f"the batch process died (exit code {self.proc.exitcode})") from None
+        raise RuntimeError(f"no batch from the batch process in {timeout_s:.0f} s")
 
     def close(self) -> None:
         self.proc.kill()
         self.proc.join()
+
+
+def _start(net, opt, ckpt: Path, init_from: Path | None, log) -> tuple[int, list, float]:
+    """Resume ``net`` and ``opt`` from ``ckpt`` if it exists, else start ``net`` from the
+    weights of ``init_from`` (the layers it lacks fresh); (step, history, seconds trained)."""
+    import torch
+
+    if ckpt.is_file():
+        state = torch.load(ckpt, weights_only=False)
+        net.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        step, history, trained_s = state["step"], state["history"], state.get("seconds", 0.0)
+        log(f"resumed at step {step} ({trained_s / 60:.0f} min trained)")
+        return step, history, trained_s
+    if init_from is not None:
+        missing, unexpected = net.load_state_dict(
+            torch.load(init_from, weights_only=False)["model"], strict=False
+        )
+        if unexpected:
+            raise ValueError(f"{init_from}: weights this network does not have: {unexpected}")
+        fresh = ", ".join(sorted({m.split(".")[0] for m in missing})) or "none"
+        log(f"started from the weights of {init_from} (fresh: {fresh})")
+    return 0, [], 0.0
 
 
 def train(
@@ -394,32 +442,16 @@ def train(
         log(f"waiting for a synthetic pool shard ({synthetic})")
         time.sleep(30)
     shards = shard_paths()
-    syn = _load_shards(shards)
-    log(f"synthetic pool: {len(syn)} crops from {len(shards)} shard(s)")
-    rp = Pool.load(real) if real is not None else None
     net, _ = build_net()
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     ckpt = out / "last.pt"
-    step, history, trained_s = 0, [], 0.0
-    if ckpt.is_file():
-        state = torch.load(ckpt, weights_only=False)
-        net.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        step, history, trained_s = state["step"], state["history"], state.get("seconds", 0.0)
-        log(f"resumed at step {step} ({trained_s / 60:.0f} min trained)")
-    elif init_from is not None:
-        missing, unexpected = net.load_state_dict(
-            torch.load(init_from, weights_only=False)["model"], strict=False
-        )
-        if unexpected:
-            raise ValueError(f"{init_from}: weights this network does not have: {unexpected}")
-        fresh = ", ".join(sorted({m.split(".")[0] for m in missing})) or "none"
-        log(f"started from the weights of {init_from} (fresh: {fresh})")
+    step, history, trained_s = _start(net, opt, ckpt, init_from, log)
     budget_s = trained_s + minutes * 60
     # channels_last: 0.94 against 1.06 s a step of 32 crops on these CPUs
     # (torch.compile measured no faster, after 70 s of compiling).
     net = net.to(memory_format=torch.channels_last)
-    producer = BatchProducer((syn, rp), seed + step, batch, real_fraction)
+    producer = BatchProducer(shards, real, seed + step, batch, real_fraction)
+    log(f"synthetic pool: {producer.synthetic} crops from {len(shards)} shard(s); real {producer.real}")
     t0 = time.perf_counter()
     seen0 = step
     net.train()
@@ -444,10 +476,9 @@ def train(
                 _save(ckpt, net, opt, step, history, trained_s + time.perf_counter() - t0)
                 if shard_paths() != shards:
                     shards = shard_paths()
-                    syn = _load_shards(shards)
-                    log(f"synthetic pool: {len(syn)} crops from {len(shards)} shard(s)")
                     producer.close()
-                    producer = BatchProducer((syn, rp), seed + step, batch, real_fraction)
+                    producer = BatchProducer(shards, real, seed + step, batch, real_fraction)
+                    log(f"synthetic pool: {producer.synthetic} crops from {len(shards)} shard(s)")
                 rate = (step - seen0) * batch / (time.perf_counter() - t0)
                 recent = np.array(history[-checkpoint_every:])
                 log(
@@ -543,10 +574,6 @@ def render_shards(out: Path, seeds: range, *, shard: int = 400) -> None:
             synthetic_pool(range(a, min(a + shard, seeds.stop))).save(path)
 
 
-def _save_real_pool(real: Path, dest: Path, detector: Path | None) -> None:
-    real_pool(real, "train", detector=detector).save(dest)
-
-
 def run(
     run_dir: Path,
     *,
@@ -575,16 +602,7 @@ def run(
     if real is not None:
         real_path = pool_dir / ("real-train.npz" if detector is None else "real-train-stage1.npz")
         if not real_path.exists():
-            # In a process of its own: OpenCV's and onnxruntime's thread pools used in
-            # this one would deadlock the batch producer forked from it (measured: the
-            # producer hung after the real pool was built in the training process).
-            builder = mp.get_context("spawn").Process(
-                target=_save_real_pool, args=(real, real_path, detector), daemon=True
-            )
-            builder.start()
-            builder.join()
-            if builder.exitcode != 0:
-                raise RuntimeError(f"building the real pool {real_path} failed (exit {builder.exitcode})")
+            real_pool(real, "train", detector=detector).save(real_path)
     per = -(-scenes // workers)
     procs = [
         mp.get_context("spawn").Process(

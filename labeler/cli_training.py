@@ -227,6 +227,14 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def add_parsers(sub) -> None:
     """Add this module's subcommands to the ``gauge`` parser's ``sub``."""
+    _add_synth(sub)
+    _add_train(sub)
+    _add_train_crop(sub)
+    _add_bench(sub)
+
+
+def _add_synth(sub) -> None:
+    """``gauge synth``."""
     sy = sub.add_parser("synth", help="render a synthetic YOLO-pose training set")
     sy.add_argument("out", help="output folder (images/, labels/, data.yaml, gt_*.jsonl)")
     sy.add_argument("--train", type=int, default=1000, help="training scenes")
@@ -254,6 +262,9 @@ def add_parsers(sub) -> None:
     )
     sy.set_defaults(func=_cmd_synth)
 
+
+def _add_train(sub) -> None:
+    """``gauge train``."""
     tr = sub.add_parser("train", help="train a YOLO-pose model (needs the train extra)")
     tr.add_argument("data", help="data.yaml")
     tr.add_argument("--model", choices=["p2", "baseline"], default="p2")
@@ -282,6 +293,9 @@ def add_parsers(sub) -> None:
     )
     tr.set_defaults(func=_cmd_train)
 
+
+def _add_train_crop(sub) -> None:
+    """``gauge train-crop``."""
     tc = sub.add_parser(
         "train-crop",
         help="train the second-stage crop keypoint model (train extra; resumable: datasets/crop_model.py)",
@@ -309,6 +323,9 @@ def add_parsers(sub) -> None:
     tc.add_argument("--status", default="preview", help="model status in the ONNX metadata")
     tc.set_defaults(func=_cmd_train_crop)
 
+
+def _add_bench(sub) -> None:
+    """``gauge bench``."""
     bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")
     bn.add_argument(
         "what",

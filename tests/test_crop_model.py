@@ -26,10 +26,11 @@ def crop_model():
 def test_onnx_decoding_matches_pytorch_on_the_same_weights(crop_model):
     ref = json.loads((FIXTURE / "torch_outputs.json").read_text())
     crops = np.stack([cv2.imread(str(FIXTURE / name), cv2.IMREAD_COLOR) for name in ref["crops"]])
-    xy, spread, vis = crop_model.infer(crops)
+    xy, spread, vis, mask = crop_model.infer_with_mask(crops)
     assert np.abs(xy - np.array(ref["keypoints_xy"])).max() <= 0.01
     assert np.abs(spread - np.array(ref["spread_px"])).max() <= 0.01
     assert np.abs(vis - np.array(ref["visibility"])).max() <= 1e-4
+    assert crop_model.has_mask and np.abs(mask - np.array(ref["needle_mask"])).max() <= 1e-4
 
 
 def test_metadata_names_the_crop_and_the_keypoints(crop_model):
