@@ -69,3 +69,16 @@ def test_gauge_read_uses_the_bundled_second_stage_by_default():
     assert with_crop and all("detector_keypoints" in r for r in with_crop)
     assert without and not any("detector_keypoints" in r for r in without)
     assert with_crop[0]["detector_keypoints"] == without[0]["model_keypoints"]
+
+
+def test_the_needle_mask_turns_only_the_tip_and_keeps_its_distance():
+    img = cv2.imread(str(Path(__file__).parents[1] / "static" / "samples" / "real-1.jpg"))
+    box = np.array([[64.0, 41.0, 358.0, 328.0]])
+    turned = CropKeypointModel(DEFAULT_CROP_MODEL).predict(img, box)[0].keypoints_xy
+    kept = CropKeypointModel(DEFAULT_CROP_MODEL, needle_from_mask=False).predict(img, box)[0].keypoints_xy
+    np.testing.assert_allclose(turned[:4], kept[:4], atol=1e-9)
+    c = turned[3]
+    assert np.linalg.norm(turned[4] - c) == pytest.approx(np.linalg.norm(kept[4] - c), rel=1e-9)
+    a, b = turned[4] - c, kept[4] - c
+    turn = abs(np.degrees(np.arctan2(a[0] * b[1] - a[1] * b[0], a @ b)))
+    assert turn <= 20.0  # within the cone about the keypoints' needle (pipeline.crop.NEEDLE_CONE_DEG)
