@@ -198,7 +198,6 @@ def _crop_model(args: argparse.Namespace):
 
 def _read_images(args: argparse.Namespace, choice: SpecChoice) -> int:
     from pipeline.detector import PoseModel
-    from pipeline.images import iter_image_paths, load_image
 
     model_path = Path(args.model) if args.model else DEFAULT_MODEL
     if not args.model and not model_path.is_file():
@@ -221,18 +220,11 @@ def _read_images(args: argparse.Namespace, choice: SpecChoice) -> int:
         marker_mm=args.marker_mm,
         refine=not args.no_dial_refine,
     )
-    paths = iter_image_paths(args.paths)
-    if not paths:
-        raise UsageError(f"no images found in {args.paths}")
     bad = unscaled = 0
-    for n, path in enumerate(paths, 1):
-        if not args.json and len(paths) > 1:
-            print(f"[{n}/{len(paths)}] {path}", file=sys.stderr, flush=True)
-        try:
-            image = load_image(path)
-        except ImageFileError as e:
+    for path, image, error in each_image(args.paths, progress=not args.json):
+        if error is not None:
             bad += 1
-            _emit(reading_to_json(unavailable(Reason.BAD_IMAGE, str(e)), image=str(path)), args)
+            _emit(reading_to_json(unavailable(Reason.BAD_IMAGE, str(error)), image=str(path)), args)
             continue
         h, w = image.shape[:2]
         specs = choice.for_image(path)
@@ -255,6 +247,24 @@ def _read_images(args: argparse.Namespace, choice: SpecChoice) -> int:
     if unscaled and not args.json:
         print(NO_SCALE_HINT, file=sys.stderr, flush=True)
     return 1 if bad else 0
+
+
+def each_image(where: list[str], *, progress: bool):
+    """(path, image, None) for each image file in ``where`` (files and folders), or
+    (path, None, the ImageFileError) for one that cannot be read; ``progress`` prints
+    "[n/N] path" to stderr when there are several.  Raises UsageError when none is found."""
+    from pipeline.images import iter_image_paths, load_image
+
+    paths = iter_image_paths(where)
+    if not paths:
+        raise UsageError(f"no images found in {where}")
+    for n, path in enumerate(paths, 1):
+        if progress and len(paths) > 1:
+            print(f"[{n}/{len(paths)}] {path}", file=sys.stderr, flush=True)
+        try:
+            yield path, load_image(path), None
+        except ImageFileError as e:
+            yield path, None, e
 
 
 def _cmd_read(args: argparse.Namespace) -> int:

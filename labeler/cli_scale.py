@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 from pipeline.config import DEFAULT_CROP_MODEL, DEFAULT_MODEL, DETECTION_CONF
-from pipeline.errors import ImageFileError, ModelFileError
+from pipeline.errors import ModelFileError
 
-from .cli_read import UsageError
+from .cli_read import UsageError, each_image
 
 
 def _say(rec: dict, as_json: bool) -> None:
@@ -38,7 +37,6 @@ def _say(rec: dict, as_json: bool) -> None:
 
 def _cmd_scale(args: argparse.Namespace) -> int:
     from pipeline.detector import CropKeypointModel, PoseModel
-    from pipeline.images import iter_image_paths, load_image
     from pipeline.numerals import DialOcr, propose_scale
 
     try:
@@ -47,21 +45,12 @@ def _cmd_scale(args: argparse.Namespace) -> int:
         ocr = DialOcr()
     except ModelFileError as e:
         raise UsageError(str(e)) from e
-    paths = iter_image_paths(args.paths)
-    if not paths:
-        raise UsageError(f"no images found in {args.paths}")
     bad = 0
-    for n, path in enumerate(paths, 1):
-        if not args.json and len(paths) > 1:
-            print(f"[{n}/{len(paths)}] {path}", file=sys.stderr, flush=True)
-        try:
-            image = load_image(path)
-        except ImageFileError as e:
+    for path, image, error in each_image(args.paths, progress=not args.json):
+        if error is not None:
             bad += 1
-            _say(
-                {"image": str(path), "gauge_index": None, "status": "unavailable", "reason": str(e)},
-                args.json,
-            )
+            rec = {"image": str(path), "gauge_index": None, "status": "unavailable", "reason": str(error)}
+            _say(rec, args.json)
             continue
         dets = crop.refine_detections(image, detector.predict(image, conf=args.conf))
         if not dets:
