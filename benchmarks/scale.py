@@ -23,30 +23,25 @@ from pipeline.geometry import circular_distance_deg
 
 
 def _clear_face(rng: np.random.Generator, family: str):
-    from datasets.scene import SceneParams, random_spec
-    from datasets.synthetic import random_style, render_face
+    """A linear-scale dial of the ``family`` style with legible numerals and its unit printed."""
+    from datasets.scene import SceneParams, synthetic_face
 
-    spec, n_major = random_spec(rng, SceneParams(family=family, nonlinear_prob=0.0))
-    style = random_style(rng, family)
-    style = type(style)(
-        **{
-            **style.__dict__,
-            "major_ticks": n_major,
-            "numbers": True,
-            "number_scale": float(rng.uniform(2.0, 2.8)),
-            "labels": (spec.unit.replace("°", ""), *style.labels[1:2]),
-        }
-    )
-    position = float(rng.uniform(0.0, 1.0))
-    value = float(np.interp(position, spec.tick_table()[:, 0], spec.tick_table()[:, 1]))
-    face = render_face(layout=spec.layout, position=position, spec=spec, size_px=384, style=style)
-    return face, spec, value, position, family
+    def legible(style, spec, r):
+        return type(style)(
+            **{
+                **style.__dict__,
+                "numbers": True,
+                "number_scale": float(r.uniform(2.0, 2.8)),
+                "labels": (spec.unit.replace("°", ""), *style.labels[1:2]),
+            }
+        )
+
+    return synthetic_face(rng, SceneParams(family=family, nonlinear_prob=0.0), restyle=legible)
 
 
 def evaluate_synthetic(n: int, seed: int, tilt: float, detector, crop, ocr) -> dict:
     from datasets.crop_model import box_holding
     from datasets.scene import SceneParams, render_scene
-    from pipeline.numerals import propose_scale
 
     params = SceneParams(
         family="heldout", max_gauges=1, radius_frac=(0.25, 0.42), max_tilt_deg=tilt, marker_prob=0.0
@@ -63,9 +58,7 @@ def evaluate_synthetic(n: int, seed: int, tilt: float, detector, crop, ocr) -> d
         if d is None:
             rows.append({"found": False})
             continue
-        kp = d.keypoints_xy
-        tokens = ocr.read_dial(scene.image, d.box_xyxy, kp[3], kp[1])
-        p = propose_scale(tokens, kp[3], start_xy=kp[0], end_xy=kp[2])
+        p = ocr.propose(scene.image, d.box_xyxy, d.keypoints_xy)
         took = time.perf_counter() - t0
         s = g.spec
         row = {"found": True, "ok": p.ok, "time": took, "reason": p.reason}

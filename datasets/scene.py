@@ -228,11 +228,17 @@ FaceSource = Callable[[np.random.Generator], tuple[Face, GaugeSpec, float, float
 """Draws one gauge: (face with its keypoints, spec, value, position, style family)."""
 
 
-def synthetic_face(rng: np.random.Generator, p: SceneParams) -> tuple[Face, GaugeSpec, float, float, str]:
-    """A procedural dial of a random style and scale (the default face source)."""
+def synthetic_face(
+    rng: np.random.Generator, p: SceneParams, restyle: Callable | None = None
+) -> tuple[Face, GaugeSpec, float, float, str]:
+    """A procedural dial of a random style and scale (the default face source).
+    ``restyle(style, spec, rng)``, where given, returns the style to draw instead
+    (e.g. a benchmark's legible numerals), drawing from ``rng`` right after the style."""
     spec, n_major = random_spec(rng, p)
     style = random_style(rng, p.family)
     style = type(style)(**{**style.__dict__, "major_ticks": n_major})
+    if restyle is not None:
+        style = restyle(style, spec, rng)
     position = float(rng.uniform(0.0, 1.0))
     if p.rest_prob > 0 and rng.random() < p.rest_prob:
         position = float(rng.integers(0, 2))

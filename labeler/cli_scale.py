@@ -35,9 +35,14 @@ def _say(rec: dict, as_json: bool) -> None:
         print(f"{where}: no scale proposed: {rec['reason']}", flush=True)
 
 
+def _unavailable(path: Path, reason: str) -> dict:
+    """The record of an image with no gauge to propose for (unreadable, or none found)."""
+    return {"image": str(path), "gauge_index": None, "status": "unavailable", "reason": reason}
+
+
 def _cmd_scale(args: argparse.Namespace) -> int:
     from pipeline.detector import CropKeypointModel, PoseModel
-    from pipeline.numerals import DialOcr, propose_scale
+    from pipeline.numerals import DialOcr
 
     try:
         detector = PoseModel(Path(args.model) if args.model else DEFAULT_MODEL)
@@ -49,22 +54,15 @@ def _cmd_scale(args: argparse.Namespace) -> int:
     for path, image, error in each_image(args.paths, progress=not args.json):
         if error is not None:
             bad += 1
-            rec = {"image": str(path), "gauge_index": None, "status": "unavailable", "reason": str(error)}
-            _say(rec, args.json)
+            _say(_unavailable(path, str(error)), args.json)
             continue
         dets = crop.refine_detections(image, detector.predict(image, conf=args.conf))
         if not dets:
-            reason = f"no gauge found above confidence {args.conf}"
-            _say(
-                {"image": str(path), "gauge_index": None, "status": "unavailable", "reason": reason},
-                args.json,
-            )
+            _say(_unavailable(path, f"no gauge found above confidence {args.conf}"), args.json)
             continue
         for i, d in enumerate(dets):
             t0 = time.perf_counter()
-            kp = d.keypoints_xy
-            tokens = ocr.read_dial(image, d.box_xyxy, kp[3], kp[1])
-            proposal = propose_scale(tokens, kp[3], start_xy=kp[0], end_xy=kp[2])
+            proposal = ocr.propose(image, d.box_xyxy, d.keypoints_xy)
             rec = {
                 "image": str(path),
                 "gauge_index": i,

@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 
 from .errors import ModelFileError
-from .geometry import circular_distance_deg, dial_angle_deg
+from .geometry import circular_distance_deg, cw_delta_deg, dial_angle_deg, signed_delta_deg
 from .schema import DialLayout, Direction
 
 _NUMBER = re.compile(r"^[+-]?(\d+([.,]\d+)?|[.,]\d+)$")
@@ -155,7 +155,7 @@ def fit_scale(
     cuts = (order + np.diff(np.append(order, order[0] + 360.0)) / 2) % 360.0
     best = None
     for cut in cuts:
-        t = (a - cut) % 360.0
+        t = cw_delta_deg(cut, a)
         for i, j in combinations(range(n), 2):
             line = _line(t, v, i, j)
             if line is None:
@@ -176,7 +176,7 @@ def fit_scale(
     if best is None:
         return None
     _, cut, inl = best
-    t = (a[inl] - cut) % 360.0
+    t = cw_delta_deg(cut, a[inl])
     if np.ptp(t) < MIN_SPAN_DEG:
         return None
     # Least squares of angle on value (the values are exact, the angles measured).
@@ -261,7 +261,7 @@ def _settle_centre(values: np.ndarray, xy: np.ndarray, centre: np.ndarray, fit: 
     r0 = float(np.median(np.linalg.norm(p - centre, axis=1)))
 
     def residuals(q: np.ndarray) -> np.ndarray:
-        t = (dial_angle_deg(p, q[:2]) - fit.cut_deg) % 360.0
+        t = cw_delta_deg(fit.cut_deg, dial_angle_deg(p, q[:2]))
         return np.concatenate([t - (q[2] * v + q[3]), (q[:2] - centre) / (CENTRE_PRIOR * r0)])
 
     q = np.array([centre[0], centre[1], 1.0 / fit.slope, -fit.intercept / fit.slope])
@@ -307,17 +307,16 @@ def propose_scale(
     angles = dial_angle_deg(xy, c)
     radii = np.linalg.norm(xy - c, axis=1)
     fit = fit_scale(values, angles, radii)
-    numerals = [
-        Numeral(t.text, v, t.xy, t.score, used=fit is not None and k in set(fit.inliers.tolist()))
-        for k, (t, v) in enumerate(nums)
-    ]
+    used_set = set() if fit is None else set(fit.inliers.tolist())
+    numerals = [Numeral(t.text, v, t.xy, t.score, used=k in used_set) for k, (t, v) in enumerate(nums)]
+
+    def refuse(reason: str) -> ScaleProposal:
+        return ScaleProposal("unavailable", reason, unit=unit, numerals=numerals)
+
     if fit is None:
-        return ScaleProposal(
-            "unavailable",
+        return refuse(
             f"the {len(nums)} numerals read do not fit one scale "
-            f"(needs {MIN_NUMERALS} on a line over {MIN_SPAN_DEG:.0f} degrees)",
-            unit=unit,
-            numerals=numerals,
+            f"(needs {MIN_NUMERALS} on a line over {MIN_SPAN_DEG:.0f} degrees)"
         )
     used = fit.inliers
     lo, hi = float(values[used].min()), float(values[used].max())
@@ -325,42 +324,32 @@ def propose_scale(
     mid = fit.angle_of((lo + hi) / 2)
     # The registered layout's angles, with the mid mark at 0 (only the angles between
     # the marks matter to a reading; a photo's roll turns them all).
-    rel = [(a_ - mid + 180.0) % 360.0 - 180.0 for a_ in (start, end)]
+    rel = [float(signed_delta_deg(mid, a_)) for a_ in (start, end)]
     try:
         layout = DialLayout(start_deg=round(rel[0], 2), mid_deg=0.0, end_deg=round(rel[1], 2))
     except ValueError as e:
-        return ScaleProposal(
-            "unavailable", f"the fitted layout is degenerate: {e}", unit=unit, numerals=numerals
-        )
+        return refuse(f"the fitted layout is degenerate: {e}")
     for name, mark, angle, value in (("start", start_xy, start, lo), ("end", end_xy, end, hi)):
         if mark is None:
             continue
         off = float(circular_distance_deg(dial_angle_deg(np.asarray(mark, float)[None], c)[0], angle))
         if off > END_TOL_DEG:
-            return ScaleProposal(
-                "unavailable",
+            return refuse(
                 f"the numerals read stop short of the scale's {name}: {value:g} lies {off:.0f} degrees "
-                f"from the {name} mark (its numeral not read)",
-                unit=unit,
-                numerals=numerals,
+                f"from the {name} mark (its numeral not read)"
             )
     step = float(np.median(np.diff(np.unique(values[used]))))
+    rest = np.setdiff1d(np.arange(len(values)), used)
     beyond = [
-        float(values[k])
-        for k in np.setdiff1d(np.arange(len(values)), used)
-        if np.isclose(values[k], lo - step) or np.isclose(values[k], hi + step)
+        float(values[k]) for k in rest if np.isclose(values[k], lo - step) or np.isclose(values[k], hi + step)
     ]
     if beyond:
-        return ScaleProposal(
-            "unavailable",
+        return refuse(
             f"{beyond[0]:g} continues the scale's numerals ({lo:g} to {hi:g}, step {step:g}) but lies off "
-            "their line: the fit cannot tell where the scale ends",
-            unit=unit,
-            numerals=numerals,
+            "their line: the fit cannot tell where the scale ends"
         )
-    rest = np.setdiff1d(np.arange(len(values)), used)
     second = len(rest) >= MIN_NUMERALS and fit_scale(values[rest], angles[rest], radii[rest]) is not None
-    span = float(np.ptp((angles[used] - fit.cut_deg) % 360.0))
+    span = float(np.ptp(cw_delta_deg(fit.cut_deg, angles[used])))
     confidence = (
         min(1.0, len(used) / 5) * min(1.0, span / 180.0) * max(0.0, 1.0 - fit.residual_deg / TOL_DEG)
     ) * (len(used) / len(values)) ** 0.5
@@ -428,7 +417,7 @@ class DialOcr:
 
     def read(self, image_bgr: np.ndarray, box_xyxy: np.ndarray, rotation_deg: float = 0.0) -> list[Token]:
         """Tokens in the square crop about ``box_xyxy`` (its longer side plus
-        :data:`CROP_MARGIN`), turned by ``rotation_deg`` clockwise first (so that
+        :data:`CROP_MARGIN`), turned by ``rotation_deg`` counter-clockwise first (so that
         numerals printed upright on a dial photographed turned read upright);
         their centres in image pixels."""
         x0, y0, x1, y1 = (float(v) for v in box_xyxy)
@@ -464,8 +453,8 @@ class DialOcr:
         within a tenth of the box of each other counted once."""
         turns = [0.0]
         if up_xy is not None:
-            roll = float(dial_angle_deg(np.asarray(up_xy, float)[None], np.asarray(centre_xy, float))[0])
-            roll = (roll + 180.0) % 360.0 - 180.0
+            up = dial_angle_deg(np.asarray(up_xy, float)[None], np.asarray(centre_xy, float))[0]
+            roll = float(signed_delta_deg(0.0, up))
             if abs(roll) > UPRIGHT_TOL_DEG:
                 turns = [roll, 0.0]
         tokens: list[Token] = []
@@ -477,3 +466,11 @@ class DialOcr:
                 if not any(u.text == t.text and np.linalg.norm(u.xy - t.xy) < near for u in tokens):
                     tokens.append(t)
         return tokens
+
+    def propose(self, image_bgr: np.ndarray, box_xyxy: np.ndarray, keypoints_xy: np.ndarray) -> ScaleProposal:
+        """The scale proposal of one gauge from its box and its five keypoints
+        (:data:`~pipeline.schema.KEYPOINT_NAMES` order): read upright by the mid mark,
+        fitted about the centre, the ends checked at the start and end marks."""
+        start, mid, end, centre, _ = np.asarray(keypoints_xy, float)
+        tokens = self.read_dial(image_bgr, box_xyxy, centre, mid)
+        return propose_scale(tokens, centre, start_xy=start, end_xy=end)
