@@ -293,7 +293,7 @@ def propose_scale(
     ``start_xy`` and ``end_xy`` marks (keypoints), the extreme numerals must lie at
     them (:data:`END_TOL_DEG`)."""
     units = [u for u in (parse_unit(t.text) for t in tokens) if u is not None]
-    unit = max(set(units), key=units.count) if units else None
+    unit = max(units, key=units.count) if units else None  # a tie: the first read
     nums = [(t, parse_number(t.text)) for t in tokens]
     nums = [(t, v) for t, v in nums if v is not None]
     if not nums:

@@ -163,3 +163,10 @@ def test_gauge_scale_prints_one_record_per_gauge_and_survives_a_bad_file(tmp_pat
     assert ok_file[0]["status"] in ("ok", "unavailable") and ok_file[0]["numerals"]
     (broken,) = [r for r in recs if r["image"] == str(bad)]
     assert broken["status"] == "unavailable" and broken["reason"]
+
+
+def test_a_tie_between_unit_words_goes_to_the_first_read():
+    values, angles = [0, 100, 200, 300], np.linspace(-135, 135, 4)
+    for first, second in (("psi", "kPa"), ("kPa", "psi")):
+        extra = [(first, C + (0, 40)), (second, C - (0, 40))]
+        assert propose_scale(_tokens(values, angles, extra=extra), C).unit == first
