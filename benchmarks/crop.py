@@ -54,6 +54,8 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     from pipeline.refine import find_needle
     from pipeline.schema import GaugeSpec, Method
 
+    # The same model with the tip left where the keypoint head puts it (its row).
+    keypoints_only = CropKeypointModel(crop.path, needle_from_mask=False) if crop.needle_from_mask else None
     names = (
         "crop_median_keypoints",
         "detector",
@@ -98,12 +100,8 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
                 med = rd.keypoints_xy
                 cands += [("detector", d.keypoints_xy[3], d.keypoints_xy[4]), ("crop", k[3], k[4])]
                 cands.append(("crop_median", med[3], med[4]))
-                if crop.needle_from_mask:  # the same crops, the tip left where the keypoints put it
-                    crop.needle_from_mask = False
-                    try:
-                        (kd,) = crop.refine_detections(img, [d])
-                    finally:
-                        crop.needle_from_mask = True
+                if keypoints_only is not None:
+                    (kd,) = keypoints_only.refine_detections(img, [d])
                     cands.append(("crop_median_keypoints", kd.keypoints_xy[3], kd.keypoints_xy[4]))
             # The dial refinement's needle line (found over all directions), seeded by
             # either centre; "polished": the crop model's centre, its needle turned to
