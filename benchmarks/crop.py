@@ -55,7 +55,11 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     from pipeline.schema import GaugeSpec, Method
 
     # The same model with the tip left where the keypoint head puts it (its row).
-    keypoints_only = CropKeypointModel(crop.path, needle_from_mask=False) if crop.needle_from_mask else None
+    keypoints_only = (
+        CropKeypointModel(crop.path, needle_from_mask=False, marks_at_peak=crop.marks_at_peak)
+        if crop.needle_from_mask
+        else None
+    )
     names = (
         "crop_median_keypoints",
         "detector",
@@ -324,12 +328,14 @@ def main(
     n: int,
     seed: int,
     conf: float = 0.05,
+    marks_at_peak: bool = False,
 ) -> int:
     from datasets.real_needles import load_split
     from datasets.scene import SceneParams, render_scene
 
-    detector, crop = PoseModel(detector_path), CropKeypointModel(crop_path)
-    print(f"stage 1: {detector_path} (conf >= {conf}); stage 2: {crop_path}")
+    detector, crop = PoseModel(detector_path), CropKeypointModel(crop_path, marks_at_peak=marks_at_peak)
+    peak = ", the marks at their heatmaps' peaks" if crop.marks_at_peak else ""
+    print(f"stage 1: {detector_path} (conf >= {conf}); stage 2: {crop_path}{peak}")
     if real is not None:
         samples = [
             s

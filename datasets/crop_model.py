@@ -525,8 +525,9 @@ def load_decoded(checkpoint: Path | dict):
 
 
 def export_onnx(checkpoint: Path, dest: Path, *, status: str = "preview") -> Path:
-    """The decoded network (crop pixels, spread, visibility, needle mask) as ONNX opset 17 at ``dest``,
-    with the metadata the reader checks (:class:`pipeline.detector.CropKeypointModel`)."""
+    """The decoded network (crop pixels, spread, visibility, needle mask, heatmaps) as ONNX
+    opset 17 at ``dest``, with the metadata the reader checks
+    (:class:`pipeline.detector.CropKeypointModel`)."""
     import onnx
     import torch
 
@@ -554,6 +555,7 @@ def export_onnx(checkpoint: Path, dest: Path, *, status: str = "preview") -> Pat
         "gauge_reader_status": status,
         "step": str(state["step"]),
         "needle_mask_stride": str(STRIDE),
+        "heatmap_stride": str(STRIDE),
     }
     del m.metadata_props[:]
     for k, v in meta.items():

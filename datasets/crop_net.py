@@ -83,7 +83,9 @@ def build_net(width: tuple[int, ...] = (24, 48, 96, 160, 224), fpn: int = 64):
 
     class Decoded(nn.Module):
         """The exported graph: crop pixels (N, 5, 2), spread (N, 5) crop px, visibility
-        (N, 5), the needle mask's probability (N, h, w) on the stride-4 grid."""
+        (N, 5), the needle mask's probability (N, h, w) on the stride-4 grid, and each
+        keypoint's heatmap as probabilities (N, 5, h, w): the reader places the marks
+        from them (:func:`pipeline.crop.marks_from_heatmaps`)."""
 
         def __init__(self, net) -> None:
             super().__init__()
@@ -92,7 +94,9 @@ def build_net(width: tuple[int, ...] = (24, 48, 96, 160, 224), fpn: int = 64):
         def forward(self, x):
             logits, vis, mask = self.net(x)
             xy, spread = soft_argmax(logits)
-            return xy, spread, torch.sigmoid(vis), torch.sigmoid(mask)
+            n, k, h, w = logits.shape
+            heat = torch.softmax(logits.reshape(n, k, h * w), dim=-1).reshape(n, k, h, w)
+            return xy, spread, torch.sigmoid(vis), torch.sigmoid(mask), heat
 
     return CropNet(), Decoded
 

@@ -107,6 +107,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             real=Path(args.real) if args.real else None,
             n=args.n if args.n != 200 else 60,
             seed=args.seed + 20_000,
+            marks_at_peak=args.marks_at_peak,
         )
     if args.what == "click":
         from benchmarks.click import main as bench_click
@@ -363,6 +364,11 @@ def _add_bench(sub) -> None:
         "--n", type=int, default=200, help="readings per row (geometry) or scenes per set (model)"
     )
     bn.add_argument("--seed", type=int, default=0)
+    bn.add_argument(
+        "--marks-at-peak",
+        action="store_true",
+        help="'crop': place the marks at their heatmaps' peaks (CropKeypointModel(marks_at_peak=True))",
+    )
     bn.add_argument("--weights", help="'clone': .pt weights to fine-tune (default: the bundled ones)")
     bn.add_argument("--types", type=int, default=3, help="'clone': new gauge types")
     bn.add_argument("--synthetic", type=int, default=150, help="'clone': generic scenes mixed in")

@@ -175,3 +175,46 @@ def needle_tip_from_mask(
     turn = float(np.arctan2((wr * np.sin(rel)).sum(), (wr * np.cos(rel)).sum()))
     a = base + turn
     return c + length * np.array([np.cos(a), np.sin(a)])
+
+
+PEAK_HALF_CELLS = 3
+"""Half side, in heatmap cells, of the window about a mark heatmap's peak that
+places start and end."""
+
+
+def marks_from_heatmaps(heatmaps: np.ndarray, keypoints_xy: np.ndarray, stride: int) -> np.ndarray:
+    """The keypoints (5, 2) with the scale marks placed where their heatmaps commit.
+
+    ``heatmaps`` (5, h, w): each keypoint's probability over the cells of a
+    stride-``stride`` grid (cell (i, j) centred on crop pixel ``stride * j +
+    (stride - 1) / 2``); ``keypoints_xy``: the heatmaps' means (the soft-argmax),
+    crop pixels.  On real photos the marks' heatmaps spread along the scale's arc,
+    and start's often has a second mode at end's place: their mean lies inside the
+    circle, or between the two ends (a quarter of the real development gauges had
+    marks under radius ratio 0.4 that way, 1 % with this decoding;
+    ``docs/experiments/2026-12-18-crop-marks-decoding.md``).  Start and end are the
+    mean of the (2 :data:`PEAK_HALF_CELLS` + 1)² cells about their peak; mid keeps
+    its mean's direction from the centre (the arc's middle) at the heatmap's mean
+    distance from the centre.  Centre and tip are left as they are."""
+    hm = np.asarray(heatmaps, dtype=np.float64)
+    out = np.array(keypoints_xy, dtype=np.float64, copy=True)
+    _, h, w = hm.shape
+    xs = np.arange(w) * stride + (stride - 1) / 2
+    ys = np.arange(h) * stride + (stride - 1) / 2
+    for k in (0, 2):
+        iy, ix = np.unravel_index(int(np.argmax(hm[k])), (h, w))
+        y0, y1 = max(iy - PEAK_HALF_CELLS, 0), iy + PEAK_HALF_CELLS + 1
+        x0, x1 = max(ix - PEAK_HALF_CELLS, 0), ix + PEAK_HALF_CELLS + 1
+        win = hm[k, y0:y1, x0:x1]
+        mass = float(win.sum())
+        if mass > 0:
+            out[k] = [(win.sum(0) * xs[x0:x1]).sum() / mass, (win.sum(1) * ys[y0:y1]).sum() / mass]
+    c = out[3]
+    mid = hm[1]
+    total = float(mid.sum())
+    u = out[1] - c
+    norm = float(np.linalg.norm(u))
+    if total > 0 and norm > 1e-6:
+        r = np.hypot(xs[None, :] - c[0], ys[:, None] - c[1])
+        out[1] = c + u / norm * float((mid * r).sum() / total)
+    return out

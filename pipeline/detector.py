@@ -383,8 +383,9 @@ all of them is one it has learnt."""
 
 CROP_KIND = "crop_keypoints"
 """ONNX metadata ``gauge_reader_kind`` of a second-stage crop keypoint model."""
-CROP_OUTPUTS = ("keypoints_xy", "spread_px", "visibility", "needle_mask")
-"""The crop model's outputs; a model without the last (before the needle mask) still reads."""
+CROP_OUTPUTS = ("keypoints_xy", "spread_px", "visibility", "needle_mask", "heatmaps")
+"""The crop model's outputs; a model without the last (before the marks were placed from
+the heatmaps), or without the last two (before the needle mask), still reads."""
 
 
 @dataclass(frozen=True)
@@ -412,7 +413,12 @@ class CropKeypointModel:
     """
 
     def __init__(
-        self, path: str | os.PathLike, *, threads: int | None = None, needle_from_mask: bool = True
+        self,
+        path: str | os.PathLike,
+        *,
+        threads: int | None = None,
+        needle_from_mask: bool = True,
+        marks_at_peak: bool = False,
     ) -> None:
         self.path = Path(path)
         self.session = _session(self.path, threads)
@@ -435,10 +441,17 @@ class CropKeypointModel:
         self.metadata = meta
         self.status = meta.get(STATUS_KEY, "")
         outputs = tuple(o.name for o in self.session.get_outputs())
-        if outputs not in (CROP_OUTPUTS, CROP_OUTPUTS[:3]):
+        if outputs not in (CROP_OUTPUTS, CROP_OUTPUTS[:4], CROP_OUTPUTS[:3]):
             raise ModelFileError(f"{self.path}: outputs must be {', '.join(CROP_OUTPUTS)}; got {outputs}")
-        self.has_mask = len(outputs) == 4
+        self.has_mask = len(outputs) >= 4
+        self.has_heatmaps = len(outputs) == 5
+        self.marks_at_peak = marks_at_peak and self.has_heatmaps
+        """Place start, mid and end where their heatmaps peak
+        (:func:`pipeline.crop.marks_from_heatmaps`) instead of at their means: off by
+        default (measured: three times the real photos read, but more synthetic
+        readings confidently wrong; docs/experiments/2026-12-18-crop-marks-at-peak.md)."""
         self.mask_stride = int(meta.get("needle_mask_stride", "4"))
+        self.heatmap_stride = int(meta.get("heatmap_stride", "4"))
         self.needle_from_mask = needle_from_mask and self.has_mask
         """Turn each crop's tip to the needle mask's direction
         (:func:`pipeline.crop.needle_tip_from_mask`)."""
@@ -457,11 +470,16 @@ class CropKeypointModel:
         self, crops_bgr: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """:meth:`infer` and the needle mask (N, h, w), its probability a cell on the
-        stride-``mask_stride`` grid (None for a model without one)."""
-        from .crop import crops_to_input
+        stride-``mask_stride`` grid (None for a model without one).  With
+        ``marks_at_peak``, the marks are placed from the model's heatmaps
+        (:func:`pipeline.crop.marks_from_heatmaps`)."""
+        from .crop import crops_to_input, marks_from_heatmaps
 
         out = self.session.run(None, {self.input_name: crops_to_input(crops_bgr)})
         xy, spread, vis = (a.astype(np.float64) for a in out[:3])
+        if self.marks_at_peak:
+            stride = self.heatmap_stride
+            xy = np.stack([marks_from_heatmaps(h, k, stride) for h, k in zip(out[4], xy, strict=True)])
         return xy, spread, vis, (out[3].astype(np.float64) if self.has_mask else None)
 
     def affine(self, box_xyxy: np.ndarray, rotation_deg=0.0, scale=1.0, shift_xy=(0.0, 0.0)) -> np.ndarray:

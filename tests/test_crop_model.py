@@ -31,6 +31,8 @@ def test_onnx_decoding_matches_pytorch_on_the_same_weights(crop_model):
     assert np.abs(spread - np.array(ref["spread_px"])).max() <= 0.01
     assert np.abs(vis - np.array(ref["visibility"])).max() <= 1e-4
     assert crop_model.has_mask and np.abs(mask - np.array(ref["needle_mask"])).max() <= 1e-4
+    at_peak = CropKeypointModel(DEFAULT_CROP_MODEL, marks_at_peak=True).infer(crops)[0]
+    assert np.abs(at_peak - np.array(ref["keypoints_xy_at_peak"])).max() <= 0.01
 
 
 def test_metadata_names_the_crop_and_the_keypoints(crop_model):
@@ -82,3 +84,47 @@ def test_the_needle_mask_turns_only_the_tip_and_keeps_its_distance():
     a, b = turned[4] - c, kept[4] - c
     turn = abs(np.degrees(np.arctan2(a[0] * b[1] - a[1] * b[0], a @ b)))
     assert turn <= 20.0  # within the cone about the keypoints' needle (pipeline.crop.NEEDLE_CONE_DEG)
+
+
+def _ring_heatmaps(centre, radius, arcs_deg, h=48, stride=4):
+    """Heatmaps (5, h, h) whose marks' mass lies on a ring about ``centre`` (crop px):
+    ``arcs_deg`` gives, per mark, [(from, to, weight), ...]; centre and tip one cell."""
+    xs = np.arange(h) * stride + (stride - 1) / 2
+    gx, gy = np.meshgrid(xs, xs)
+    r = np.hypot(gx - centre[0], gy - centre[1])
+    ang = np.degrees(np.arctan2(gy - centre[1], gx - centre[0])) % 360
+    hm = np.zeros((5, h, h))
+    for k, arcs in enumerate(arcs_deg):
+        for lo, hi, wgt in arcs:
+            on = (np.abs(r - radius) <= stride) & (ang >= lo) & (ang <= hi)
+            hm[k] += wgt * on / on.sum()
+    hm[3, h // 2, h // 2] = hm[4, h // 2, 0] = 1.0
+    mean = np.stack([(hm.sum(1) * xs).sum(-1), (hm.sum(2) * xs).sum(-1)], axis=-1)
+    return hm, mean
+
+
+def test_marks_sit_on_the_scale_arc_where_their_heatmaps_spread_along_it():
+    from pipeline.crop import marks_from_heatmaps
+
+    c = np.array([97.5, 97.5])
+    # start: two modes (its own at 135 deg, 0.6; end's place at 45 deg, 0.4); mid spread
+    # over the upper half of the arc; end one mode at 45 deg (image y down).
+    hm, mean = _ring_heatmaps(c, 70.0, [[(130, 140, 0.6), (40, 50, 0.4)], [(190, 350, 1.0)], [(40, 50, 1.0)]])
+    xy = marks_from_heatmaps(hm, mean, 4)
+    radii = np.linalg.norm(xy[:3] - xy[3], axis=1)
+    assert np.linalg.norm(mean[:3] - c, axis=1).min() < 0.75 * 70  # the means fall inside the circle
+    np.testing.assert_allclose(radii, 70.0, atol=4.0)
+    angles = np.degrees(np.arctan2(xy[:3, 1] - c[1], xy[:3, 0] - c[0])) % 360
+    np.testing.assert_allclose(angles, [135.0, 270.0, 45.0], atol=4.0)
+    np.testing.assert_array_equal(xy[3:], mean[3:])  # centre and tip untouched
+
+
+def test_marks_at_peak_move_only_the_marks():
+    img = cv2.imread(str(Path(__file__).parents[1] / "static" / "samples" / "real-1.jpg"))
+    box = np.array([[64.0, 41.0, 358.0, 328.0]])
+    mean = CropKeypointModel(DEFAULT_CROP_MODEL)
+    peak = CropKeypointModel(DEFAULT_CROP_MODEL, marks_at_peak=True)
+    assert mean.has_heatmaps and not mean.marks_at_peak and peak.marks_at_peak
+    a, b = peak.predict(img, box)[0].keypoints_xy, mean.predict(img, box)[0].keypoints_xy
+    np.testing.assert_allclose(a[3:], b[3:], atol=1e-9)
+    assert np.abs(a[:3] - b[:3]).max() > 0.5
