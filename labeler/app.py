@@ -66,6 +66,10 @@ class ClientSession:
         self.image_wh = (1, 1)
         self.image_handle = None
         client.scene.set_up_direction("-y")
+        # A flat photo needs no shadows: their maps cost the browser more than the photo
+        # itself (software WebGL, gauge bench click).
+        client.scene.configure_default_lights(enabled=True, cast_shadow=False)
+        client.scene.configure_environment_map(None)
         self.marks = LabelScene(self)
         self.mode = "Label"
         self._build_panel(client.gui)
