@@ -31,6 +31,11 @@ NO_SCALE_FLAG = "no_scale"
 """Flag of readings made with no scale given: the value is the needle's position 0-1."""
 
 
+AUTO_SCALE_FLAG = "auto_scale"
+"""Flag of readings made with the scale the dial's numerals proposed (``--scale auto``):
+nobody registered it, so they are for a person to check."""
+
+
 NO_SCALE_HINT = (
     "no scale given: values are the needle's position on the sweep (0-1); for a value give "
     "--min and --max (and --unit, --sweep DEG for the dial's layout) or --spec FILE.json"
@@ -220,6 +225,7 @@ def _read_images(args: argparse.Namespace, choice: SpecChoice) -> int:
         marker_mm=args.marker_mm,
         refine=not args.no_dial_refine,
     )
+    ocr = _auto_scale_reader(args)
     bad = unscaled = 0
     for path, image, error in each_image(args.paths, progress=not args.json):
         if error is not None:
@@ -236,17 +242,66 @@ def _read_images(args: argparse.Namespace, choice: SpecChoice) -> int:
             _emit(reading_to_json(r, image=str(path), image_size=[w, h]), args)
             continue
         for i, res in enumerate(results):
+            proposal = None
+            if ocr is not None and not choice.scaled(path):
+                res, proposal = _read_with_proposed_scale(image, res, ocr, config)
             reading = res.reading
-            if not choice.scaled(path):
+            if proposal is not None and proposal.ok:
+                reading = reading.model_copy(update={"flags": (*reading.flags, AUTO_SCALE_FLAG)})
+            elif not choice.scaled(path):
                 unscaled += 1
                 reading = reading.model_copy(update={"flags": (*reading.flags, NO_SCALE_FLAG)})
             record = result_to_json(
                 res, image=str(path), gauge_index=i, image_wh=(w, h), reading=reading, aruco=False
             )
+            if proposal is not None:
+                record["scale_proposal"] = proposal.to_json()
             _emit(record, args)
     if unscaled and not args.json:
         print(NO_SCALE_HINT, file=sys.stderr, flush=True)
     return 1 if bad else 0
+
+
+def _auto_scale_reader(args: argparse.Namespace):
+    """The numeral reader ``--scale auto`` needs (None without it)."""
+    if args.scale != "auto":
+        return None
+    from pipeline.numerals import DialOcr
+
+    try:
+        return DialOcr()
+    except ModelFileError as e:
+        raise UsageError(str(e)) from e
+
+
+def _read_with_proposed_scale(image, res, ocr, config: ReadConfig):
+    """``res`` read again with the scale its dial's numerals propose (min, max, unit,
+    direction and the layout they fix: read as a registered type would be), and the
+    proposal; ``res`` as it was where no scale is proposed."""
+    from dataclasses import replace
+
+    from pipeline.inference import read_detection
+
+    d = res.detection
+    proposal = ocr.propose(image, d.box_xyxy, d.keypoints_xy)
+    if not proposal.ok:
+        return res, proposal
+    spec = GaugeSpec(
+        id="auto",
+        name="scale from numerals",
+        unit=proposal.unit or "",
+        min_value=proposal.min_value,
+        max_value=proposal.max_value,
+        direction=proposal.direction,
+        layout=proposal.layout,
+    )  # propose_scale gives min < max and a layout that validates
+    c = config
+    reading = read_detection(
+        image, d, spec, c.method, c.params, c.refine, c.refine_params, refine_seed=c.refine_seed
+    )
+    if "preview_model" in res.reading.flags:
+        reading = reading.model_copy(update={"flags": (*reading.flags, "preview_model")})
+    return replace(res, spec=spec, reading=reading), proposal
 
 
 def each_image(where: list[str], *, progress: bool):
@@ -269,8 +324,12 @@ def each_image(where: list[str], *, progress: bool):
 
 def _cmd_read(args: argparse.Namespace) -> int:
     if args.store:
+        if args.scale == "auto":
+            raise UsageError("--scale auto reads images: a workspace's gauge types hold their scales")
         return _read_workspace(args)
     choice = _spec_from_args(args)
+    if args.scale == "auto" and args.keypoints:
+        raise UsageError("--scale auto reads the numerals on the photo: it needs images, not --keypoints")
     if args.keypoints:
         if args.paths:
             raise UsageError("give image PATHs or --keypoints FILE, not both")
@@ -390,6 +449,12 @@ def add_parsers(sub) -> None:
         "--no-crop-model", action="store_true", help="use the detector's own keypoints, no second stage"
     )
     rd.add_argument("--json", action="store_true", help="one JSON object per line per gauge")
+    rd.add_argument(
+        "--scale",
+        choices=("auto",),
+        help="auto: where no scale is given, read each gauge with the scale its dial's numerals propose "
+        "(gauge scale; flag auto_scale, the proposal in field scale_proposal; needs rapidocr)",
+    )
     rd.add_argument(
         "--store",
         action="store_true",

@@ -4,7 +4,10 @@
 A public contract other tools parse: fields are added, never renamed or dropped.
 Every record carries :data:`FIELDS`; a gauge the detector found also
 :data:`DETECTION_FIELDS` (``detector_keypoints`` only with a second stage), and
-one read with ``--aruco`` (or from a workspace) ``aruco``.
+one read with ``--aruco`` (or from a workspace) ``aruco``; one read with ``--scale
+auto`` ``scale_proposal`` (``gauge scale``'s record of the scale its numerals
+propose: :meth:`pipeline.numerals.ScaleProposal.to_json`; flag ``auto_scale`` where
+the reading used it).
 """
 
 from __future__ import annotations

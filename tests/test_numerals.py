@@ -170,3 +170,46 @@ def test_a_tie_between_unit_words_goes_to_the_first_read():
     for first, second in (("psi", "kPa"), ("kPa", "psi")):
         extra = [(first, C + (0, 40)), (second, C - (0, 40))]
         assert propose_scale(_tokens(values, angles, extra=extra), C).unit == first
+
+
+def test_gauge_read_scale_auto_reads_with_the_numerals_scale_and_says_so(tmp_path):
+    """A legible held-out synthetic dial (0-40, needle at 18.58; the benchmark's style) is
+    read on the scale its numerals propose; a real sample whose numerals give no
+    proposal stays a no-scale reading; a bad file does not stop the batch."""
+    import json
+
+    import cv2
+    from conftest import gauge_main
+
+    from benchmarks.scale import _clear_face
+    from datasets.scene import SceneParams, render_scene
+
+    params = SceneParams(
+        family="heldout", max_gauges=1, radius_frac=(0.25, 0.42), max_tilt_deg=15, marker_prob=0
+    )
+    scene = render_scene(np.random.default_rng(30022), params, faces=lambda r: _clear_face(r, "heldout"))
+    g = scene.gauges[0]
+    assert (g.spec.min_value, g.spec.max_value) == (0.0, 40.0)
+    dial = tmp_path / "dial.png"
+    cv2.imwrite(str(dial), scene.image)
+    bad = tmp_path / "truncated.jpg"
+    bad.write_bytes(Path("static/samples/real-1.jpg").read_bytes()[:500])
+    rc, out, _ = gauge_main("read", str(dial), str(bad), "--scale", "auto", "--json")
+    recs = {Path(r["image"]).name: r for r in map(json.loads, out.splitlines())}
+    assert rc == 1 and recs["truncated.jpg"]["reason"] == "bad_image"
+    r = recs["dial.png"]
+    assert r["scale_proposal"]["status"] == "ok" and (
+        r["scale_proposal"]["min"],
+        r["scale_proposal"]["max"],
+    ) == (
+        0.0,
+        40.0,
+    )
+    assert "auto_scale" in r["flags"] and "no_scale" not in r["flags"]
+    assert r["status"] == "ok" and abs(r["value"] - g.value) <= 0.02 * 40  # within 2 % of the scale
+    rc, out, _ = gauge_main("read", "static/samples/real-1.jpg", "--scale", "auto", "--json")
+    for rec in map(json.loads, out.splitlines()):
+        if rec["scale_proposal"]["status"] != "ok":
+            assert "no_scale" in rec["flags"] and "auto_scale" not in rec["flags"]
+    rc, _, err = gauge_main("read", str(tmp_path), "--store", "--scale", "auto")
+    assert rc == 2 and "--scale auto" in err
