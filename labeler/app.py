@@ -191,6 +191,7 @@ class ClientSession:
 
     def _clear_label_scene(self) -> None:
         self.marks.clear()
+        self.types.clear_numerals()
         if self.image_handle is not None:
             self.image_handle.remove()
             self.image_handle = None
@@ -255,6 +256,7 @@ class ClientSession:
         self.index = index % len(self.image_ids)
         image_id = self.image_ids[self.index]
         self.image = self.app.ws.load(image_id)
+        self.types.clear_numerals()
         h, w = self.image.shape[:2]
         self.image_wh = (w, h)
         gauges, self.versions = drafts_from_db(self.app.ws, image_id)
@@ -537,6 +539,7 @@ class LabelerApp:
         self._model_path = model_path
         self._model = None
         self._crop_model = None
+        self._dial_ocr = None
         self.refused: list[str] = []
         """Why each refused connection was refused (also printed)."""
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
@@ -641,6 +644,16 @@ class LabelerApp:
                 return None
             self._crop_model = CropKeypointModel(DEFAULT_CROP_MODEL)
         return self._crop_model
+
+    def dial_ocr(self):
+        """The numeral reader (rapidocr's bundled models), made on first use; raises
+        ModelFileError where rapidocr is not installed."""
+        with self._sessions_lock:
+            if self._dial_ocr is None:
+                from pipeline.numerals import DialOcr
+
+                self._dial_ocr = DialOcr()
+            return self._dial_ocr
 
     @property
     def port(self) -> int:

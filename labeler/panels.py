@@ -16,11 +16,12 @@ import numpy as np
 from datasets.clone import FaceError, make_clone_set
 from datasets.export import export_workspace
 from datasets.store import Workspace
+from pipeline.errors import GaugeError
 from pipeline.layout import HOUSING_MARGIN
 from pipeline.schema import Tick
 
 from .markup import md_text
-from .model import export_folder
+from .model import export_folder, world_from_pixel
 from .registry import (
     RegistryError,
     estimate_type_layout,
@@ -28,6 +29,8 @@ from .registry import (
     format_ticks,
     layout_text,
     parse_ticks,
+    proposal_keypoints,
+    proposal_text,
     save_type,
     spec_from_form,
     tick_position,
@@ -64,6 +67,9 @@ class TypePanel:
         self.busy = False
         self.tick_armed = False
         self._estimate = None
+        self._from_numerals = None
+        """The layout *Suggest from photo* proposed, registered while the sweep is left as filled."""
+        self._numeral_nodes: list = []
         self.reg_pick = gui.add_dropdown(
             "Type to edit", options=("(new)", *session._type_options()[1:]), initial_value="(new)"
         )
@@ -81,6 +87,7 @@ class TypePanel:
         self.reg_tick_value = gui.add_number("Value of the next clicked tick", initial_value=0.0)
         gui.add_button("Click a tick on the image").on_click(lambda _: self.arm_tick())
         gui.add_button("Estimate layout from labelled skeletons").on_click(lambda _: self.estimate_layout())
+        gui.add_button("Suggest from photo").on_click(lambda _: self.suggest())
         gui.add_button("Save type").on_click(lambda _: self.save())
         self.reg_info = gui.add_markdown("")
         self.clone_n = gui.add_number("Clones to render", initial_value=300, min=10, max=20000, step=10)
@@ -133,7 +140,7 @@ class TypePanel:
 
     def fill_form(self) -> None:
         tid = self.type_id()
-        self._estimate = None
+        self._estimate = self._from_numerals = None
         self.reg_use_est.value = False
         if tid is None:  # "(new)": an empty form, not the last type's values
             self.reg_name.value, self.reg_unit.value = "", ""
@@ -149,6 +156,62 @@ class TypePanel:
 
         self.reg_ticks.value = format_ticks(spec.ticks)
         self.reg_info.content = f"layout: {md_text(spec.layout)}" if spec.layout else "no layout registered"
+
+    def suggest(self) -> None:
+        """Fill the form from the numerals on the current photo (the active gauge, else
+        the models' best gauge), in a worker thread; the numerals read are drawn on the
+        photo, those the proposed scale uses in their own colour."""
+        sess = self.session
+        if sess.image is None or self.busy:
+            return
+        self.busy = True
+        self.reg_info.content = "reading the dial's numerals …"
+        g = sess.state.active_gauge if sess.state is not None else None
+
+        def run() -> None:
+            try:
+                found = proposal_keypoints(
+                    None if g is None else g.keypoints, sess.image, sess.app.model(), sess.app.crop_model()
+                )
+                if found is None:
+                    self.reg_info.content = "**No gauge:** label its start, mid, end and center first."
+                    return
+                proposal = sess.app.dial_ocr().propose(sess.image, *found)
+                self._show(proposal)
+            except GaugeError as e:  # rapidocr missing, a model file that does not load
+                self.reg_info.content = f"**Cannot read numerals:** {md_text(e)}"
+            finally:
+                self._done()
+
+        threading.Thread(target=run, daemon=True).start()
+
+    def _show(self, p) -> None:
+        self.clear_numerals()
+        sess = self.session
+        for i, n in enumerate(p.numerals):
+            self._numeral_nodes.append(
+                sess.client.scene.add_label(
+                    f"/numerals/{i}",
+                    n.text if n.used else f"{n.text} (not used)",
+                    position=world_from_pixel(*n.xy, sess.image_wh, z=-0.004),
+                    font_screen_scale=1.0 if n.used else 0.7,
+                )
+            )
+        if p.ok:
+            self.reg_min.value, self.reg_max.value = float(p.min_value), float(p.max_value)
+            if p.unit:
+                self.reg_unit.value = p.unit
+            self.reg_dir.value = p.direction.value
+            self.reg_sweep.value = round(p.layout.sweep_deg, 2)
+            self.reg_use_est.value = False
+            self._from_numerals = p.layout
+        self.reg_info.content = proposal_text(p)
+
+    def clear_numerals(self) -> None:
+        """Remove the numerals a suggestion drew on the photo."""
+        for node in self._numeral_nodes:
+            node.remove()
+        self._numeral_nodes = []
 
     def estimate_layout(self) -> None:
 
@@ -167,6 +230,10 @@ class TypePanel:
 
         try:
             layout = estimated_layout_to_register(self._estimate) if self.reg_use_est.value else None
+            numerals = self._from_numerals
+            as_filled = numerals is not None and float(self.reg_sweep.value) == round(numerals.sweep_deg, 2)
+            if layout is None and as_filled:
+                layout = numerals  # as proposed (the sweep left as filled), and it says so
             ticks = parse_ticks(self.reg_ticks.value)
             spec = spec_from_form(
                 ticks=ticks,

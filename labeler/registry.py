@@ -154,3 +154,40 @@ def estimated_layout_to_register(est: LayoutEstimate | None) -> DialLayout | Non
             "nearer face-on, or untick 'Use the estimated layout' and type the sweep"
         )
     return est.layout
+
+
+def proposal_keypoints(gauge_keypoints: np.ndarray | None, image: np.ndarray, detector, crop):
+    """(box xyxy, keypoints (5, 2)) that *Suggest from photo* reads the numerals about:
+    the active gauge's own points where start, mid, end and centre are labelled
+    (``gauge_keypoints`` (5, 3), its box derived from them), else the models' most
+    confident gauge on ``image``; None where neither gives one."""
+    from pipeline.layout import derive_box
+
+    if gauge_keypoints is not None and np.all(gauge_keypoints[:4, 2] > 0):
+        h, w = image.shape[:2]
+        return derive_box(gauge_keypoints, (w, h)), gauge_keypoints[:, :2].astype(float)
+    if detector is None:
+        return None
+    dets = detector.predict(image)
+    if crop is not None:
+        dets = crop.refine_detections(image, dets)
+    if not dets:
+        return None
+    best = max(dets, key=lambda d: d.score)
+    return best.box_xyxy, best.keypoints_xy
+
+
+def proposal_text(p) -> str:
+    """What the app says of a :class:`pipeline.numerals.ScaleProposal`."""
+    from .markup import md_text
+
+    if not p.ok:
+        return f"**No scale proposed:** {md_text(p.reason)}"
+    used = sum(n.used for n in p.numerals)
+    lay = p.layout
+    return (
+        f"From {used} of {len(p.numerals)} numerals read: **{p.min_value:g} to {p.max_value:g}** "
+        f"{p.unit or '(unit not read)'}, {p.direction.value}, sweep {lay.sweep_deg:.1f}° "
+        f"(confidence {p.confidence:.2f}). The numerals used are drawn on the photo: check and "
+        "edit the form, then *Save type* (the layout is registered as found from numerals)."
+    )

@@ -326,7 +326,9 @@ def propose_scale(
     # the marks matter to a reading; a photo's roll turns them all).
     rel = [float(signed_delta_deg(mid, a_)) for a_ in (start, end)]
     try:
-        layout = DialLayout(start_deg=round(rel[0], 2), mid_deg=0.0, end_deg=round(rel[1], 2))
+        layout = DialLayout(
+            start_deg=round(rel[0], 2), mid_deg=0.0, end_deg=round(rel[1], 2), source="numerals"
+        )
     except ValueError as e:
         return refuse(f"the fitted layout is degenerate: {e}")
     for name, mark, angle, value in (("start", start_xy, start, lo), ("end", end_xy, end, hi)):

@@ -130,6 +130,10 @@ class DialLayout(_Frozen):
     start_deg: Annotated[float, Field(ge=-360.0, le=360.0)]
     mid_deg: Annotated[float, Field(ge=-360.0, le=360.0)]
     end_deg: Annotated[float, Field(ge=-360.0, le=360.0)]
+    source: Literal["numerals"] | None = None
+    """Where the layout came from: ``numerals`` when the dial's printed numbers gave
+    it (:mod:`pipeline.numerals`: ``gauge scale``, the app's *Suggest from photo*);
+    None when it was typed or estimated from labelled skeletons."""
 
     @model_validator(mode="after")
     def _distinct(self) -> DialLayout:

@@ -182,3 +182,40 @@ def test_draw_a_gauges_box_by_hand(tmp_path):
         row = _wait(stored, what="the drawn box stored")
         assert np.abs(row.box_xyxy - [200.0, 150.0, 760.0, 620.0]).max() < 12, row.box_xyxy
         assert np.allclose(np.array(cam.wxyz), [1, 0, 0, 0], atol=1e-3)  # no pan, no tilt
+
+
+def test_suggest_from_photo_fills_the_form_from_the_dials_numerals(tmp_path):
+    """A legible synthetic dial (0-40 MPa, the scale benchmark's style) in a fresh
+    workspace: *Suggest from photo* fills min, max and sweep from its numerals (the
+    models place the gauge), draws the numerals, and the type saved keeps the layout
+    as found from numerals."""
+    from benchmarks.scale import _clear_face
+    from datasets.scene import SceneParams, render_scene
+    from datasets.store import Workspace
+
+    params = SceneParams(
+        family="heldout", max_gauges=1, radius_frac=(0.25, 0.42), max_tilt_deg=15, marker_prob=0
+    )
+    scene = render_scene(np.random.default_rng(30022), params, faces=lambda r: _clear_face(r, "heldout"))
+    photo = tmp_path / "dial.png"
+    cv2.imwrite(str(photo), scene.image)
+    root = tmp_path / "ws"
+    with Workspace(root) as ws:
+        ws.import_images([photo])
+    with app_in_browser(root) as (app, _browser, page, sess):
+        _ready(page, sess)
+        page.get_by_text("Gauge types").first.click()
+        page.get_by_role("button", name="Suggest from photo").click()
+        _wait(lambda: "numerals read" in sess.types.reg_info.content, what="the proposal", timeout=90)
+        t = sess.types
+        assert (t.reg_min.value, t.reg_max.value) == (0.0, 40.0)
+        truth = scene.gauges[0].spec.layout.sweep_deg
+        assert abs(t.reg_sweep.value - truth) <= 3.0
+        assert t._numeral_nodes  # drawn on the photo
+        _wait(lambda: page.get_by_label("Max", exact=True).input_value() == "40", what="the page's form")
+        t.reg_name.value = "from numerals"
+        page.get_by_role("button", name="Save type").click()
+        _wait(lambda: t.reg_info.content.startswith("saved"), what="the saved type")
+        (spec,) = [s for s in app.ws.gauge_types().values() if s.name == "from numerals"]
+        assert spec.layout is not None and spec.layout.source == "numerals"
+        assert (spec.min_value, spec.max_value) == (0.0, 40.0)
