@@ -22,6 +22,8 @@ if TYPE_CHECKING:
     from .app import ClientSession
 
 FOV_DEG = 20.0
+FLAT_TOL_DEG = 0.2
+"""A camera turned further than this from face-on (or rolled) is put back."""
 GUI_FREE_FRACTION = 0.72
 """Share of the view's width left of the control panel (viser's large control width)."""
 
@@ -38,7 +40,7 @@ class PhotoView:
         self._pan_from = None
         self._panned_at = -1e9
         sess.client.scene.on_rect_select()(self.on_box)
-        sess.client.camera.on_update(self._first_camera_report)
+        sess.client.camera.on_update(self._camera_moved)
 
     def face_on(self, box_xyxy: np.ndarray | None = None, *, fill: float = 1.15) -> None:
         """Look at the image plane face-on with a narrow field of view (nearly
@@ -128,12 +130,27 @@ class PhotoView:
         y = look[1] + (sy - 0.5) * view_h
         return pixel_from_world(x, y, self.s.image_wh)
 
-    def _first_camera_report(self, _camera) -> None:
-        # The browser reports its own initial camera once it is up; that report can
-        # overwrite the pose set at connect time, so set it again once.
+    def _camera_moved(self, cam) -> None:
+        """Every camera report of the browser.  The first can overwrite the pose set at
+        connect time, so it is set again once.  After that, a camera the browser
+        turned (viser's arrow keys orbit it; its W / S move it off the photo's plane)
+        is put back face-on over the same point of the photo, at the same distance:
+        the photo never stays tilted, and W / A / S / D / Q / E only zoom and pan."""
         if not self.camera_fixed:
             self.camera_fixed = True
             if self.s.mode == "Review":
                 self.s.review.frame()
             else:
                 self.face_on()
+            return
+        from viser import transforms as tf
+
+        R = tf.SO3(np.asarray(cam.wxyz, float)).as_matrix()
+        look, pos = np.array(cam.look_at, float), np.array(cam.position, float)
+        tilted = R[2, 2] < np.cos(np.radians(FLAT_TOL_DEG)) or R[1, 1] < np.cos(np.radians(FLAT_TOL_DEG))
+        if not tilted and abs(look[2]) < 1e-6:
+            return
+        d = float(np.linalg.norm(pos - look)) if tilted else float(abs(pos[2]))
+        cam.position = (look[0], look[1], -d)
+        cam.look_at = (look[0], look[1], 0.0)
+        cam.up_direction = (0.0, -1.0, 0.0)

@@ -219,3 +219,23 @@ def test_suggest_from_photo_fills_the_form_from_the_dials_numerals(tmp_path):
         (spec,) = [s for s in app.ws.gauge_types().values() if s.name == "from numerals"]
         assert spec.layout is not None and spec.layout.source == "numerals"
         assert (spec.min_value, spec.max_value) == (0.0, 40.0)
+
+
+def test_viser_camera_keys_never_leave_the_photo_tilted(tmp_path):
+    root = open_demo_workspace(tmp_path)
+    with app_in_browser(root) as (_app, _browser, page, sess):
+        _ready(page, sess)
+        cam = sess.client.camera
+        look0 = np.array(cam.look_at)
+        for key in ("ArrowUp", "ArrowLeft", "KeyW"):
+            page.keyboard.down(key)
+            page.wait_for_timeout(400)
+            page.keyboard.up(key)
+            _wait(
+                lambda: (
+                    np.allclose(np.array(cam.wxyz), [1, 0, 0, 0], atol=1e-3) and abs(cam.look_at[2]) < 1e-6
+                ),
+                what=f"the face-on camera after {key}",
+            )
+        # Turning it back keeps the point of the photo in view (W zooms, nothing pans).
+        assert np.allclose(np.array(cam.look_at)[:2], look0[:2], atol=0.05)
