@@ -5,7 +5,8 @@ The app on a fresh copy of the demo workspace; on each unlabelled image the five
 keypoints are clicked one after another.  Each time is from the mouse press until
 a screenshot of the pixels round the click point differs from the one taken before
 it (the marker drawn): it includes the screenshot's own cost, so it errs long.
-Software WebGL, so a desktop with a GPU draws faster.
+A second row measures the floor of any change on screen: a marker the server adds
+with no click and no app code.  Software WebGL, so a desktop with a GPU draws faster.
 """
 
 from __future__ import annotations
@@ -76,6 +77,23 @@ def main(*, images: int = 3) -> int:
                                 times.append(time.perf_counter() - t0)
                                 break
                         page.wait_for_timeout(300)
+                # The floor: a marker added by the server with no click and no app code.
+                floor = []
+                for i in range(10):
+                    u, v = TARGETS[i % len(TARGETS)]
+                    world = world_from_pixel(u + 25.0 * (1 + i // len(TARGETS)), v, sess.image_wh, z=-0.002)
+                    vp = page.viewport_size
+                    x, y = page_position(sess.client.camera, world, (vp["width"], vp["height"]))
+                    before = _grab(page, x, y)
+                    t0 = time.perf_counter()
+                    sess.client.scene.add_icosphere(
+                        f"/floor/{i}", radius=0.01, color=(255, 0, 0), position=world
+                    )
+                    while time.perf_counter() - t0 < 5.0:
+                        if np.abs(_grab(page, x, y) - before).mean() > 3.0:
+                            floor.append(time.perf_counter() - t0)
+                            break
+                    page.wait_for_timeout(300)
                 shots = []
                 for _ in range(10):
                     t0 = time.perf_counter()
@@ -84,10 +102,14 @@ def main(*, images: int = 3) -> int:
                 browser.close()
         finally:
             app.stop()
-    t = np.array(times) * 1000
     print(f"one screenshot of the click point alone: median {np.median(shots) * 1000:.0f} ms")
-    print(f"click → marker on screen, {len(t)} of {images * len(TARGETS)} clicks drawn within 5 s")
-    print("| median ms | p90 ms | max ms |\n|---|---|---|")
-    if len(t):
-        print(f"| {np.median(t):.0f} | {np.percentile(t, 90):.0f} | {t.max():.0f} |")
+    print(f"click → marker on screen, {len(times)} of {images * len(TARGETS)} clicks drawn within 5 s")
+    print("| from | median ms | p90 ms | max ms |\n|---|---|---|---|")
+    for label, ts in (
+        ("a click on the photo to its marker", times),
+        ("a marker the server adds, no click, no app code (the floor)", floor),
+    ):
+        t = np.array(ts) * 1000
+        if len(t):
+            print(f"| {label} | {np.median(t):.0f} | {np.percentile(t, 90):.0f} | {t.max():.0f} |")
     return 0
