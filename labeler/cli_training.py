@@ -61,37 +61,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         return bench_augment(n=args.n if args.n != 200 else 60, seed=args.seed)
     if args.what == "model":
-        from benchmarks.model import main as bench_model
-
-        models = [Path(m) for m in (args.model or [str(DEFAULT_MODEL)])]
-        for m in models:
-            if not m.is_file():
-                raise UsageError(f"model file not found: {m}")
-        real = Path(args.real) if args.real else None
-        names = {
-            "one": (False, False),
-            "refine": (False, True),
-            "two": (True, False),
-            "two+refine": (True, True),
-        }
-        try:
-            modes = tuple(names[m] for m in args.modes.split(","))
-        except KeyError as e:
-            raise UsageError(f"--modes: unknown mode {e}; choose from {', '.join(names)}") from None
-        crop_path = None if args.no_crop_model else Path(args.crop_model or DEFAULT_CROP_MODEL)
-        if crop_path is not None and not crop_path.is_file():
-            raise UsageError(f"crop model file not found: {crop_path}")
-        return bench_model(
-            crop_path=crop_path,
-            refine_seed=args.refine_seed,
-            models=models,
-            out_dir=Path(args.out),
-            n=args.n,
-            seed=args.seed + 10_000,
-            real_root=real,
-            modes=modes,
-            at_rest=args.at_rest,
-        )
+        return _bench_model(args)
     if args.what == "scale":
         from benchmarks.scale import main as bench_scale
 
@@ -127,24 +97,64 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         return bench_arch(n=args.n if args.n != 200 else 30)
     if args.what == "clone":
-        from benchmarks.clone import main as bench_clone
-
-        model = Path(args.model[0]) if args.model else DEFAULT_MODEL
-        weights = Path(args.weights) if args.weights else DEFAULT_MODEL.with_suffix(".pt")
-        for f in (model, weights):
-            if not f.is_file():
-                raise UsageError(f"file not found: {f}")
-        return bench_clone(
-            weights=weights,
-            model=model,
-            out_dir=Path(args.out) / "clone",
-            types=args.types,
-            n=args.n if args.n != 200 else 300,
-            synthetic=args.synthetic,
-            test=args.test,
-            epochs=args.epochs,
-        )
+        return _bench_clone(args)
     raise UsageError(f"unknown benchmark {args.what!r}")
+
+
+def _bench_model(args: argparse.Namespace) -> int:
+    """``gauge bench model``: the detector(s) and the reader's modes (benchmarks/model.py)."""
+    from benchmarks.model import main as bench_model
+
+    models = [Path(m) for m in (args.model or [str(DEFAULT_MODEL)])]
+    for m in models:
+        if not m.is_file():
+            raise UsageError(f"model file not found: {m}")
+    real = Path(args.real) if args.real else None
+    names = {
+        "one": (False, False),
+        "refine": (False, True),
+        "two": (True, False),
+        "two+refine": (True, True),
+    }
+    try:
+        modes = tuple(names[m] for m in args.modes.split(","))
+    except KeyError as e:
+        raise UsageError(f"--modes: unknown mode {e}; choose from {', '.join(names)}") from None
+    crop_path = None if args.no_crop_model else Path(args.crop_model or DEFAULT_CROP_MODEL)
+    if crop_path is not None and not crop_path.is_file():
+        raise UsageError(f"crop model file not found: {crop_path}")
+    return bench_model(
+        crop_path=crop_path,
+        refine_seed=args.refine_seed,
+        models=models,
+        out_dir=Path(args.out),
+        n=args.n,
+        seed=args.seed + 10_000,
+        real_root=real,
+        modes=modes,
+        at_rest=args.at_rest,
+    )
+
+
+def _bench_clone(args: argparse.Namespace) -> int:
+    """``gauge bench clone``: onboarding a new gauge type from clones (benchmarks/clone.py)."""
+    from benchmarks.clone import main as bench_clone
+
+    model = Path(args.model[0]) if args.model else DEFAULT_MODEL
+    weights = Path(args.weights) if args.weights else DEFAULT_MODEL.with_suffix(".pt")
+    for f in (model, weights):
+        if not f.is_file():
+            raise UsageError(f"file not found: {f}")
+    return bench_clone(
+        weights=weights,
+        model=model,
+        out_dir=Path(args.out) / "clone",
+        types=args.types,
+        n=args.n if args.n != 200 else 300,
+        synthetic=args.synthetic,
+        test=args.test,
+        epochs=args.epochs,
+    )
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:

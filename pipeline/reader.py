@@ -237,29 +237,10 @@ def read_skeleton(
         return unavailable(*refused, flags=tuple(flags), **base)
 
     # The value on the registered scale.
-    sp = scale_position(float(angles[0]), float(angles[1]), float(angles[2]), needle_deg)
     base |= {"needle_angle_deg": needle_deg, "needle_source": needle_source}
-    if sp.direction != spec.direction:
-        return unavailable(
-            Reason.DIRECTION_MISMATCH,
-            f"the mid mark says the scale runs {sp.direction.value}, the spec says {spec.direction.value}",
-            flags=tuple(flags),
-            **base,
-        )
-    position = sp.position
-    tol = params.end_stop_tolerance
-    if not -tol <= position <= 1.0 + tol:
-        return unavailable(
-            Reason.OUT_OF_SCALE,
-            f"needle is off the scale arc (position {position:.3f} of the sweep)",
-            position=position,
-            flags=tuple(flags),
-            **base,
-        )
-    if position < 0.0:
-        flags.append("below_start")
-    elif position > 1.0:
-        flags.append("beyond_end")
+    position, refused = _scale_position(angles, needle_deg, spec, params, flags)
+    if refused is not None:
+        return unavailable(*refused, position=position, flags=tuple(flags), **base)
     value = float(position_to_value(min(max(position, 0.0), 1.0), spec))
     quality = min(ratio, _view_quality(H, xy[3]) if used != Method.RAW else 1.0)
     return Reading(
@@ -271,6 +252,34 @@ def read_skeleton(
         flags=tuple(flags),
         **base,
     )
+
+
+def _scale_position(
+    angles: np.ndarray, needle_deg: float, spec: GaugeSpec, params: ValidityParams, flags: list[str]
+) -> tuple[float | None, tuple[Reason, str] | None]:
+    """The needle's position along the scale (0 start, 1 end) from the frontal dial
+    angles of start, mid and end (``angles[:3]``); past an end stop by up to
+    ``end_stop_tolerance`` it appends ``below_start`` / ``beyond_end`` to ``flags``.
+    (position or None, (reason, message) where the scale's direction or the needle's
+    place refuses the reading, else None)."""
+    sp = scale_position(float(angles[0]), float(angles[1]), float(angles[2]), needle_deg)
+    if sp.direction != spec.direction:
+        return None, (
+            Reason.DIRECTION_MISMATCH,
+            f"the mid mark says the scale runs {sp.direction.value}, the spec says {spec.direction.value}",
+        )
+    position = sp.position
+    tol = params.end_stop_tolerance
+    if not -tol <= position <= 1.0 + tol:
+        return position, (
+            Reason.OUT_OF_SCALE,
+            f"needle is off the scale arc (position {position:.3f} of the sweep)",
+        )
+    if position < 0.0:
+        flags.append("below_start")
+    elif position > 1.0:
+        flags.append("beyond_end")
+    return position, None
 
 
 def _check_points(
@@ -408,79 +417,83 @@ def _rectify(
 ) -> tuple[Rectification | None, Method | None, Reading | None]:
     """Pick and build the homography; returns (rectification, method used, failure)."""
     if method == Method.ARUCO:
-        if reference_homography is None:
-            return (
-                None,
-                None,
-                unavailable(Reason.NO_MARKER, "method 'aruco' needs a marker homography: see pipeline.aruco"),
-            )
-        H_ref = np.asarray(reference_homography, dtype=np.float64)
-        plane_xy = warp_points(H_ref, xy)
-        if not np.all(np.isfinite(plane_xy)):
-            return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, "a keypoint maps to infinity")
-        H = homography_raw(plane_xy).H @ H_ref
-        return Rectification(H=H, orientation_preserved=jacobian_det(H, xy[3]) > 0), Method.ARUCO, None
+        return _rectify_aruco(xy, reference_homography)
     if method == Method.LAYOUT or (method == Method.AUTO and spec.layout is not None):
         if spec.layout is None:
-            return (
-                None,
-                None,
-                unavailable(Reason.LAYOUT_UNKNOWN, "method 'layout' needs a registered dial layout"),
-            )
+            return _failed(Reason.LAYOUT_UNKNOWN, "method 'layout' needs a registered dial layout")
         lay = spec.layout
         if not layout_near_collinear(lay):
             try:
                 return homography_layout(xy, lay), Method.LAYOUT, None
             except GeometryError as e:
-                return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, f"keypoints: {e}")
+                return _failed(Reason.DEGENERATE_GEOMETRY, f"keypoints: {e}")
         view = None if find_view is None or image is None else (lambda box: find_view(image, box, xy[3]))
         return _rectify_collinear(xy, lay, params, flags, reference_homography, view)
     if method in (Method.AUTO, Method.VIRTUAL_POINTS, Method.VIRTUAL_POINTS_SWEEP):
-        if method == Method.VIRTUAL_POINTS_SWEEP:
-            if spec.layout is None:
-                return (
-                    None,
-                    None,
-                    unavailable(
-                        Reason.LAYOUT_UNKNOWN, "method 'virtual_points_sweep' needs a registered sweep"
-                    ),
-                )
-            start_deg, end_deg = spec.layout.start_deg, spec.layout.end_deg
-        else:
-            start_deg, end_deg = paper_vp_angles(spec.direction, narrow=scale_spans_less_than_half(xy))
-        s, e, c = xy[0], xy[2], xy[3]
-        stretch = vp_stretch(s, e, c, start_deg=start_deg, end_deg=end_deg)
-        if not np.isfinite(stretch):
-            return (
-                None,
-                None,
-                unavailable(
-                    Reason.DEGENERATE_GEOMETRY, "start, center and end are collinear: no virtual-point quad"
-                ),
-            )
-        if stretch > params.max_aspect_ratio:
-            # Paper §3.3.1: rectify only when AR <= 1.5, otherwise keep the raw geometry.
-            flags.append("aspect_ratio_fallback")
-            return homography_raw(xy), Method.RAW, None
-        if image_wh is not None:
-            w, h = image_wh
-            m = params.boundary_margin_px
-            vps = virtual_points(s, e, c)
-            if not np.all((vps >= m) & (vps <= np.array([w, h], float) - m)):
-                return (
-                    None,
-                    None,
-                    unavailable(
-                        Reason.VIRTUAL_POINT_OUTSIDE,
-                        f"a virtual point lies within {m} px of the image border or outside it",
-                    ),
-                )
-        try:
-            used = Method.VIRTUAL_POINTS if method == Method.AUTO else method
-            return homography_virtual_points(s, e, c, start_deg=start_deg, end_deg=end_deg), used, None
-        except GeometryError as e:
-            return None, None, unavailable(Reason.DEGENERATE_GEOMETRY, f"virtual points: {e}")
+        return _rectify_virtual_points(xy, spec, method, image_wh, params, flags)
     return homography_raw(xy), Method.RAW, None
+
+
+def _failed(reason: Reason, message: str) -> tuple[None, None, Reading]:
+    return None, None, unavailable(reason, message)
+
+
+def _rectify_aruco(
+    xy: np.ndarray, reference_homography: np.ndarray | None
+) -> tuple[Rectification | None, Method | None, Reading | None]:
+    """Method ``aruco``: the marker's view of the dial plane, then the keypoints' own
+    raw frame within it."""
+    if reference_homography is None:
+        return _failed(Reason.NO_MARKER, "method 'aruco' needs a marker homography: see pipeline.aruco")
+    H_ref = np.asarray(reference_homography, dtype=np.float64)
+    plane_xy = warp_points(H_ref, xy)
+    if not np.all(np.isfinite(plane_xy)):
+        return _failed(Reason.DEGENERATE_GEOMETRY, "a keypoint maps to infinity")
+    H = homography_raw(plane_xy).H @ H_ref
+    return Rectification(H=H, orientation_preserved=jacobian_det(H, xy[3]) > 0), Method.ARUCO, None
+
+
+def _rectify_virtual_points(
+    xy: np.ndarray,
+    spec: GaugeSpec,
+    method: Method,
+    image_wh: tuple[int, int] | None,
+    params: ValidityParams,
+    flags: list[str],
+) -> tuple[Rectification | None, Method | None, Reading | None]:
+    """Virtual points by point symmetry (the paper's, or at the registered sweep's
+    angles): raw geometry past ``max_aspect_ratio``, refused when a virtual point
+    leaves the image."""
+    if method == Method.VIRTUAL_POINTS_SWEEP:
+        if spec.layout is None:
+            return _failed(Reason.LAYOUT_UNKNOWN, "method 'virtual_points_sweep' needs a registered sweep")
+        start_deg, end_deg = spec.layout.start_deg, spec.layout.end_deg
+    else:
+        start_deg, end_deg = paper_vp_angles(spec.direction, narrow=scale_spans_less_than_half(xy))
+    s, e, c = xy[0], xy[2], xy[3]
+    stretch = vp_stretch(s, e, c, start_deg=start_deg, end_deg=end_deg)
+    if not np.isfinite(stretch):
+        return _failed(
+            Reason.DEGENERATE_GEOMETRY, "start, center and end are collinear: no virtual-point quad"
+        )
+    if stretch > params.max_aspect_ratio:
+        # Paper §3.3.1: rectify only when AR <= 1.5, otherwise keep the raw geometry.
+        flags.append("aspect_ratio_fallback")
+        return homography_raw(xy), Method.RAW, None
+    if image_wh is not None:
+        w, h = image_wh
+        m = params.boundary_margin_px
+        vps = virtual_points(s, e, c)
+        if not np.all((vps >= m) & (vps <= np.array([w, h], float) - m)):
+            return _failed(
+                Reason.VIRTUAL_POINT_OUTSIDE,
+                f"a virtual point lies within {m} px of the image border or outside it",
+            )
+    try:
+        used = Method.VIRTUAL_POINTS if method == Method.AUTO else method
+        return homography_virtual_points(s, e, c, start_deg=start_deg, end_deg=end_deg), used, None
+    except GeometryError as e:
+        return _failed(Reason.DEGENERATE_GEOMETRY, f"virtual points: {e}")
 
 
 def _rectify_collinear(
