@@ -26,6 +26,7 @@ import numpy as np
 
 from benchmarks.gate import print_gate_calibration, reading_rates
 from benchmarks.model import direction_err_deg as _direction_err_deg
+from benchmarks.real_at_rest import AT_REST, needle_key
 from datasets.crop_model import box_holding
 from datasets.real_needles import with_marks_pivots
 from pipeline.detector import CropKeypointModel, PoseModel
@@ -73,13 +74,15 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     rows: dict[str, dict[str, list]] = {k: {"c": [], "t": [], "d": [], "p": []} for k in names}
     spread_vs_err: list[tuple[float, float]] = []
     gate_vs_err: list[tuple[float, float]] = []
+    at_rest: list[float | None] = []  # the reading (0-1, no gate) of each needle at rest found
+    at_rest_spread: list[float] = []
     measure = ValidityParams(max_spread_fs=None)
     n = 0
     for smp in samples:
         img = load_image(smp.image_path)
         dets = detector.predict(img, conf=conf)
         pivots = with_marks_pivots(img, smp.labels, smp.image_path.parents[2].name)[0]
-        for lbl, piv in zip(smp.labels, pivots, strict=True):
+        for j, (lbl, piv) in enumerate(zip(smp.labels, pivots, strict=True)):
             n += 1
             c, t = lbl.keypoints[3], lbl.keypoints[4]
             pivot = piv.keypoints[3] if piv.visibility[3] > 0 else None
@@ -95,12 +98,11 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
                 # The reader's own gate on this gauge, with a nominal 0-1 scale and no
                 # layout (the sources give no scale): its spread against the direction error.
                 r = read_detection(img, rd, GaugeSpec(), Method.AUTO, measure, True, None)
-                gate_vs_err.append(
-                    (
-                        float("inf") if r.spread_fs is None else r.spread_fs,
-                        _direction_err_deg(rd.keypoints_xy[3], rd.keypoints_xy[4], c, t),
-                    )
-                )
+                spread = float("inf") if r.spread_fs is None else r.spread_fs
+                gate_vs_err.append((spread, _direction_err_deg(rd.keypoints_xy[3], rd.keypoints_xy[4], c, t)))
+                if needle_key(smp.image_path, j) in AT_REST:
+                    at_rest.append(r.value if r.ok else None)
+                    at_rest_spread.append(spread)
                 med = rd.keypoints_xy
                 cands += [("detector", d.keypoints_xy[3], d.keypoints_xy[4]), ("crop", k[3], k[4])]
                 cands.append(("crop_median", med[3], med[4]))
@@ -157,6 +159,7 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
         }
     out["spread_vs_error"] = spread_vs_err
     out["gate_vs_error"] = gate_vs_err
+    out["at_rest"] = (at_rest, at_rest_spread)
     return out
 
 
@@ -253,6 +256,24 @@ def print_real_gate(pairs: list[tuple[float, float]], default: float | None) -> 
             f"| {label} | {keep.sum() / max(len(a), 1) * 100:.0f} % | {np.mean(kept <= 3) * 100:.0f} % "
             f"| {np.mean(kept > 10) * 100:.0f} % |"
         )
+
+
+def print_at_rest(values: list[float | None], spreads: list[float], default: float | None) -> None:
+    """Readings (nominal 0-1 scale, no layout) of the needles at rest on their start mark
+    (:data:`benchmarks.real_at_rest.AT_REST`, judged by eye): right at 0, wrong where
+    more than 5 % of the sweep, with and without the reader's gate."""
+    print(
+        f"\nNeedles at rest on the scale's start (judged by eye, {len(AT_REST)}; {len(values)} found "
+        "by stage 1), read with a nominal 0-1 scale and no layout: the start mark decides"
+    )
+    print("| gate | read | right (≤ 3 %) | wrong (> 5 %) |")
+    print("|---|---|---|---|")
+    for label, tau in ((f"the reader's ({default} %)", default), ("none", None)):
+        kept = [
+            v for v, sp in zip(values, spreads, strict=True) if v is not None and (tau is None or sp <= tau)
+        ]
+        a = np.array(kept, float)
+        print(f"| {label} | {len(a)} | {int(np.sum(a <= 0.03))} | {int(np.sum(a > 0.05))} |")
 
 
 def print_spread_calibration(pairs: list[tuple[float, float]]) -> None:
@@ -374,6 +395,7 @@ def main(
         print_pivot_table(res)
         print_spread_calibration(res["spread_vs_error"])
         print_real_gate(res["gate_vs_error"], DEFAULT_PARAMS.max_spread_fs)
+        print_at_rest(*res["at_rest"], DEFAULT_PARAMS.max_spread_fs)
     for family in ("train", "heldout") if n > 0 else ():
         scenes = [render_scene(np.random.default_rng(seed + i), SceneParams(family=family)) for i in range(n)]
         res = evaluate_synthetic(detector, crop, scenes, conf=conf)
