@@ -25,6 +25,7 @@ from pipeline.schema import KEYPOINT_NAMES
 
 from . import image_list
 from . import state as st
+from .access import LOOPBACK_HOSTS, close_connection, gate_connection
 from .label_scene import LabelScene
 from .markup import md_text
 from .model import (
@@ -471,44 +472,11 @@ class ClientSession:
         self.reading.content = nxt + "\n\n" + live_reading_text(s, self.app.ws.gauge_types(), self.image)
 
 
-LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
-
-
-def connection_refusal(
-    headers, *, host: str, port: int, token: str | None = None, path: str = "/"
-) -> str | None:
-    """Why a WebSocket handshake must be refused, or None to accept it.
-
-    A browser always sends the ``Origin`` of the page that opens a socket, and a page
-    cannot forge it: a foreign page (``http://evil.example``, another local port)
-    that tries to drive the app is refused, as is a page reached under another host
-    name (DNS rebinding: the ``Host`` header names the attacker's domain).  On a
-    loopback bind the app's own origins are ``http://127.0.0.1:PORT``,
-    ``http://localhost:PORT`` and ``http://[::1]:PORT``; a client that sends no
-    Origin is a local program, not a web page, and is let in.  On any other bind
-    the Origin must match the Host the browser asked for; the per-launch token is
-    then asked for in the page (:class:`LabelerApp`)."""
-    origin = headers.get("Origin")
-    req_host = headers.get("Host") or ""
-    if host in LOOPBACK_HOSTS:
-        own = {f"{h}:{port}" for h in ("127.0.0.1", "localhost", "[::1]")}
-        if req_host not in own:
-            return f"Host {req_host!r} is not this app's ({sorted(own)})"
-        if origin is not None and origin not in {f"http://{h}" for h in own}:
-            return f"Origin {origin!r} is a foreign page"
-        return None
-    if origin is None:
-        return "no Origin: on a non-loopback bind only the app's own page may connect"
-    if origin != f"http://{req_host}":
-        return f"Origin {origin!r} is a foreign page (Host {req_host!r})"
-    return None
-
-
 class LabelerApp:
     """The app's server: one :class:`ClientSession` per accepted browser tab.
 
     Security: the server binds 127.0.0.1 unless told otherwise, and refuses every
-    WebSocket whose Origin is not the app's own page (:func:`connection_refusal`),
+    WebSocket whose Origin is not the app's own page (:mod:`labeler.access`),
     so a web page elsewhere cannot drive it.  On another address (``--host
     0.0.0.0``) the app has no login: each launch makes a secret ``token``, printed by
     ``gauge app``, that a tab must enter before it sees anything."""
@@ -549,64 +517,12 @@ class LabelerApp:
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
 
-    def _handshake_headers(self, client):
-        """The HTTP headers of a client's WebSocket handshake (viser keeps the
-        connection object; it has no public accessor for them)."""
-        conns = getattr(self.server._websock_server, "_live_connections", None)
-        conn = None if conns is None else conns.get(client.client_id)
-        request = getattr(conn, "request", None)
-        return None if request is None else request.headers
+    def _connect(self, client) -> None:
+        """Let the tab in (after its token, where one is asked for) or refuse it."""
+        gate_connection(self, client)
 
     def _close(self, client, why: str) -> None:
-        import asyncio
-        import sys
-
-        self.refused.append(why)
-        print(f"gauge app: refused a connection: {why}", file=sys.stderr, flush=True)
-        ws_server = self.server._websock_server
-        conn = getattr(ws_server, "_live_connections", {}).get(client.client_id)
-        loop = getattr(ws_server, "_background_event_loop", None)
-        if conn is not None and loop is not None:
-            asyncio.run_coroutine_threadsafe(conn.close(1008, "refused"), loop)
-
-    def _connect(self, client) -> None:
-        headers = self._handshake_headers(client)
-        if headers is None:  # fail closed if viser stops keeping the handshake
-            self._close(client, "the handshake's headers are not available: cannot check the Origin")
-            return
-        why = connection_refusal(headers, host=self.host, port=self.port)
-        if why is not None:
-            self._close(client, why)
-            return
-        if self.token is None:
-            self._start_session(client)
-        else:
-            self._ask_token(client)
-
-    def _ask_token(self, client) -> None:
-        """A modal asking for the launch's token; nothing else is shown until it is right."""
-        import secrets
-
-        tries = [0]
-        with client.gui.add_modal("Access token") as modal:
-            client.gui.add_markdown(
-                "This app has **no login**. Enter the access token that `gauge app` printed."
-            )
-            field = client.gui.add_text("Token", initial_value="")
-            go = client.gui.add_button("Open")
-
-        def check(_event) -> None:
-            if secrets.compare_digest(str(field.value).strip(), self.token or ""):
-                modal.close()
-                self._start_session(client)
-                return
-            tries[0] += 1
-            if tries[0] >= 5:
-                self._close(client, "wrong access token five times")
-            else:
-                client.add_notification("Wrong token", "Try again.", auto_close_seconds=3.0)
-
-        go.on_click(check)
+        close_connection(self, client, why)
 
     def _start_session(self, client) -> None:
         sess = ClientSession(self, client)

@@ -358,7 +358,7 @@ def test_a_foreign_web_page_cannot_drive_the_app(tmp_path):
     ],
 )
 def test_connection_refusal_rules(headers, host, ok):
-    from labeler.app import connection_refusal
+    from labeler.access import connection_refusal
 
     assert (connection_refusal(headers, host=host, port=8080) is None) == ok
 
