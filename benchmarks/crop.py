@@ -27,7 +27,7 @@ import numpy as np
 from benchmarks.gate import print_gate_calibration, reading_rates
 from benchmarks.model import direction_err_deg as _direction_err_deg
 from benchmarks.real_at_rest import AT_REST, needle_key
-from datasets.crop_model import box_holding
+from datasets.crop_pool import box_holding
 from datasets.real_needles import with_marks_pivots
 from pipeline.detector import CropKeypointModel, PoseModel
 from pipeline.errors import GeometryError

@@ -40,7 +40,7 @@ def _clear_face(rng: np.random.Generator, family: str):
 
 
 def evaluate_synthetic(n: int, seed: int, tilt: float, detector, crop, ocr) -> dict:
-    from datasets.crop_model import box_holding
+    from datasets.crop_pool import box_holding
     from datasets.scene import SceneParams, render_scene
 
     params = SceneParams(

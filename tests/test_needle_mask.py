@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from datasets.crop_model import NEEDLE_POINTS, needle_mask_target, needle_outline, needle_quad
+from datasets.crop_pool import NEEDLE_POINTS, needle_mask_target, needle_outline, needle_quad
 from pipeline.crop import NEEDLE_MIN_MASS, needle_tip_from_mask
 
 SIZE, STRIDE = 192, 4
