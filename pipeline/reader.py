@@ -403,6 +403,10 @@ def _needle_angle(
     return keypoint_deg, "keypoint", None
 
 
+Rectified = tuple[Rectification | None, Method | None, Reading | None]
+"""(the view, the method that made it, or the refusal): what each way of rectifying gives."""
+
+
 def _rectify(
     xy: np.ndarray,
     spec: GaugeSpec,
@@ -414,7 +418,7 @@ def _rectify(
     reference_homography: np.ndarray | None = None,
     image: np.ndarray | None = None,
     find_view: ViewFinder | None = None,
-) -> tuple[Rectification | None, Method | None, Reading | None]:
+) -> Rectified:
     """Pick and build the homography; returns (rectification, method used, failure)."""
     if method == Method.ARUCO:
         return _rectify_aruco(xy, reference_homography)
@@ -430,7 +434,7 @@ def _rectify(
         view = None if find_view is None or image is None else (lambda box: find_view(image, box, xy[3]))
         return _rectify_collinear(xy, lay, params, flags, reference_homography, view)
     if method in (Method.AUTO, Method.VIRTUAL_POINTS, Method.VIRTUAL_POINTS_SWEEP):
-        return _rectify_virtual_points(xy, spec, method, image_wh, params, flags)
+        return _rectify_virtual_points(xy, spec, method, params, flags, image_wh)
     return homography_raw(xy), Method.RAW, None
 
 
@@ -438,9 +442,7 @@ def _failed(reason: Reason, message: str) -> tuple[None, None, Reading]:
     return None, None, unavailable(reason, message)
 
 
-def _rectify_aruco(
-    xy: np.ndarray, reference_homography: np.ndarray | None
-) -> tuple[Rectification | None, Method | None, Reading | None]:
+def _rectify_aruco(xy: np.ndarray, reference_homography: np.ndarray | None) -> Rectified:
     """Method ``aruco``: the marker's view of the dial plane, then the keypoints' own
     raw frame within it."""
     if reference_homography is None:
@@ -454,16 +456,11 @@ def _rectify_aruco(
 
 
 def _rectify_virtual_points(
-    xy: np.ndarray,
-    spec: GaugeSpec,
-    method: Method,
-    image_wh: tuple[int, int] | None,
-    params: ValidityParams,
-    flags: list[str],
-) -> tuple[Rectification | None, Method | None, Reading | None]:
+    xy: np.ndarray, spec: GaugeSpec, method: Method, params: ValidityParams, flags: list[str], image_wh
+) -> Rectified:
     """Virtual points by point symmetry (the paper's, or at the registered sweep's
     angles): raw geometry past ``max_aspect_ratio``, refused when a virtual point
-    leaves the image."""
+    leaves the ``image_wh`` image (where its size is known)."""
     if method == Method.VIRTUAL_POINTS_SWEEP:
         if spec.layout is None:
             return _failed(Reason.LAYOUT_UNKNOWN, "method 'virtual_points_sweep' needs a registered sweep")
