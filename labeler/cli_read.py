@@ -386,22 +386,7 @@ def add_parsers(sub) -> None:
         '{"images": {"photo.jpg": spec, ...}, "default": spec} for a spec per image '
         "(static/samples/specs.json)",
     )
-    rd.add_argument("--min", type=float, help="scale minimum (default 0)")
-    rd.add_argument("--max", type=float, help="scale maximum (default 1)")
-    rd.add_argument("--unit", help="unit of the scale, e.g. bar")
-    rd.add_argument("--name", help="gauge type name for the spec given by options")
-    rd.add_argument(
-        "--sweep",
-        type=float,
-        metavar="DEG",
-        help="register a symmetric layout: start and end DEG apart, mid halfway",
-    )
-    rd.add_argument(
-        "--direction",
-        choices=[d.value for d in Direction],
-        default=Direction.CLOCKWISE.value,
-        help="which way the values grow round the dial (default: %(default)s)",
-    )
+    _add_scale_args(rd)
     rd.add_argument(
         "--method",
         choices=[m.value for m in Method if m != Method.ARUCO],
@@ -422,6 +407,45 @@ def add_parsers(sub) -> None:
         default=DEFAULT_READ.marker_mm,
         help="ArUco marker side in mm (default: %(default)s)",
     )
+    _add_model_args(rd)
+    rd.add_argument("--json", action="store_true", help="one JSON object per line per gauge")
+    rd.add_argument(
+        "--scale",
+        choices=("auto",),
+        help="auto: where no scale is given, read each gauge with the scale its dial's numerals propose "
+        "(gauge scale; flag auto_scale, the proposal in field scale_proposal; needs rapidocr)",
+    )
+    rd.add_argument(
+        "--store",
+        action="store_true",
+        help="PATH is a workspace: read its new images and store the readings (resumable)",
+    )
+    rd.set_defaults(func=_cmd_read)
+
+
+def _add_scale_args(rd) -> None:
+    """``gauge read``'s scale given by options: range, unit, name, sweep, direction."""
+    rd.add_argument("--min", type=float, help="scale minimum (default 0)")
+    rd.add_argument("--max", type=float, help="scale maximum (default 1)")
+    rd.add_argument("--unit", help="unit of the scale, e.g. bar")
+    rd.add_argument("--name", help="gauge type name for the spec given by options")
+    rd.add_argument(
+        "--sweep",
+        type=float,
+        metavar="DEG",
+        help="register a symmetric layout: start and end DEG apart, mid halfway",
+    )
+    rd.add_argument(
+        "--direction",
+        choices=[d.value for d in Direction],
+        default=Direction.CLOCKWISE.value,
+        help="which way the values grow round the dial (default: %(default)s)",
+    )
+
+
+def _add_model_args(rd) -> None:
+    """``gauge read``'s models and what they read: the detector's threshold, the dial and
+    needle refinements, the second pass and the crop model."""
     rd.add_argument(
         "--conf",
         type=float,
@@ -448,16 +472,3 @@ def add_parsers(sub) -> None:
     rd.add_argument(
         "--no-crop-model", action="store_true", help="use the detector's own keypoints, no second stage"
     )
-    rd.add_argument("--json", action="store_true", help="one JSON object per line per gauge")
-    rd.add_argument(
-        "--scale",
-        choices=("auto",),
-        help="auto: where no scale is given, read each gauge with the scale its dial's numerals propose "
-        "(gauge scale; flag auto_scale, the proposal in field scale_proposal; needs rapidocr)",
-    )
-    rd.add_argument(
-        "--store",
-        action="store_true",
-        help="PATH is a workspace: read its new images and store the readings (resumable)",
-    )
-    rd.set_defaults(func=_cmd_read)

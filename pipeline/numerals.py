@@ -281,6 +281,34 @@ def _settle_centre(values: np.ndarray, xy: np.ndarray, centre: np.ndarray, fit: 
     return q[:2]
 
 
+def _ends_refusal(values: np.ndarray, used: np.ndarray, ends, centre: np.ndarray) -> str | None:
+    """Why the fitted scale's ends are not trusted, or None: ``ends`` gives, for start
+    and end, the mark (keypoint, or None), the fit's angle and the value there; the
+    extreme numerals must lie at the marks (:data:`END_TOL_DEG`), and no numeral left
+    out may continue the scale's steps (then the fit cannot tell where it ends)."""
+    for name, (mark, angle, value) in zip(("start", "end"), ends, strict=True):
+        if mark is None:
+            continue
+        off = float(circular_distance_deg(dial_angle_deg(np.asarray(mark, float)[None], centre)[0], angle))
+        if off > END_TOL_DEG:
+            return (
+                f"the numerals read stop short of the scale's {name}: {value:g} lies {off:.0f} degrees "
+                f"from the {name} mark (its numeral not read)"
+            )
+    lo, hi = ends[0][2], ends[1][2]
+    step = float(np.median(np.diff(np.unique(values[used]))))
+    rest = np.setdiff1d(np.arange(len(values)), used)
+    beyond = [
+        float(values[k]) for k in rest if np.isclose(values[k], lo - step) or np.isclose(values[k], hi + step)
+    ]
+    if beyond:
+        return (
+            f"{beyond[0]:g} continues the scale's numerals ({lo:g} to {hi:g}, step {step:g}) but lies off "
+            "their line: the fit cannot tell where the scale ends"
+        )
+    return None
+
+
 def propose_scale(
     tokens: list[Token],
     centre_xy: np.ndarray,
@@ -331,25 +359,11 @@ def propose_scale(
         )
     except ValueError as e:
         return refuse(f"the fitted layout is degenerate: {e}")
-    for name, mark, angle, value in (("start", start_xy, start, lo), ("end", end_xy, end, hi)):
-        if mark is None:
-            continue
-        off = float(circular_distance_deg(dial_angle_deg(np.asarray(mark, float)[None], c)[0], angle))
-        if off > END_TOL_DEG:
-            return refuse(
-                f"the numerals read stop short of the scale's {name}: {value:g} lies {off:.0f} degrees "
-                f"from the {name} mark (its numeral not read)"
-            )
-    step = float(np.median(np.diff(np.unique(values[used]))))
+    ends = ((start_xy, start, lo), (end_xy, end, hi))
+    why = _ends_refusal(values, used, ends, c)
+    if why is not None:
+        return refuse(why)
     rest = np.setdiff1d(np.arange(len(values)), used)
-    beyond = [
-        float(values[k]) for k in rest if np.isclose(values[k], lo - step) or np.isclose(values[k], hi + step)
-    ]
-    if beyond:
-        return refuse(
-            f"{beyond[0]:g} continues the scale's numerals ({lo:g} to {hi:g}, step {step:g}) but lies off "
-            "their line: the fit cannot tell where the scale ends"
-        )
     second = len(rest) >= MIN_NUMERALS and fit_scale(values[rest], angles[rest], radii[rest]) is not None
     span = float(np.ptp(cw_delta_deg(fit.cut_deg, angles[used])))
     confidence = (
