@@ -234,7 +234,16 @@ def _read_images(args: argparse.Namespace, choice: SpecChoice) -> int:
             continue
         h, w = image.shape[:2]
         specs = choice.for_image(path)
-        results = read_image(image, model, specs, config, crop_model=crop_model)
+        proposals: list = []  # --scale auto: one per detection, in their order
+
+        def proposed_spec(img, det, proposals=proposals):
+            proposals.append(ocr.propose(img, det.box_xyxy, det.keypoints_xy))
+            return proposals[-1].spec()
+
+        auto = ocr is not None and not choice.scaled(path)
+        results = read_image(
+            image, model, specs, config, crop_model=crop_model, spec_for=proposed_spec if auto else None
+        )
         if not results:
             r = unavailable(
                 Reason.NO_GAUGE, f"no gauge found above confidence {args.conf}", unit=specs[0].unit
@@ -242,9 +251,7 @@ def _read_images(args: argparse.Namespace, choice: SpecChoice) -> int:
             _emit(reading_to_json(r, image=str(path), image_size=[w, h]), args)
             continue
         for i, res in enumerate(results):
-            proposal = None
-            if ocr is not None and not choice.scaled(path):
-                res, proposal = _read_with_proposed_scale(image, res, ocr, config)
+            proposal = proposals[i] if auto else None
             reading = res.reading
             if proposal is not None and proposal.ok:
                 reading = reading.model_copy(update={"flags": (*reading.flags, AUTO_SCALE_FLAG)})
@@ -272,36 +279,6 @@ def _auto_scale_reader(args: argparse.Namespace):
         return DialOcr()
     except ModelFileError as e:
         raise UsageError(str(e)) from e
-
-
-def _read_with_proposed_scale(image, res, ocr, config: ReadConfig):
-    """``res`` read again with the scale its dial's numerals propose (min, max, unit,
-    direction and the layout they fix: read as a registered type would be), and the
-    proposal; ``res`` as it was where no scale is proposed."""
-    from dataclasses import replace
-
-    from pipeline.inference import read_detection
-
-    d = res.detection
-    proposal = ocr.propose(image, d.box_xyxy, d.keypoints_xy)
-    if not proposal.ok:
-        return res, proposal
-    spec = GaugeSpec(
-        id="auto",
-        name="scale from numerals",
-        unit=proposal.unit or "",
-        min_value=proposal.min_value,
-        max_value=proposal.max_value,
-        direction=proposal.direction,
-        layout=proposal.layout,
-    )  # propose_scale gives min < max and a layout that validates
-    c = config
-    reading = read_detection(
-        image, d, spec, c.method, c.params, c.refine, c.refine_params, refine_seed=c.refine_seed
-    )
-    if "preview_model" in res.reading.flags:
-        reading = reading.model_copy(update={"flags": (*reading.flags, "preview_model")})
-    return replace(res, spec=spec, reading=reading), proposal
 
 
 def each_image(where: list[str], *, progress: bool):

@@ -5,6 +5,7 @@ with a :class:`ReadConfig` (the one source of the reading's defaults)."""
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,8 +72,13 @@ def read_image(
     config: ReadConfig = DEFAULT_READ,
     *,
     crop_model: CropKeypointModel | None = None,
+    spec_for: Callable[[np.ndarray, Detection], GaugeSpec | None] | None = None,
 ) -> list[GaugeResult]:
     """Every gauge the model finds in ``image`` (BGR), read and validated.
+
+    Each detection is read with the spec its marker or class picks from ``specs``,
+    or with the one ``spec_for(image, detection)`` gives where it gives one (``gauge
+    read --scale auto``: the scale the dial's numerals propose).
 
     With ``config.refine`` (the default), a gauge whose type has a registered layout is
     read from the skeleton :func:`pipeline.refine.refine_skeleton` finds on the
@@ -99,6 +105,8 @@ def read_image(
         box_center = (det.box_xyxy[:2] + det.box_xyxy[2:]) / 2
         near = nearest_marker(markers, box_center)
         spec = pick_spec(specs, det.class_name, None if near is None else near.id)
+        if spec_for is not None:
+            spec = spec_for(image, det) or spec
         reading = read_detection(
             image, det, spec, c.method, c.params, c.refine, c.refine_params, refine_seed=c.refine_seed
         )

@@ -29,7 +29,7 @@ import numpy as np
 
 from .errors import ModelFileError
 from .geometry import circular_distance_deg, cw_delta_deg, dial_angle_deg, signed_delta_deg
-from .schema import DialLayout, Direction
+from .schema import DialLayout, Direction, GaugeSpec
 
 _NUMBER = re.compile(r"^[+-]?(\d+([.,]\d+)?|[.,]\d+)$")
 _THOUSANDS = re.compile(r"^[+-]?[1-9]\d{0,2}(,\d{3})+$")
@@ -230,6 +230,21 @@ class ScaleProposal:
     @property
     def ok(self) -> bool:
         return self.status == "ok"
+
+    def spec(self) -> GaugeSpec | None:
+        """The gauge spec this proposal registers (range, unit, direction, layout), or
+        None where nothing is proposed."""
+        if not self.ok:
+            return None
+        return GaugeSpec(
+            id="auto",
+            name="scale from numerals",
+            unit=self.unit or "",
+            min_value=self.min_value,
+            max_value=self.max_value,
+            direction=self.direction,
+            layout=self.layout,
+        )  # propose_scale gives min < max and a layout that validates
 
     def to_json(self) -> dict:
         lay = self.layout
