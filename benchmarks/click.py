@@ -28,6 +28,27 @@ def _grab(page, x: float, y: float) -> np.ndarray:
     return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE).astype(float)
 
 
+def _on_page(page, sess, world) -> tuple[float, float]:
+    """The page position of world point ``world`` under the tab's camera."""
+    from labeler.model import page_position
+
+    vp = page.viewport_size
+    return page_position(sess.client.camera, world, (vp["width"], vp["height"]))
+
+
+def _time_change(page, x: float, y: float, act, times: list) -> None:
+    """Do ``act()`` and append to ``times`` the seconds until the pixels about (x, y)
+    change (none within 5 s: nothing appended); then let the page settle."""
+    before = _grab(page, x, y)
+    t0 = time.perf_counter()
+    act()
+    while time.perf_counter() - t0 < 5.0:
+        if np.abs(_grab(page, x, y) - before).mean() > 3.0:
+            times.append(time.perf_counter() - t0)
+            break
+    page.wait_for_timeout(300)
+
+
 def _wait(cond, timeout: float = 30.0):
     t0 = time.time()
     while time.time() - t0 < timeout:
@@ -48,7 +69,7 @@ def main(*, images: int = 3) -> int:
         return 2
     from labeler.app import LabelerApp
     from labeler.demo import open_demo_workspace
-    from labeler.model import page_position, world_from_pixel
+    from labeler.model import world_from_pixel
 
     times = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -66,34 +87,22 @@ def main(*, images: int = 3) -> int:
                     sess.go("Next unlabelled")
                     page.wait_for_timeout(3000)  # the texture upload
                     for u, v in TARGETS:
-                        vp = page.viewport_size
                         world = world_from_pixel(u, v, sess.image_wh)
-                        x, y = page_position(sess.client.camera, world, (vp["width"], vp["height"]))
-                        before = _grab(page, x, y)
-                        t0 = time.perf_counter()
-                        page.mouse.click(x, y)
-                        while time.perf_counter() - t0 < 5.0:
-                            if np.abs(_grab(page, x, y) - before).mean() > 3.0:
-                                times.append(time.perf_counter() - t0)
-                                break
-                        page.wait_for_timeout(300)
+                        x, y = _on_page(page, sess, world)
+                        _time_change(page, x, y, lambda x=x, y=y: page.mouse.click(x, y), times)
                 # The floor: a marker added by the server with no click and no app code.
                 floor = []
                 for i in range(10):
                     u, v = TARGETS[i % len(TARGETS)]
                     world = world_from_pixel(u + 25.0 * (1 + i // len(TARGETS)), v, sess.image_wh, z=-0.002)
-                    vp = page.viewport_size
-                    x, y = page_position(sess.client.camera, world, (vp["width"], vp["height"]))
-                    before = _grab(page, x, y)
-                    t0 = time.perf_counter()
-                    sess.client.scene.add_icosphere(
-                        f"/floor/{i}", radius=0.01, color=(255, 0, 0), position=world
-                    )
-                    while time.perf_counter() - t0 < 5.0:
-                        if np.abs(_grab(page, x, y) - before).mean() > 3.0:
-                            floor.append(time.perf_counter() - t0)
-                            break
-                    page.wait_for_timeout(300)
+                    x, y = _on_page(page, sess, world)
+
+                    def add(i=i, world=world):
+                        sess.client.scene.add_icosphere(
+                            f"/floor/{i}", radius=0.01, color=(255, 0, 0), position=world
+                        )
+
+                    _time_change(page, x, y, add, floor)
                 shots = []
                 for _ in range(10):
                     t0 = time.perf_counter()
