@@ -12,6 +12,7 @@ import time
 from typing import TYPE_CHECKING
 
 import numpy as np
+from viser import transforms as tf
 
 from pipeline.layout import derive_box
 
@@ -143,11 +144,9 @@ class PhotoView:
             else:
                 self.face_on()
             return
-        from viser import transforms as tf
-
         R = tf.SO3(np.asarray(cam.wxyz, float)).as_matrix()
         look, pos = np.array(cam.look_at, float), np.array(cam.position, float)
-        tilted = R[2, 2] < np.cos(np.radians(FLAT_TOL_DEG)) or R[1, 1] < np.cos(np.radians(FLAT_TOL_DEG))
+        tilted = min(R[2, 2], R[1, 1]) < np.cos(np.radians(FLAT_TOL_DEG))  # forward, down off +z, +y
         if not tilted and abs(look[2]) < 1e-6:
             return
         d = float(np.linalg.norm(pos - look)) if tilted else float(abs(pos[2]))

@@ -133,6 +133,11 @@ def crops_to_input(crops_bgr: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(crops_bgr[..., ::-1].transpose(0, 3, 1, 2), dtype=np.float32) / 255.0
 
 
+def cell_centres(n: int, stride: int) -> np.ndarray:
+    """Crop-pixel centres (n,) of the cells of a stride-``stride`` grid along one axis."""
+    return np.arange(n) * stride + (stride - 1) / 2
+
+
 NEEDLE_CONE_DEG = 20.0
 """The needle mask's cells count within this angle of the keypoints' needle (the
 mask turns the needle, it does not pick another one)."""
@@ -160,8 +165,7 @@ def needle_tip_from_mask(
     if not np.isfinite(length) or length < stride:
         return None
     h, w = mask.shape
-    xs = np.arange(w) * stride + (stride - 1) / 2
-    ys = np.arange(h) * stride + (stride - 1) / 2
+    xs, ys = cell_centres(w, stride), cell_centres(h, stride)
     dx, dy = xs[None, :] - c[0], ys[:, None] - c[1]
     r = np.hypot(dx, dy)
     base = np.arctan2(t[1] - c[1], t[0] - c[0])
@@ -192,15 +196,14 @@ def marks_from_heatmaps(heatmaps: np.ndarray, keypoints_xy: np.ndarray, stride: 
     and start's often has a second mode at end's place: their mean lies inside the
     circle, or between the two ends (a quarter of the real development gauges had
     marks under radius ratio 0.4 that way, 1 % with this decoding;
-    ``docs/experiments/2026-12-18-crop-marks-decoding.md``).  Start and end are the
+    ``docs/experiments/2026-12-18-crop-marks-at-peak.md``).  Start and end are the
     mean of the (2 :data:`PEAK_HALF_CELLS` + 1)² cells about their peak; mid keeps
     its mean's direction from the centre (the arc's middle) at the heatmap's mean
     distance from the centre.  Centre and tip are left as they are."""
     hm = np.asarray(heatmaps, dtype=np.float64)
     out = np.array(keypoints_xy, dtype=np.float64, copy=True)
     _, h, w = hm.shape
-    xs = np.arange(w) * stride + (stride - 1) / 2
-    ys = np.arange(h) * stride + (stride - 1) / 2
+    xs, ys = cell_centres(w, stride), cell_centres(h, stride)
     for k in (0, 2):
         iy, ix = np.unravel_index(int(np.argmax(hm[k])), (h, w))
         y0, y1 = max(iy - PEAK_HALF_CELLS, 0), iy + PEAK_HALF_CELLS + 1

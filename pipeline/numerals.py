@@ -296,11 +296,14 @@ def _settle_centre(values: np.ndarray, xy: np.ndarray, centre: np.ndarray, fit: 
     return q[:2]
 
 
-def _ends_refusal(values: np.ndarray, used: np.ndarray, ends, centre: np.ndarray) -> str | None:
+def _ends_refusal(
+    values: np.ndarray, used: np.ndarray, rest: np.ndarray, ends, centre: np.ndarray
+) -> str | None:
     """Why the fitted scale's ends are not trusted, or None: ``ends`` gives, for start
     and end, the mark (keypoint, or None), the fit's angle and the value there; the
     extreme numerals must lie at the marks (:data:`END_TOL_DEG`), and no numeral left
-    out may continue the scale's steps (then the fit cannot tell where it ends)."""
+    out (``rest``) may continue the scale's steps (then the fit cannot tell where it
+    ends)."""
     for name, (mark, angle, value) in zip(("start", "end"), ends, strict=True):
         if mark is None:
             continue
@@ -312,7 +315,6 @@ def _ends_refusal(values: np.ndarray, used: np.ndarray, ends, centre: np.ndarray
             )
     lo, hi = ends[0][2], ends[1][2]
     step = float(np.median(np.diff(np.unique(values[used]))))
-    rest = np.setdiff1d(np.arange(len(values)), used)
     beyond = [
         float(values[k]) for k in rest if np.isclose(values[k], lo - step) or np.isclose(values[k], hi + step)
     ]
@@ -374,11 +376,10 @@ def propose_scale(
         )
     except ValueError as e:
         return refuse(f"the fitted layout is degenerate: {e}")
-    ends = ((start_xy, start, lo), (end_xy, end, hi))
-    why = _ends_refusal(values, used, ends, c)
+    rest = np.setdiff1d(np.arange(len(values)), used)
+    why = _ends_refusal(values, used, rest, ((start_xy, start, lo), (end_xy, end, hi)), c)
     if why is not None:
         return refuse(why)
-    rest = np.setdiff1d(np.arange(len(values)), used)
     second = len(rest) >= MIN_NUMERALS and fit_scale(values[rest], angles[rest], radii[rest]) is not None
     span = float(np.ptp(cw_delta_deg(fit.cut_deg, angles[used])))
     confidence = (
