@@ -39,18 +39,23 @@ def _clear_face(rng: np.random.Generator, family: str):
     return synthetic_face(rng, SceneParams(family=family, nonlinear_prob=0.0), restyle=legible)
 
 
-def evaluate_synthetic(n: int, seed: int, tilt: float, detector, crop, ocr) -> dict:
-    from datasets.crop_pool import box_holding
+def legible_scene(seed: int, tilt: float = 15.0):
+    """The benchmark's scene of ``seed``: one held-out-style dial with legible numerals
+    (:func:`_clear_face`), a quarter or more of the image, tilted up to ``tilt`` degrees."""
     from datasets.scene import SceneParams, render_scene
 
     params = SceneParams(
         family="heldout", max_gauges=1, radius_frac=(0.25, 0.42), max_tilt_deg=tilt, marker_prob=0.0
     )
+    return render_scene(np.random.default_rng(seed), params, faces=lambda r: _clear_face(r, "heldout"))
+
+
+def evaluate_synthetic(n: int, seed: int, tilt: float, detector, crop, ocr) -> dict:
+    from datasets.crop_pool import box_holding
+
     rows = []
     for i in range(n):
-        scene = render_scene(
-            np.random.default_rng(seed + i), params, faces=lambda r: _clear_face(r, "heldout")
-        )
+        scene = legible_scene(seed + i, tilt)
         g = scene.gauges[0]
         t0 = time.perf_counter()
         dets = crop.refine_detections(scene.image, detector.predict(scene.image, conf=0.05))

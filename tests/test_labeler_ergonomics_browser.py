@@ -189,14 +189,10 @@ def test_suggest_from_photo_fills_the_form_from_the_dials_numerals(tmp_path):
     workspace: *Suggest from photo* fills min, max and sweep from its numerals (the
     models place the gauge), draws the numerals, and the type saved keeps the layout
     as found from numerals."""
-    from benchmarks.scale import _clear_face
-    from datasets.scene import SceneParams, render_scene
+    from benchmarks.scale import legible_scene
     from datasets.store import Workspace
 
-    params = SceneParams(
-        family="heldout", max_gauges=1, radius_frac=(0.25, 0.42), max_tilt_deg=15, marker_prob=0
-    )
-    scene = render_scene(np.random.default_rng(30022), params, faces=lambda r: _clear_face(r, "heldout"))
+    scene = legible_scene(30022)
     photo = tmp_path / "dial.png"
     cv2.imwrite(str(photo), scene.image)
     root = tmp_path / "ws"

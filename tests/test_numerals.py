@@ -181,13 +181,9 @@ def test_gauge_read_scale_auto_reads_with_the_numerals_scale_and_says_so(tmp_pat
     import cv2
     from conftest import gauge_main
 
-    from benchmarks.scale import _clear_face
-    from datasets.scene import SceneParams, render_scene
+    from benchmarks.scale import legible_scene
 
-    params = SceneParams(
-        family="heldout", max_gauges=1, radius_frac=(0.25, 0.42), max_tilt_deg=15, marker_prob=0
-    )
-    scene = render_scene(np.random.default_rng(30022), params, faces=lambda r: _clear_face(r, "heldout"))
+    scene = legible_scene(30022)
     g = scene.gauges[0]
     assert (g.spec.min_value, g.spec.max_value) == (0.0, 40.0)
     dial = tmp_path / "dial.png"
