@@ -29,6 +29,7 @@ from benchmarks.model import direction_err_deg as _direction_err_deg
 from benchmarks.real_at_rest import AT_REST, needle_key
 from datasets.crop_pool import box_holding
 from datasets.real_needles import with_marks_pivots
+from pipeline.config import DEFAULT_NEEDLE_MODEL
 from pipeline.detector import CropKeypointModel, PoseModel
 from pipeline.errors import GeometryError
 from pipeline.reader import DEFAULT_PARAMS
@@ -45,6 +46,56 @@ def _direction_spread_deg(kps: np.ndarray) -> float:
     return float(np.degrees(np.abs((a - mean + np.pi) % (2 * np.pi) - np.pi)).max())
 
 
+def _summary(r: dict[str, list], n: int) -> dict:
+    """One row of :func:`evaluate_real`: its centre (``c``), tip (``t``), direction (``d``)
+    and pivot (``p``) errors over ``n`` labelled needles."""
+    ce, te, de, pe = (np.array(r[k]) for k in "ctdp")
+    both = (ce <= 10) & (te <= 10)
+    has_pivot = np.isfinite(pe)
+    n_pivot = int(has_pivot.sum())
+    return {
+        "n": n,
+        "found": int(ce.size),
+        "centre_within_10": float(np.sum(ce <= 10) / max(n, 1) * 100),
+        "tip_within_10": float(np.sum(te <= 10) / max(n, 1) * 100),
+        "both_within_10": float(np.sum(both) / max(n, 1) * 100),
+        "direction_within_3": float(np.sum(de <= 3) / max(n, 1) * 100),
+        "direction_within_10": float(np.sum(de <= 10) / max(n, 1) * 100),
+        "centre_median": float(np.median(ce)) if ce.size else float("nan"),
+        "tip_median": float(np.median(te)) if te.size else float("nan"),
+        "direction_median": float(np.median(de)) if de.size else float("nan"),
+        "pivot_n": n_pivot,
+        "pivot_within_10": float(np.sum(pe[has_pivot] <= 10) / max(n_pivot, 1) * 100),
+        "pivot_both_within_10": float(
+            np.sum((pe[has_pivot] <= 10) & (te[has_pivot] <= 10)) / max(n_pivot, 1) * 100
+        ),
+        "pivot_median": float(np.median(pe[has_pivot])) if n_pivot else float("nan"),
+        "base_within_10_same": float(np.sum(ce[has_pivot] <= 10) / max(n_pivot, 1) * 100),
+    }
+
+
+def _line_fit_candidates(img: np.ndarray, d, k: np.ndarray) -> list:
+    """The dial refinement's needle line (found over all directions), seeded by the
+    detector's centre and by the crop model's (``k``, its keypoints (5, 2)); and
+    "polished": the crop model's centre, its needle turned to the line's direction
+    where the two agree within 10 degrees.  (row name, centre, tip) each."""
+    from pipeline.refine import find_needle
+
+    out = []
+    for name, seed in (("detector_needle", d.keypoints_xy[3]), ("crop_needle", k[3])):
+        nf = find_needle(img, d.box_xyxy, seed)
+        found = nf.centre_xy is not None and nf.tip_xy is not None
+        if found:
+            out.append((name, nf.centre_xy, nf.tip_xy))
+        if name == "crop_needle":
+            tip = k[4]
+            if found and _direction_err_deg(nf.centre_xy, nf.tip_xy, k[3], k[4]) <= 10:
+                u = (nf.tip_xy - nf.centre_xy) / max(float(np.linalg.norm(nf.tip_xy - nf.centre_xy)), 1e-9)
+                tip = k[3] + u * float(np.linalg.norm(k[4] - k[3]))  # the line's direction, its length kept
+            out.append(("crop_polished", k[3], tip))
+    return out
+
+
 def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *, conf: float) -> dict:
     """Rows ``detector`` (its own keypoints), ``crop`` (crop model on the stage-1 box)
     and ``crop_label_box`` (on the label's box, reference): centre / tip errors in % of
@@ -52,17 +103,21 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     from pipeline.images import load_image
     from pipeline.inference import read_detection
     from pipeline.reader import ValidityParams
-    from pipeline.refine import find_needle
     from pipeline.schema import GaugeSpec, Method
 
-    # The same model with the tip left where the keypoint head puts it (its row).
-    keypoints_only = (
-        CropKeypointModel(crop.path, needle_from_mask=False, marks_at_peak=crop.marks_at_peak)
-        if crop.needle_from_mask
+    # The same model with the tip left where the keypoint head puts it, and without the
+    # needle strip (their rows).
+    keypoints_only = CropKeypointModel(
+        crop.path, needle_from_mask=False, marks_at_peak=crop.marks_at_peak, needle_strip=None
+    )
+    no_strip = (
+        CropKeypointModel(crop.path, marks_at_peak=crop.marks_at_peak, needle_strip=None)
+        if crop.needle_strip is not None
         else None
     )
     names = (
         "crop_median_keypoints",
+        "crop_median_no_strip",
         "detector",
         "detector_needle",
         "crop",
@@ -106,57 +161,19 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
                 med = rd.keypoints_xy
                 cands += [("detector", d.keypoints_xy[3], d.keypoints_xy[4]), ("crop", k[3], k[4])]
                 cands.append(("crop_median", med[3], med[4]))
-                if keypoints_only is not None:
-                    (kd,) = keypoints_only.refine_detections(img, [d])
-                    cands.append(("crop_median_keypoints", kd.keypoints_xy[3], kd.keypoints_xy[4]))
-            # The dial refinement's needle line (found over all directions), seeded by
-            # either centre; "polished": the crop model's centre, its needle turned to
-            # the line's direction where the two agree within 10 degrees.
-            seeds = () if d is None else (("detector_needle", d.keypoints_xy[3]), ("crop_needle", k[3]))
-            for name, seed in seeds:
-                nf = find_needle(img, d.box_xyxy, seed)
-                found = nf.centre_xy is not None and nf.tip_xy is not None
-                if found:
-                    cands.append((name, nf.centre_xy, nf.tip_xy))
-                if name == "crop_needle":
-                    agree = found and _direction_err_deg(nf.centre_xy, nf.tip_xy, k[3], k[4]) <= 10
-                    tip = k[4]
-                    if agree:  # the line's direction from the crop model's centre, its length kept
-                        u = (nf.tip_xy - nf.centre_xy) / max(
-                            float(np.linalg.norm(nf.tip_xy - nf.centre_xy)), 1e-9
-                        )
-                        tip = k[3] + u * float(np.linalg.norm(k[4] - k[3]))
-                    cands.append(("crop_polished", k[3], tip))
+                (kd,) = keypoints_only.refine_detections(img, [d])
+                cands.append(("crop_median_keypoints", kd.keypoints_xy[3], kd.keypoints_xy[4]))
+                if no_strip is not None:
+                    (ns,) = no_strip.refine_detections(img, [d])
+                    cands.append(("crop_median_no_strip", ns.keypoints_xy[3], ns.keypoints_xy[4]))
+            if d is not None:
+                cands += _line_fit_candidates(img, d, k)
             for name, pc, pt in cands:
                 rows[name]["p"].append(np.nan if pivot is None else np.linalg.norm(pc - pivot) / length * 100)
                 rows[name]["c"].append(np.linalg.norm(pc - c) / length * 100)
                 rows[name]["t"].append(np.linalg.norm(pt - t) / length * 100)
                 rows[name]["d"].append(_direction_err_deg(pc, pt, c, t))
-    out = {}
-    for name, r in rows.items():
-        ce, te, de, pe = (np.array(r[k]) for k in "ctdp")
-        both = (ce <= 10) & (te <= 10)
-        has_pivot = np.isfinite(pe)
-        n_pivot = int(has_pivot.sum())
-        out[name] = {
-            "n": n,
-            "found": int(ce.size),
-            "centre_within_10": float(np.sum(ce <= 10) / max(n, 1) * 100),
-            "tip_within_10": float(np.sum(te <= 10) / max(n, 1) * 100),
-            "both_within_10": float(np.sum(both) / max(n, 1) * 100),
-            "direction_within_3": float(np.sum(de <= 3) / max(n, 1) * 100),
-            "direction_within_10": float(np.sum(de <= 10) / max(n, 1) * 100),
-            "centre_median": float(np.median(ce)) if ce.size else float("nan"),
-            "tip_median": float(np.median(te)) if te.size else float("nan"),
-            "direction_median": float(np.median(de)) if de.size else float("nan"),
-            "pivot_n": n_pivot,
-            "pivot_within_10": float(np.sum(pe[has_pivot] <= 10) / max(n_pivot, 1) * 100),
-            "pivot_both_within_10": float(
-                np.sum((pe[has_pivot] <= 10) & (te[has_pivot] <= 10)) / max(n_pivot, 1) * 100
-            ),
-            "pivot_median": float(np.median(pe[has_pivot])) if n_pivot else float("nan"),
-            "base_within_10_same": float(np.sum(ce[has_pivot] <= 10) / max(n_pivot, 1) * 100),
-        }
+    out = {name: _summary(r, n) for name, r in rows.items()}
     out["spread_vs_error"] = spread_vs_err
     out["gate_vs_error"] = gate_vs_err
     out["at_rest"] = (at_rest, at_rest_spread)
@@ -331,6 +348,7 @@ def print_pivot_table(res: dict) -> None:
         ("detector", "detector"),
         ("crop", "crop model on the detector's box"),
         ("crop_median", "crop model, median of 7 perturbed crops (the reader's)"),
+        ("crop_median_no_strip", "the same without the needle strip"),
         ("crop_label_box", "crop model on the label's box (reference)"),
     ):
         r = res[name]
@@ -350,12 +368,19 @@ def main(
     seed: int,
     conf: float = 0.05,
     marks_at_peak: bool = False,
+    needle_strip: bool = True,
 ) -> int:
     from datasets.real_needles import load_split
     from datasets.scene import SceneParams, render_scene
 
-    detector, crop = PoseModel(detector_path), CropKeypointModel(crop_path, marks_at_peak=marks_at_peak)
+    detector = PoseModel(detector_path)
+    crop = CropKeypointModel(
+        crop_path, marks_at_peak=marks_at_peak, needle_strip=DEFAULT_NEEDLE_MODEL if needle_strip else None
+    )
     peak = ", the marks at their heatmaps' peaks" if crop.marks_at_peak else ""
+    peak += (
+        f", needle strip {crop.needle_strip.path}" if crop.needle_strip is not None else ", no needle strip"
+    )
     print(f"stage 1: {detector_path} (conf >= {conf}); stage 2: {crop_path}{peak}")
     if real is not None:
         samples = [
@@ -378,7 +403,8 @@ def main(
             ("detector_needle", "needle line fit from the detector's centre (refine.find_needle)"),
             ("crop", "crop model on the detector's box"),
             ("crop_median", "crop model, median of the 7 perturbed crops (the reader's keypoints)"),
-            ("crop_median_keypoints", "the same, the tip where the keypoint head puts it (no needle mask)"),
+            ("crop_median_no_strip", "the same without the needle strip (the crop model and its mask)"),
+            ("crop_median_keypoints", "the crop model alone (no needle strip, no mask: its keypoint head)"),
             ("crop_needle", "needle line fit from the crop model's centre"),
             ("crop_polished", "crop model, needle turned to the line fit where they agree within 10°"),
             ("crop_label_box", "crop model on the label's box (reference)"),

@@ -5,7 +5,7 @@ synthetic seeds).  For each image, timed on an otherwise idle machine:
 
 - **bare inference**: onnxruntime alone on the inputs the reader builds — the
   detector on its letterboxed blob, the crop model on the perturbed crops of every
-  detection (``PERTURBATIONS``, one batch);
+  detection (``PERTURBATIONS``, one batch), the needle strip model on as many strips;
 - **the reader**: :func:`pipeline.inference.read_image` with both stages, from the
   BGR image to validated readings (letterbox, decoding, cropping, the geometry,
   the self-consistency gate), once for a type without a registered layout
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.crop import crops_pixels
+from pipeline.crop import crops_pixels, crops_to_input
 from pipeline.detector import PERTURBATIONS, CropKeypointModel, PoseModel, letterbox_image, to_blob
 from pipeline.errors import GeometryError
 from pipeline.inference import ReadConfig, read_image
@@ -54,10 +54,16 @@ def bare_ms(detector: PoseModel, crop: CropKeypointModel, image: np.ndarray, con
             crops += crops_pixels(image, affines, crop.input_size)
         except GeometryError:
             continue
+    strips = None
+    if crops and crop.needle_strip is not None:  # the strips the reader cuts: one a crop
+        h, w = crop.needle_strip.size_hw
+        strips = crops_to_input(np.zeros((len(crops), h, w, 3), np.uint8))
     t0 = time.perf_counter()
     detector.infer(blob)
     if crops:
         crop.infer(np.stack(crops))
+    if strips is not None:
+        crop.needle_strip.session.run(None, {crop.needle_strip.input_name: strips})
     return (time.perf_counter() - t0) * 1000
 
 
@@ -119,6 +125,7 @@ def main(*, detector_path: Path, crop_path: Path, count: int = 8, threads: int =
     require_our_datasets()
     detector = PoseModel(detector_path, threads=threads)
     crop = CropKeypointModel(crop_path, threads=threads)
-    print(f"stage 1: {detector_path}; stage 2: {crop_path} ({len(PERTURBATIONS)} crops a gauge)")
+    strip = "no strip" if crop.needle_strip is None else f"strip {crop.needle_strip.path.name}"
+    print(f"stage 1: {detector_path}; stage 2: {crop_path} ({len(PERTURBATIONS)} crops a gauge); {strip}")
     print_table(measure(detector, crop, count=count), threads)
     return 0

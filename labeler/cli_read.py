@@ -15,6 +15,7 @@ from pydantic import ValidationError
 from pipeline.config import (
     DEFAULT_CROP_MODEL,
     DEFAULT_MODEL,
+    DEFAULT_NEEDLE_MODEL,
 )
 from pipeline.errors import GaugeError, ImageFileError, ModelFileError
 from pipeline.inference import DEFAULT_READ, ReadConfig, read_image
@@ -196,7 +197,7 @@ def _crop_model(args: argparse.Namespace):
     if not args.crop_model and not path.is_file():
         return None
     try:
-        return CropKeypointModel(path)
+        return CropKeypointModel(path, needle_strip=None if args.no_needle_strip else DEFAULT_NEEDLE_MODEL)
     except ModelFileError as e:
         raise UsageError(str(e)) from e
 
@@ -448,4 +449,9 @@ def _add_model_args(rd) -> None:
     )
     rd.add_argument(
         "--no-crop-model", action="store_true", help="use the detector's own keypoints, no second stage"
+    )
+    rd.add_argument(
+        "--no-needle-strip",
+        action="store_true",
+        help="the crop model's centre and tip as they are, no third stage (pipeline/strip.py)",
     )

@@ -51,6 +51,28 @@ def _cmd_train_crop(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train_needle(args: argparse.Namespace) -> int:
+    from pipeline.compat import require_our_datasets
+
+    require_our_datasets()
+    try:
+        from datasets.needle_model import export_onnx, train
+    except ImportError as e:
+        raise UsageError(f"training needs the train extra (torch): {e}") from e
+    ckpt = train(
+        Path(args.run),
+        synthetic=args.synthetic,
+        real=Path(args.real_pool) if args.real_pool else None,
+        minutes=args.minutes,
+        real_fraction=args.real_fraction,
+        log=lambda m: print(m, file=sys.stderr, flush=True),
+    )
+    print(f"checkpoint: {ckpt}")
+    if args.export:
+        print(f"exported: {export_onnx(ckpt, Path(args.export), status=args.status)}")
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "geometry":
         from benchmarks.geometry import main as bench_geometry
@@ -78,6 +100,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             n=args.n if args.n != 200 else 60,
             seed=args.seed + 20_000,
             marks_at_peak=args.marks_at_peak,
+            needle_strip=not args.no_needle_strip,
         )
     if args.what == "click":
         from benchmarks.click import main as bench_click
@@ -241,6 +264,7 @@ def add_parsers(sub) -> None:
     _add_synth(sub)
     _add_train(sub)
     _add_train_crop(sub)
+    _add_train_needle(sub)
     _add_bench(sub)
 
 
@@ -335,6 +359,29 @@ def _add_train_crop(sub) -> None:
     tc.set_defaults(func=_cmd_train_crop)
 
 
+def _add_train_needle(sub) -> None:
+    """``gauge train-needle``."""
+    tn = sub.add_parser(
+        "train-needle",
+        help="train the needle strip, the third stage (train extra; resumable: datasets/needle_model.py)",
+    )
+    tn.add_argument("run", help="run folder (checkpoint last.pt); an existing one is resumed")
+    tn.add_argument(
+        "--synthetic",
+        required=True,
+        metavar="GLOB",
+        help="the synthetic pool shards gauge train-crop rendered, e.g. 'runs/crop/v4/pool/syn-*.npz'",
+    )
+    tn.add_argument(
+        "--real-pool", metavar="FILE.npz", help="its real pool, e.g. runs/crop/v4/pool/real-train-stage1.npz"
+    )
+    tn.add_argument("--minutes", type=float, default=32.0, help="wall time to train this call")
+    tn.add_argument("--real-fraction", type=float, default=0.4, help="share of each batch from real photos")
+    tn.add_argument("--export", metavar="FILE.onnx", help="export the checkpoint to ONNX here")
+    tn.add_argument("--status", default="preview", help="model status in the ONNX metadata")
+    tn.set_defaults(func=_cmd_train_needle)
+
+
 def _add_bench(sub) -> None:
     """``gauge bench``."""
     bn = sub.add_parser("bench", help="benchmarks that print tables and write plots")
@@ -378,6 +425,11 @@ def _add_bench(sub) -> None:
         "--marks-at-peak",
         action="store_true",
         help="'crop': place the marks at their heatmaps' peaks (CropKeypointModel(marks_at_peak=True))",
+    )
+    bn.add_argument(
+        "--no-needle-strip",
+        action="store_true",
+        help="'crop': read without the needle strip, the third stage (pipeline/strip.py)",
     )
     bn.add_argument("--weights", help="'clone': .pt weights to fine-tune (default: the bundled ones)")
     bn.add_argument("--types", type=int, default=3, help="'clone': new gauge types")

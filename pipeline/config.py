@@ -20,6 +20,8 @@ DEFAULT_MODEL = MODELS_DIR / "gauge-pose.onnx"
 """The bundled stage-1 detector (YOLO-pose, ONNX)."""
 DEFAULT_CROP_MODEL = MODELS_DIR / "gauge-crop.onnx"
 """The bundled second-stage crop keypoint model (ONNX)."""
+DEFAULT_NEEDLE_MODEL = MODELS_DIR / "gauge-needle.onnx"
+"""The bundled needle strip model (ONNX), the crop model's third stage."""
 DEMO_DIR = STATIC_DIR / "demo"
 SAMPLES_DIR = STATIC_DIR / "samples"
 

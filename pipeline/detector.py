@@ -19,15 +19,16 @@ from __future__ import annotations
 
 import ast
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from .config import DETECTION_CONF, NMS_IOU
+from .config import DEFAULT_NEEDLE_MODEL, DETECTION_CONF, NMS_IOU
 from .errors import ModelFileError
 from .schema import KEYPOINT_NAMES, Skeleton, Visibility
+from .strip import NeedleStripModel
 
 LETTERBOX_FILL = 114
 MAX_WH = 7680
@@ -419,9 +420,17 @@ class CropKeypointModel:
         threads: int | None = None,
         needle_from_mask: bool = True,
         marks_at_peak: bool = False,
+        needle_strip: str | os.PathLike | None = DEFAULT_NEEDLE_MODEL,
     ) -> None:
         self.path = Path(path)
         self.session = _session(self.path, threads)
+        self.needle_strip = (
+            None
+            if needle_strip is None
+            else NeedleStripModel(needle_strip, _session(Path(needle_strip), threads))
+        )
+        """The third stage (:mod:`pipeline.strip`): each crop's centre and tip placed
+        again on a strip about its needle; None reads without it."""
         meta = dict(self.session.get_modelmeta().custom_metadata_map)
         if meta.get("gauge_reader_kind") != CROP_KIND:
             raise ModelFileError(
@@ -536,8 +545,6 @@ class CropKeypointModel:
         CROP_MODEL_CARD.md), all of them kept in ``keypoints_perturbed_xy``; ``None``
         or ``()`` reads the plain crop only.  A box too small to crop keeps the
         detector's keypoints."""
-        from dataclasses import replace
-
         from .errors import GeometryError
 
         perts = tuple(perturbations or ((0.0, 1.0, (0.0, 0.0)),))
@@ -549,6 +556,10 @@ class CropKeypointModel:
                 continue
             usable.append(i)
         found = self.read_crops(image_bgr, affines, group=len(perts))
+        if self.needle_strip is not None and found:
+            every = np.stack([ck.keypoints_xy for ck in found])
+            every[:, 3], every[:, 4] = self.needle_strip.refine(image_bgr, every[:, 3], every[:, 4])
+            found = [replace(ck, keypoints_xy=k) for ck, k in zip(found, every, strict=True)]
         out = list(detections)
         for j, i in enumerate(usable):
             group = found[j * len(perts) : (j + 1) * len(perts)]
