@@ -542,9 +542,14 @@ class CropKeypointModel:
         under ``perturbations`` (the plain crop first): the keypoints are the
         coordinate-wise median of the perturbed crops' (measured a little closer to
         the labels on the real development set than the plain crop's alone,
-        CROP_MODEL_CARD.md), all of them kept in ``keypoints_perturbed_xy``; ``None``
-        or ``()`` reads the plain crop only.  A box too small to crop keeps the
-        detector's keypoints."""
+        CROP_MODEL_CARD.md), each crop's centre and tip first placed again by the
+        needle strip where there is one.  The crop model's own perturbed keypoints
+        are kept in ``keypoints_perturbed_xy`` for the self-consistency gate: the
+        strip places the perturbed needles too alike for their spread to tell a wrong
+        reading (measured: the gate on them let 2.7 % of held-out synthetic gauges
+        through confidently wrong at 1.5 %, against 0.9 % on the crop model's own).
+        ``None`` or ``()`` reads the plain crop only.  A box too small to crop keeps
+        the detector's keypoints."""
         from .errors import GeometryError
 
         perts = tuple(perturbations or ((0.0, 1.0, (0.0, 0.0)),))
@@ -556,18 +561,18 @@ class CropKeypointModel:
                 continue
             usable.append(i)
         found = self.read_crops(image_bgr, affines, group=len(perts))
+        first = np.stack([ck.keypoints_xy for ck in found]) if found else np.zeros((0, 5, 2))
+        placed = first.copy()
         if self.needle_strip is not None and found:
-            every = np.stack([ck.keypoints_xy for ck in found])
-            every[:, 3], every[:, 4] = self.needle_strip.refine(image_bgr, every[:, 3], every[:, 4])
-            found = [replace(ck, keypoints_xy=k) for ck, k in zip(found, every, strict=True)]
+            placed[:, 3], placed[:, 4] = self.needle_strip.refine(image_bgr, first[:, 3], first[:, 4])
         out = list(detections)
         for j, i in enumerate(usable):
             group = found[j * len(perts) : (j + 1) * len(perts)]
-            kps = np.stack([ck.keypoints_xy for ck in group])
+            kps = first[j * len(perts) : (j + 1) * len(perts)]
             d = detections[i]
             out[i] = replace(
                 d,
-                keypoints_xy=np.median(kps, axis=0) if len(perts) > 1 else kps[0],
+                keypoints_xy=np.median(placed[j * len(perts) : (j + 1) * len(perts)], axis=0),
                 keypoints_conf=np.mean([ck.visibility for ck in group], axis=0),
                 detector_keypoints_xy=d.keypoints_xy,
                 keypoints_spread_px=group[0].spread_px,

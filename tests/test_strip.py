@@ -92,15 +92,24 @@ def test_a_needle_too_short_or_not_finite_keeps_its_points(strip):
     assert np.all(np.isfinite(c1[1])) and np.all(np.isfinite(t1[1]))
 
 
-def test_the_crop_model_runs_the_strip_on_every_perturbed_crop():
+def test_the_crop_model_places_every_perturbed_needle_and_gates_on_its_own():
     img = cv2.imread(str(Path(__file__).parents[1] / "static" / "samples" / "real-1.jpg"))
     box = np.array([64.0, 41.0, 358.0, 328.0])
-    from pipeline.detector import Detection
+    from pipeline.detector import PERTURBATIONS, Detection
 
     det = Detection(box, 0.9, 0, "gauge", np.zeros((5, 2)), np.ones(5))
     with_strip = CropKeypointModel(DEFAULT_CROP_MODEL)
     without = CropKeypointModel(DEFAULT_CROP_MODEL, needle_strip=None)
     assert with_strip.needle_strip is not None and without.needle_strip is None
     (a,), (b,) = with_strip.refine_detections(img, [det]), without.refine_detections(img, [det])
-    np.testing.assert_allclose(a.keypoints_perturbed_xy[:, :3], b.keypoints_perturbed_xy[:, :3], atol=1e-9)
-    assert np.abs(a.keypoints_perturbed_xy[:, 3:] - b.keypoints_perturbed_xy[:, 3:]).max() > 0.1
+    # The gate's perturbed keypoints are the crop model's own (its consistency, measured);
+    # the reading's are the median of the strip's placements of each perturbed needle.
+    np.testing.assert_allclose(a.keypoints_perturbed_xy, b.keypoints_perturbed_xy, atol=1e-9)
+    np.testing.assert_allclose(a.keypoints_xy[:3], b.keypoints_xy[:3], atol=1e-9)
+    assert np.abs(a.keypoints_xy[3:] - b.keypoints_xy[3:]).max() > 0.1
+    affines = [with_strip.affine(box, r, k, sh) for r, k, sh in PERTURBATIONS]
+    ck = with_strip.read_crops(img, affines, group=len(affines))
+    first = np.stack([c.keypoints_xy for c in ck])
+    centres, tips = with_strip.needle_strip.refine(img, first[:, 3], first[:, 4])
+    np.testing.assert_allclose(a.keypoints_xy[3], np.median(centres, axis=0), atol=1e-6)
+    np.testing.assert_allclose(a.keypoints_xy[4], np.median(tips, axis=0), atol=1e-6)
