@@ -94,7 +94,12 @@ def build_net():
 
 
 def training_strip(
-    image: np.ndarray, centre: np.ndarray, tip: np.ndarray, rng: np.random.Generator
+    image: np.ndarray,
+    centre: np.ndarray,
+    tip: np.ndarray,
+    rng: np.random.Generator,
+    size_hw: tuple[int, int] = STRIP_SIZE_HW,
+    extent: tuple[float, float, float] = STRIP_EXTENT,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One training strip (H, W, 3) uint8 BGR of the needle ``centre`` → ``tip`` (image
     pixels) as a first stage would hand it over, and the true points (2, 2) in it."""
@@ -108,8 +113,8 @@ def training_strip(
     t0 = tip + length * (rng.normal(0, st) * u + rng.normal(0, st) * n)
     if np.linalg.norm(t0 - c0) < 0.3 * length:
         t0 = tip
-    h, w = STRIP_SIZE_HW
-    A = strip_affine(c0, t0, size_hw=STRIP_SIZE_HW, extent=STRIP_EXTENT)
+    h, w = size_hw
+    A = strip_affine(c0, t0, size_hw=size_hw, extent=extent)
     x = cv2.warpAffine(image, A, (w, h), flags=cv2.INTER_LINEAR, borderValue=CROP_FILL)
     target = image_to_crop_xy(A, np.stack([centre, tip]))
     if rng.random() < 0.5:  # mirrored across the needle: a gauge seen from behind its glass
@@ -124,13 +129,13 @@ def _labelled_needles(pool: Pool) -> Pool:
     return Pool(**{k: getattr(pool, k)[ok] for k in Pool.__dataclass_fields__})
 
 
-def _batch(pools: tuple[Pool, Pool | None], seed: int, size: int, real_fraction: float):
+def _batch(pools: tuple[Pool, Pool | None], seed: int, size: int, real_fraction: float, geometry: tuple):
     rng = np.random.default_rng(seed)
     xs, ys = [], []
     for _ in range(size):
         pool = pools[1] if pools[1] is not None and rng.random() < real_fraction else pools[0]
         i = int(rng.integers(len(pool)))
-        x, y = training_strip(pool.images[i], pool.keypoints[i, 3], pool.keypoints[i, 4], rng)
+        x, y = training_strip(pool.images[i], pool.keypoints[i, 3], pool.keypoints[i, 4], rng, *geometry)
         xs.append(x)
         ys.append(y)
     return crops_to_input(np.stack(xs)), np.stack(ys).astype(np.float32)
@@ -151,14 +156,18 @@ def train(
     checkpoint_every: int = 200,
     threads: int = 2,
     seed: int = 0,
+    size_hw: tuple[int, int] = STRIP_SIZE_HW,
+    extent: tuple[float, float, float] = STRIP_EXTENT,
+    init_from: Path | None = None,
     log=print,
 ) -> Path:
     """Train (or resume from ``out/last.pt``) for ``minutes`` of wall time on the pool
     shards matching the glob ``synthetic`` and the real pool ``real`` (.npz,
     :class:`~datasets.crop_pool.Pool`; e.g. those ``gauge train-crop`` rendered);
-    returns the checkpoint.  AdamW, a cosine schedule over this call's minutes plus
-    the time already trained; the next batch is cut in a thread while the network
-    trains on this one."""
+    returns the checkpoint.  The strip's geometry (``size_hw``, ``extent``) is kept in
+    the checkpoint; a new run may start from the weights of ``init_from``.  AdamW, a
+    cosine schedule over this call's minutes plus the time already trained; the
+    next batch is cut in a thread while the network trains on this one."""
     import torch
 
     torch.set_num_threads(threads)
@@ -180,44 +189,49 @@ def train(
         net.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         step, trained_s = state["step"], state["seconds"]
+        size_hw, extent = tuple(state.get("size_hw", size_hw)), tuple(state.get("extent", extent))
         log(f"resumed at step {step} ({trained_s / 60:.0f} min trained)")
+    elif init_from is not None:
+        net.load_state_dict(torch.load(init_from, weights_only=False)["model"])
+        log(f"started from the weights of {init_from}")
+    geometry = (tuple(size_hw), tuple(extent))
     budget_s = trained_s + minutes * 60
     ex = ThreadPoolExecutor(1)
-    nxt = ex.submit(_batch, pools, seed + step, batch, real_fraction)
+    nxt = ex.submit(_batch, pools, seed + step, batch, real_fraction, geometry)
     t0, recent = time.perf_counter(), []
     net.train()
     try:
         while time.perf_counter() - t0 < minutes * 60:
             x, y = (torch.from_numpy(a) for a in nxt.result())
-            nxt = ex.submit(_batch, pools, seed + step + 1, batch, real_fraction)
+            nxt = ex.submit(_batch, pools, seed + step + 1, batch, real_fraction, geometry)
             done = min((trained_s + time.perf_counter() - t0) / budget_s, 1.0)
             for g in opt.param_groups:
                 g["lr"] = lr * 0.5 * (1 + np.cos(np.pi * done))
-            loss = (net(x) - y).abs().sum(-1).mean() / STRIP_SIZE_HW[1] * 10
+            loss = (net(x) - y).abs().sum(-1).mean() / size_hw[1] * 10
             opt.zero_grad()
             loss.backward()
             opt.step()
             step += 1
-            recent.append(loss.item() / 10 * STRIP_SIZE_HW[1] / 2)
+            recent.append(loss.item() / 10 * size_hw[1] / 2)
             if step % checkpoint_every == 0:
-                _save(ckpt, net, opt, step, trained_s + time.perf_counter() - t0)
+                _save(ckpt, net, opt, step, trained_s + time.perf_counter() - t0, geometry)
                 log(
                     f"step {step} ({done * 100:.0f} % of the schedule): mean point error "
                     f"{np.mean(recent[-checkpoint_every:]):.2f} strip px (L1, x + y)"
                 )
     finally:
         ex.shutdown(cancel_futures=True)
-    _save(ckpt, net, opt, step, trained_s + time.perf_counter() - t0)
+    _save(ckpt, net, opt, step, trained_s + time.perf_counter() - t0, geometry)
     return ckpt
 
 
-def _save(path: Path, net, opt, step: int, seconds: float) -> None:
+def _save(path: Path, net, opt, step: int, seconds: float, geometry: tuple) -> None:
     import torch
 
     tmp = path.with_suffix(".tmp")
-    torch.save(
-        {"model": net.state_dict(), "optimizer": opt.state_dict(), "step": step, "seconds": seconds}, tmp
-    )
+    state = {"model": net.state_dict(), "optimizer": opt.state_dict(), "step": step, "seconds": seconds}
+    state["size_hw"], state["extent"] = list(geometry[0]), list(geometry[1])
+    torch.save(state, tmp)
     tmp.replace(path)
 
 
@@ -231,10 +245,11 @@ def export_onnx(checkpoint: Path, dest: Path, *, status: str = "preview") -> Pat
     net = build_net()
     net.load_state_dict(state["model"])
     net.eval()
+    size_hw, extent = state.get("size_hw", STRIP_SIZE_HW), state.get("extent", STRIP_EXTENT)
     dest.parent.mkdir(parents=True, exist_ok=True)
     torch.onnx.export(
         net,
-        (torch.zeros(1, 3, *STRIP_SIZE_HW),),
+        (torch.zeros(1, 3, *size_hw),),
         str(dest),
         input_names=["strips"],
         output_names=list(STRIP_OUTPUTS),
@@ -245,8 +260,8 @@ def export_onnx(checkpoint: Path, dest: Path, *, status: str = "preview") -> Pat
     m = onnx.load(str(dest))
     meta = {
         "gauge_reader_kind": STRIP_KIND,
-        "strip_size_hw": json.dumps(list(STRIP_SIZE_HW)),
-        "strip_extent": json.dumps(list(STRIP_EXTENT)),
+        "strip_size_hw": json.dumps(list(size_hw)),
+        "strip_extent": json.dumps(list(extent)),
         "normalisation": "RGB, /255",
         "points": json.dumps(["center", "tip"]),
         "gauge_reader_status": status,

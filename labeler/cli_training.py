@@ -65,6 +65,7 @@ def _cmd_train_needle(args: argparse.Namespace) -> int:
         real=Path(args.real_pool) if args.real_pool else None,
         minutes=args.minutes,
         real_fraction=args.real_fraction,
+        init_from=Path(args.init_from) if args.init_from else None,
         log=lambda m: print(m, file=sys.stderr, flush=True),
     )
     print(f"checkpoint: {ckpt}")
@@ -377,6 +378,7 @@ def _add_train_needle(sub) -> None:
     )
     tn.add_argument("--minutes", type=float, default=32.0, help="wall time to train this call")
     tn.add_argument("--real-fraction", type=float, default=0.4, help="share of each batch from real photos")
+    tn.add_argument("--init-from", metavar="FILE.pt", help="a new run starts from this checkpoint's weights")
     tn.add_argument("--export", metavar="FILE.onnx", help="export the checkpoint to ONNX here")
     tn.add_argument("--status", default="preview", help="model status in the ONNX metadata")
     tn.set_defaults(func=_cmd_train_needle)
