@@ -60,28 +60,12 @@ def _summary_row(name: str, res: dict) -> dict:
     return out
 
 
-def main(
-    *,
-    weights: Path,
-    model: Path,
-    out_dir: Path,
-    types: int = 3,
-    n: int = 300,
-    synthetic: int = 150,
-    test: int = 40,
-    epochs: int = 8,
-    imgsz: int = 320,
-    seed: int = 20_000,
-) -> int:
-    from datasets.training import _progress, export_onnx, train
-    from datasets.yolo_pose import PoseLabel
-
-    t_start = time.perf_counter()
-    timings: dict[str, float] = {}
+def _scenes(seed: int, types: int, test: int) -> tuple[list, list, list]:
+    """One onboarding photo a new type (all keypoints visible), and the new and old
+    types' test scenes."""
     sources = [type_source(seed, k) for k in range(types)]
     photo_params = SceneParams(max_gauges=1, max_tilt_deg=35.0, radius_frac=(0.18, 0.35), marker_prob=0.0)
     test_params = SceneParams(max_gauges=2, max_tilt_deg=60.0)
-    t0 = time.perf_counter()
     photos = []
     for k, (src, _) in enumerate(sources):
         for attempt in range(20):
@@ -97,31 +81,18 @@ def main(
         for i in range(test)
     ]
     old_test = [render_scene(np.random.default_rng([seed + 1, i]), test_params) for i in range(test * types)]
-    timings["render test sets"] = time.perf_counter() - t0
+    return photos, new_test, old_test
 
-    def measure(onnx: Path, label: str) -> dict:
-        """Each test set read from the model's skeleton, and through the dial refinement."""
-        m = PoseModel(onnx, threads=2)
-        out = {}
-        for refine in (False, True):
-            tag = " + dial refinement" if refine else ""
-            for name, scenes in (("new types", new_test), ("old types", old_test)):
-                res = evaluate_synthetic(m, scenes, two_pass=False, refine=refine)
-                out[name + tag] = _summary_row(f"{label}{tag} / {name}", res)
-        return out
+
+def _clone_set(photos: list, ds: Path, *, n: int, synthetic: int, seed: int, timings: dict) -> None:
+    """Onboarding: each photo's labelled gauge -> its clean face -> ``n`` clones (and
+    ``synthetic`` generic scenes, the photos themselves) written to ``ds``."""
+    from datasets.training import _progress
+    from datasets.yolo_pose import PoseLabel
 
     t0 = time.perf_counter()
-    before = measure(model, "before")
-    timings["measure before"] = time.perf_counter() - t0
-
-    # Onboarding: one labelled photo per type -> clean face -> clones.
-    t0 = time.perf_counter()
-    faces = []
-    for sc in photos:
-        g = sc.gauges[0]
-        faces.append(extract_face(sc.image, g.keypoints, g.spec))
+    faces = [extract_face(sc.image, sc.gauges[0].keypoints, sc.gauges[0].spec) for sc in photos]
     timings["extract faces"] = time.perf_counter() - t0
-    ds = out_dir / "clone-set"
     t0 = time.perf_counter()
     photo_labels = [
         (
@@ -143,6 +114,68 @@ def main(
     )
     timings["render clones"] = time.perf_counter() - t0
 
+
+def _print_onboarding(before: dict, after: dict, timings: dict, total_s: float) -> None:
+    print(
+        "| test set | model | keypoint median err (% radius) | tip median | median % FS | p90 % FS | "
+        "unavailable | confident-but-wrong | det. recall |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+
+    def f(v, unit=""):
+        return "–" if v is None else f"{v:.2f}{unit}"
+
+    for set_name in ("new types", "old types", "new types + dial refinement", "old types + dial refinement"):
+        for label, res in (("before", before), ("after", after)):
+            r = res[set_name]
+            print(
+                f"| {set_name} | {label} | {f(r['kp_median_pct'])} | {f(r['tip_median_pct'])} | "
+                f"{f(r['median_fs'])} | {f(r['p90_fs'])} | {r['unavailable_pct']:.1f} % | "
+                f"{r['confident_but_wrong_pct']:.1f} % | {r['recall'] * 100:.1f} % |"
+            )
+    print("\n| step | seconds |\n|---|---|")
+    for k, v in timings.items():
+        print(f"| {k} | {v:.0f} |")
+    print(f"| **total** | {total_s:.0f} |")
+
+
+def main(
+    *,
+    weights: Path,
+    model: Path,
+    out_dir: Path,
+    types: int = 3,
+    n: int = 300,
+    synthetic: int = 150,
+    test: int = 40,
+    epochs: int = 8,
+    imgsz: int = 320,
+    seed: int = 20_000,
+) -> int:
+    from datasets.training import export_onnx, train
+
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    photos, new_test, old_test = _scenes(seed, types, test)
+    timings["render test sets"] = time.perf_counter() - t0
+
+    def measure(onnx: Path, label: str) -> dict:
+        """Each test set read from the model's skeleton, and through the dial refinement."""
+        m = PoseModel(onnx, threads=2)
+        out = {}
+        for refine in (False, True):
+            tag = " + dial refinement" if refine else ""
+            for name, scenes in (("new types", new_test), ("old types", old_test)):
+                res = evaluate_synthetic(m, scenes, two_pass=False, refine=refine)
+                out[name + tag] = _summary_row(f"{label}{tag} / {name}", res)
+        return out
+
+    t0 = time.perf_counter()
+    before = measure(model, "before")
+    timings["measure before"] = time.perf_counter() - t0
+    ds = out_dir / "clone-set"
+    _clone_set(photos, ds, n=n, synthetic=synthetic, seed=seed, timings=timings)
     t0 = time.perf_counter()
     best = train(
         ds / "data.yaml",
@@ -156,7 +189,6 @@ def main(
     )
     tuned = export_onnx(best, out_dir / "clone-finetuned.onnx", imgsz=imgsz)
     timings["fine-tune + export"] = time.perf_counter() - t0
-
     t0 = time.perf_counter()
     after = measure(tuned, "after")
     timings["measure after"] = time.perf_counter() - t0
@@ -165,27 +197,7 @@ def main(
         f"\n## One-photo onboarding: {types} new types, 1 photo each, {n} clones + {synthetic} "
         f"generic scenes, {epochs} epochs from {weights.name}"
     )
-    print(
-        "| test set | model | keypoint median err (% radius) | tip median | median % FS | p90 % FS | "
-        "unavailable | confident-but-wrong | det. recall |"
-    )
-    print("|---|---|---|---|---|---|---|---|---|")
-    for set_name in ("new types", "old types", "new types + dial refinement", "old types + dial refinement"):
-        for label, res in (("before", before), ("after", after)):
-            r = res[set_name]
-
-            def f(v, unit=""):
-                return "–" if v is None else f"{v:.2f}{unit}"
-
-            print(
-                f"| {set_name} | {label} | {f(r['kp_median_pct'])} | {f(r['tip_median_pct'])} | "
-                f"{f(r['median_fs'])} | {f(r['p90_fs'])} | {r['unavailable_pct']:.1f} % | "
-                f"{r['confident_but_wrong_pct']:.1f} % | {r['recall'] * 100:.1f} % |"
-            )
-    print("\n| step | seconds |\n|---|---|")
-    for k, v in timings.items():
-        print(f"| {k} | {v:.0f} |")
-    print(f"| **total** | {time.perf_counter() - t_start:.0f} |")
+    _print_onboarding(before, after, timings, time.perf_counter() - t_start)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "clone_bench.json").write_text(
         json.dumps({"before": before, "after": after, "timings_s": timings}, indent=1, default=float)
