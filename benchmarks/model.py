@@ -98,6 +98,49 @@ def oks_ap(per_image: list[tuple[list, list]]) -> float:
     return float(np.mean(aps))
 
 
+def _match_rows(matches: list, refine: bool, refine_seed: str) -> tuple[list[dict], list]:
+    """Every matched gauge read with its own registered type (what deployment does:
+    the timed pass's reading where it used that type, else read again): its error,
+    keypoint errors and refusal; and (error % FS or None, spread_fs) of it read
+    without its layout, the self-consistency gate measuring, not refusing."""
+    from pipeline.inference import read_detection
+    from pipeline.reader import DEFAULT_PARAMS
+
+    rows, gated = [], []
+    measure = DEFAULT_PARAMS.model_copy(update={"max_spread_fs": None})
+    for m in matches:
+        r = m.reading
+        if r is None:
+            r = read_detection(
+                m.image, m.det, m.gt.spec, "auto", DEFAULT_PARAMS, refine, None, refine_seed=refine_seed
+            )
+        if m.det.keypoints_perturbed_xy is not None:
+            spec = m.gt.spec.model_copy(update={"layout": None})
+            rn = read_detection(m.image, m.det, spec, "auto", measure, refine, None)
+            err = abs(rn.value - m.gt.value) / (spec.max_value - spec.min_value) * 100 if rn.ok else None
+            gated.append((err, float("inf") if rn.spread_fs is None else rn.spread_fs))
+        fs = m.gt.spec.max_value - m.gt.spec.min_value
+        err = abs(r.value - m.gt.value) / fs * 100.0 if r.ok else None
+        radius = float(np.mean(np.linalg.norm(m.gt.keypoints[:3] - m.gt.keypoints[3], axis=1)))
+        used = r.skeleton.xy() if r.skeleton is not None else m.det.keypoints_xy
+        kerr = np.linalg.norm(used - m.gt.keypoints, axis=1)
+        kerr[m.gt.visibility == 0] = np.nan
+        rows.append(
+            {
+                "tilt": m.gt.camera["tilt_deg"],
+                "radius_px": radius,
+                "err": err,
+                "kerr_px": kerr,
+                "kerr_pct": kerr / radius * 100,
+                "refined": "dial_refined" in r.flags,
+                "why": None
+                if r.ok
+                else (r.flags[0] if r.reason == Reason.DIAL_NOT_FOUND else r.reason.value),
+            }
+        )
+    return rows, gated
+
+
 def evaluate_synthetic(
     model: PoseModel,
     scenes: list,
@@ -154,43 +197,7 @@ def evaluate_synthetic(
                 [(g.keypoints, g.visibility, float(np.prod(g.box_xyxy[2:] - g.box_xyxy[:2]))) for g in gts],
             )
         )
-    # Every matched gauge read with its own registered type (what deployment does):
-    # the timed pass's reading where it used that type, else read again.
-    from pipeline.inference import read_detection
-    from pipeline.reader import DEFAULT_PARAMS
-
-    rows, gated = [], []
-    measure = DEFAULT_PARAMS.model_copy(update={"max_spread_fs": None})
-    for m in matches:
-        r = m.reading
-        if r is None:
-            r = read_detection(
-                m.image, m.det, m.gt.spec, "auto", DEFAULT_PARAMS, refine, None, refine_seed=refine_seed
-            )
-        if m.det.keypoints_perturbed_xy is not None:
-            spec = m.gt.spec.model_copy(update={"layout": None})
-            rn = read_detection(m.image, m.det, spec, "auto", measure, refine, None)
-            err = abs(rn.value - m.gt.value) / (spec.max_value - spec.min_value) * 100 if rn.ok else None
-            gated.append((err, float("inf") if rn.spread_fs is None else rn.spread_fs))
-        fs = m.gt.spec.max_value - m.gt.spec.min_value
-        err = abs(r.value - m.gt.value) / fs * 100.0 if r.ok else None
-        radius = float(np.mean(np.linalg.norm(m.gt.keypoints[:3] - m.gt.keypoints[3], axis=1)))
-        used = r.skeleton.xy() if r.skeleton is not None else m.det.keypoints_xy
-        kerr = np.linalg.norm(used - m.gt.keypoints, axis=1)
-        kerr[m.gt.visibility == 0] = np.nan
-        rows.append(
-            {
-                "tilt": m.gt.camera["tilt_deg"],
-                "radius_px": radius,
-                "err": err,
-                "kerr_px": kerr,
-                "kerr_pct": kerr / radius * 100,
-                "refined": "dial_refined" in r.flags,
-                "why": None
-                if r.ok
-                else (r.flags[0] if r.reason == Reason.DIAL_NOT_FOUND else r.reason.value),
-            }
-        )
+    rows, gated = _match_rows(matches, refine, refine_seed)
     return {
         "recall": len(matches) / max(n_gt, 1),
         "precision": len(matches) / max(n_det, 1),
