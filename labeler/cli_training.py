@@ -24,6 +24,14 @@ def _bench_model_files(args: argparse.Namespace) -> tuple[Path, Path]:
     return detector, crop
 
 
+def _checkpoint_made(ckpt: Path, args: argparse.Namespace, export_onnx) -> int:
+    """Say where a training run's checkpoint is and export it where ``--export`` asks."""
+    print(f"checkpoint: {ckpt}")
+    if args.export:
+        print(f"exported: {export_onnx(ckpt, Path(args.export), status=args.status)}")
+    return 0
+
+
 def _cmd_train_crop(args: argparse.Namespace) -> int:
     from pipeline.compat import require_our_datasets
 
@@ -45,10 +53,7 @@ def _cmd_train_crop(args: argparse.Namespace) -> int:
         init_from=Path(args.init_from) if args.init_from else None,
         log=lambda m: print(m, file=sys.stderr, flush=True),
     )
-    print(f"checkpoint: {ckpt}")
-    if args.export:
-        print(f"exported: {export_onnx(ckpt, Path(args.export), status=args.status)}")
-    return 0
+    return _checkpoint_made(ckpt, args, export_onnx)
 
 
 def _cmd_train_needle(args: argparse.Namespace) -> int:
@@ -68,10 +73,7 @@ def _cmd_train_needle(args: argparse.Namespace) -> int:
         init_from=Path(args.init_from) if args.init_from else None,
         log=lambda m: print(m, file=sys.stderr, flush=True),
     )
-    print(f"checkpoint: {ckpt}")
-    if args.export:
-        print(f"exported: {export_onnx(ckpt, Path(args.export), status=args.status)}")
-    return 0
+    return _checkpoint_made(ckpt, args, export_onnx)
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:

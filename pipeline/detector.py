@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from .config import DEFAULT_NEEDLE_MODEL, DETECTION_CONF, NMS_IOU
-from .errors import ModelFileError
+from .errors import ModelFileError, require_kind
 from .schema import KEYPOINT_NAMES, Skeleton, Visibility
 from .strip import NeedleStripModel
 
@@ -432,11 +432,7 @@ class CropKeypointModel:
         """The third stage (:mod:`pipeline.strip`): each crop's centre and tip placed
         again on a strip about its needle; None reads without it."""
         meta = dict(self.session.get_modelmeta().custom_metadata_map)
-        if meta.get("gauge_reader_kind") != CROP_KIND:
-            raise ModelFileError(
-                f"{self.path}: not a crop keypoint model (metadata gauge_reader_kind "
-                f"{meta.get('gauge_reader_kind')!r}, expected {CROP_KIND!r})"
-            )
+        require_kind(meta, self.path, CROP_KIND, "crop keypoint model")
         try:
             self.input_size = int(meta["input_size"])
             self.margin = float(meta["crop_margin"])

@@ -25,6 +25,16 @@ class ModelFileError(GaugeError):
     """The model file cannot be used (missing, not ONNX, wrong keypoint shape, no metadata)."""
 
 
+def require_kind(meta: dict[str, str], path, kind: str, what: str) -> None:
+    """ModelFileError unless the ONNX metadata ``meta`` of ``path`` says
+    ``gauge_reader_kind: kind`` (``what``: the model's name, for the message)."""
+    if meta.get("gauge_reader_kind") != kind:
+        raise ModelFileError(
+            f"{path}: not a {what} (metadata gauge_reader_kind "
+            f"{meta.get('gauge_reader_kind')!r}, expected {kind!r})"
+        )
+
+
 class ImageFileError(GaugeError):
     """An image file cannot be decoded into a usable picture."""
 

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from .crop import CROP_FILL, crops_to_input
-from .errors import ModelFileError
+from .errors import ModelFileError, require_kind
 
 STRIP_KIND = "needle_strip"
 """ONNX metadata ``gauge_reader_kind`` of a needle strip model."""
@@ -83,11 +83,7 @@ class NeedleStripModel:
         self.path = Path(path)
         self.session = session
         meta = dict(self.session.get_modelmeta().custom_metadata_map)
-        if meta.get("gauge_reader_kind") != STRIP_KIND:
-            raise ModelFileError(
-                f"{self.path}: not a needle strip model (metadata gauge_reader_kind "
-                f"{meta.get('gauge_reader_kind')!r}, expected {STRIP_KIND!r})"
-            )
+        require_kind(meta, self.path, STRIP_KIND, "needle strip model")
         try:
             h, w = (int(v) for v in ast.literal_eval(meta["strip_size_hw"]))
             back, ahead, half = (float(v) for v in ast.literal_eval(meta["strip_extent"]))
