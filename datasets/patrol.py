@@ -39,6 +39,18 @@ def model_id(path: Path) -> str:
     return "onnx-" + hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12]
 
 
+def reader_id(model_path: Path, crop_model=None) -> str:
+    """The id of the models that read an image (the ``readings`` rows' ``model_id``):
+    the detector's, with the crop model's and its needle strip's where they are used,
+    so that a workspace is read again when any of them changes."""
+    mid = model_id(model_path)
+    if crop_model is not None:
+        mid += "+crop-" + model_id(crop_model.path)[5:]
+        if crop_model.needle_strip is not None:
+            mid += "+needle-" + model_id(crop_model.needle_strip.path)[5:]
+    return mid
+
+
 def store_reading(
     ws: Workspace,
     image_id: int,
@@ -70,9 +82,7 @@ def read_workspace(
 ) -> dict[str, int]:
     """Read every image of ``ws`` that has no reading from this model yet (with the
     second-stage ``crop_model`` when given: :func:`pipeline.inference.read_image`)."""
-    mid = model_id(model_path)
-    if crop_model is not None:  # the pair of models is what read the images
-        mid += "+crop-" + model_id(crop_model.path)[5:]
+    mid = reader_id(model_path, crop_model)
     types = ws.gauge_types()
     specs = list(types.values()) or [default_spec or GaugeSpec()]
     type_of = {id(spec): tid for tid, spec in types.items()}

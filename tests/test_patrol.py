@@ -29,6 +29,24 @@ def test_reads_every_image_once_and_resumes(tmp_path):
         assert {r["image_id"] for r in rows} == {im.id for im in ws.images()}
 
 
+def test_the_needle_strip_is_part_of_what_read_an_image(tmp_path):
+    from datasets.patrol import reader_id
+    from pipeline.config import DEFAULT_CROP_MODEL
+    from pipeline.detector import CropKeypointModel
+
+    root = open_demo_workspace(tmp_path)
+    model = PoseModel(TINY, threads=1)
+    without = CropKeypointModel(DEFAULT_CROP_MODEL, needle_strip=None, threads=1)
+    with_strip = CropKeypointModel(DEFAULT_CROP_MODEL, threads=1)
+    assert reader_id(TINY, without) != reader_id(TINY, with_strip)
+    assert reader_id(TINY, with_strip).startswith(reader_id(TINY, without) + "+needle-")
+    with Workspace(root) as ws:
+        assert read_workspace(ws, model, model_path=TINY, crop_model=without)["images"] == 6
+        assert read_workspace(ws, model, model_path=TINY, crop_model=with_strip)["images"] == 6  # read again
+        ids = {r["model_id"] for r in ws.conn.execute("SELECT model_id FROM readings").fetchall()}
+        assert ids == {reader_id(TINY, without), reader_id(TINY, with_strip)}
+
+
 def test_an_interrupted_run_resumes_without_duplicates(tmp_path):
     root = open_demo_workspace(tmp_path)
     code = (
