@@ -105,6 +105,58 @@ def _parse_time(s: str) -> float:
     return datetime.fromisoformat(s).timestamp()
 
 
+def _time_labels(img: np.ndarray, rows: list[dict], span: tuple[float, float], margins) -> None:
+    """Dates under the axis: five across a time span (one per reading when they share
+    a time), each "YYYY-MM-DD HH:MM" in the plot's own scale, none cut at the edges."""
+    h, w = img.shape[:2]
+    left, right, bottom = margins
+    t_lo, t_hi = span
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    scale = max(0.38, min(0.6, w / 2000))
+    if t_hi > t_lo:
+        tz = datetime.fromisoformat(rows[0]["time"]).tzinfo  # as parsed: same zone back
+        ticks = [(k / 4, datetime.fromtimestamp(t_lo + (t_hi - t_lo) * k / 4, tz=tz)) for k in range(5)]
+        labels = [(frac, d.strftime("%Y-%m-%d %H:%M")) for frac, d in ticks]
+    else:
+        labels = [(0.5, rows[0]["time"][:16].replace("T", " "))]
+    for frac, label in labels:
+        (tw, _), _ = cv2.getTextSize(label, font, scale, 1)
+        x = int(left + 10 + frac * (w - left - right - 20))
+        x = min(max(0, x - tw // 2), w - tw - 2)
+        cv2.putText(img, label, (x, h - bottom + 22), font, scale, (0, 0, 0), 1, cv2.LINE_AA)
+
+
+def _marks_and_legend(img: np.ndarray, rows: list[dict], fx, fy, ok, margins) -> None:
+    """Each reading's mark (dot, square for corrected or manual, ring when flagged, a
+    cross on the time axis when it has no value) and the legend under the plot."""
+    h = img.shape[0]
+    left, bottom = margins
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    base = h - bottom - 6
+    for r, x, y, good in zip(rows, fx, fy, ok, strict=True):
+        if not good:
+            cv2.drawMarker(img, (int(round(x)), base), (40, 39, 214), cv2.MARKER_TILTED_CROSS, 10, 2)
+            continue
+        p = (int(round(x)), int(round(y)))
+        if r["source"] in ("corrected", "manual"):
+            cv2.rectangle(img, (p[0] - 5, p[1] - 5), (p[0] + 5, p[1] + 5), (44, 160, 44), -1)
+        else:
+            cv2.circle(img, p, 4, (180, 119, 31), -1, cv2.LINE_AA)
+        if r["flags"]:
+            cv2.circle(img, p, 8, (14, 127, 255), 2, cv2.LINE_AA)
+    legend = (
+        ("reading", (180, 119, 31)),
+        ("flagged", (14, 127, 255)),
+        ("corrected / manual", (44, 160, 44)),
+        ("unavailable / rejected", (40, 39, 214)),
+    )
+    x = left + 10
+    for label, colour in legend:
+        cv2.circle(img, (x, h - 14), 5, colour, -1)
+        cv2.putText(img, label, (x + 10, h - 10), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+        x += 20 + 9 * len(label)
+
+
 def trend_plot(
     rows: list[dict], *, title: str, value_range: tuple[float, float] | None = None, wh=(900, 360)
 ) -> np.ndarray:
@@ -147,46 +199,11 @@ def trend_plot(
         y = int(top + (1 - k / 4) * (h - top - bottom))
         cv2.line(img, (left, y), (w - right, y), (225, 225, 225), 1)
         cv2.putText(img, f"{v:.4g}", (6, y + 4), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-    # Dates under the axis: five across a time span (one per reading when they share
-    # a time), each "YYYY-MM-DD HH:MM" in the plot's own scale, none cut at the edges.
-    scale = max(0.38, min(0.6, w / 2000))
-    if t_hi > t_lo:
-        tz = datetime.fromisoformat(rows[0]["time"]).tzinfo  # as parsed: same zone back
-        ticks = [(k / 4, datetime.fromtimestamp(t_lo + (t_hi - t_lo) * k / 4, tz=tz)) for k in range(5)]
-        labels = [(frac, d.strftime("%Y-%m-%d %H:%M")) for frac, d in ticks]
-    else:
-        labels = [(0.5, rows[0]["time"][:16].replace("T", " "))]
-    for frac, label in labels:
-        (tw, _), _ = cv2.getTextSize(label, font, scale, 1)
-        x = int(left + 10 + frac * (w - left - right - 20))
-        x = min(max(0, x - tw // 2), w - tw - 2)
-        cv2.putText(img, label, (x, h - bottom + 22), font, scale, (0, 0, 0), 1, cv2.LINE_AA)
+    _time_labels(img, rows, (t_lo, t_hi), (left, right, bottom))
     unit = next((r["unit"] for r in rows if r["unit"]), "")
     cv2.putText(img, unit, (6, top - 8), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
     pts = np.stack([fx[ok], fy[ok]], axis=1).round().astype(np.int32)
     if len(pts) > 1:
         cv2.polylines(img, [pts], False, (180, 119, 31), 2, cv2.LINE_AA)
-    base = h - bottom - 6
-    for r, x, y, good in zip(rows, fx, fy, ok, strict=True):
-        if not good:
-            cv2.drawMarker(img, (int(round(x)), base), (40, 39, 214), cv2.MARKER_TILTED_CROSS, 10, 2)
-            continue
-        p = (int(round(x)), int(round(y)))
-        if r["source"] in ("corrected", "manual"):
-            cv2.rectangle(img, (p[0] - 5, p[1] - 5), (p[0] + 5, p[1] + 5), (44, 160, 44), -1)
-        else:
-            cv2.circle(img, p, 4, (180, 119, 31), -1, cv2.LINE_AA)
-        if r["flags"]:
-            cv2.circle(img, p, 8, (14, 127, 255), 2, cv2.LINE_AA)
-    legend = (
-        ("reading", (180, 119, 31)),
-        ("flagged", (14, 127, 255)),
-        ("corrected / manual", (44, 160, 44)),
-        ("unavailable / rejected", (40, 39, 214)),
-    )
-    x = left + 10
-    for label, colour in legend:
-        cv2.circle(img, (x, h - 14), 5, colour, -1)
-        cv2.putText(img, label, (x + 10, h - 10), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
-        x += 20 + 9 * len(label)
+    _marks_and_legend(img, rows, fx, fy, ok, (left, bottom))
     return img
