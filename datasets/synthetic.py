@@ -211,6 +211,54 @@ def _draw_dirt(img: np.ndarray, c: np.ndarray, s: int, st: DialStyle) -> None:
     img[:] = np.clip(layer, 0, 255).astype(np.uint8)
 
 
+def _draw_ticks(img: np.ndarray, c: np.ndarray, R: float, st: DialStyle, majors, angle_at) -> int:
+    """The major and minor ticks (dots or lines) and the arc line; returns the ticks' width."""
+    thick = max(1, round(st.tick_width_frac * R))
+    minors = []
+    for a, b in itertools.pairwise(majors):
+        minors.extend(np.linspace(a, b, st.minor_per_major + 1)[1:-1])
+    for p, major in [(p, True) for p in majors] + [(p, False) for p in minors]:
+        a = float(angle_at(p))
+        outer = dial_point(a, R, c)[0]
+        length = st.tick_len_frac * R * (1.0 if major else 0.5)
+        inner = dial_point(a, R - length, c)[0]
+        if st.tick_style == "dot":
+            mid = (outer + inner) / 2
+            rad = max(1.0, thick * (1.6 if major else 0.9))
+            cv2.circle(img, _fx(mid), int(rad * _ONE), st.ink_bgr, -1, cv2.LINE_AA, _SHIFT)
+        elif st.tick_style == "line":
+            _bar(img, inner, outer, thick * (2 if major else 1), st.ink_bgr)
+        else:
+            raise ValueError(f"unknown tick_style {st.tick_style!r}; one of {TICK_STYLES}")
+    if st.arc_line:
+        arc = dial_point(np.linspace(angle_at(0.0), angle_at(1.0), 200), R, c)
+        cv2.polylines(img, [_poly(arc)], False, st.ink_bgr, thick, cv2.LINE_AA, _SHIFT)
+    return thick
+
+
+def _draw_text(
+    img: np.ndarray, c: np.ndarray, R: float, st: DialStyle, spec, majors, angle_at, thick: int
+) -> None:
+    """The numerals at the major ticks (inside or outside the arc) and the printed labels."""
+    if st.numbers:
+        if st.number_place not in NUMBER_PLACES:
+            raise ValueError(f"unknown number_place {st.number_place!r}; one of {NUMBER_PLACES}")
+        r_num = R * (0.7 if st.number_place == "inside" else 1.1)
+        scale = 0.0022 * R * st.number_scale * (0.8 if st.number_place == "outside" else 1.0)
+        for p, text in zip(majors, _label_values(spec, majors), strict=True):
+            (tw, th), _ = cv2.getTextSize(text, st.font, scale, 1)
+            pt = dial_point(float(angle_at(p)), r_num, c)[0]
+            org = (int(pt[0] - tw / 2), int(pt[1] + th / 2))
+            cv2.putText(img, text, org, st.font, scale, st.ink_bgr, max(1, thick), cv2.LINE_AA)
+    for i, text in enumerate(st.labels[:2]):
+        scale = 0.0018 * R
+        (tw, th), _ = cv2.getTextSize(text, st.font, scale, 1)
+        y = c[1] + (0.42 * R if i == 0 else -0.38 * R)
+        cv2.putText(
+            img, text, (int(c[0] - tw / 2), int(y + th / 2)), st.font, scale, st.ink_bgr, 1, cv2.LINE_AA
+        )
+
+
 def render_face(
     *,
     layout: DialLayout,
@@ -240,43 +288,8 @@ def render_face(
         cv2.polylines(img, [_poly(arc)], False, colour, max(2, int(0.08 * R)), cv2.LINE_AA, _SHIFT)
 
     majors = _major_positions(spec, st.major_ticks)
-    thick = max(1, round(st.tick_width_frac * R))
-    minors = []
-    for a, b in itertools.pairwise(majors):
-        minors.extend(np.linspace(a, b, st.minor_per_major + 1)[1:-1])
-    for p, major in [(p, True) for p in majors] + [(p, False) for p in minors]:
-        a = float(angle_at(p))
-        outer = dial_point(a, R, c)[0]
-        length = st.tick_len_frac * R * (1.0 if major else 0.5)
-        inner = dial_point(a, R - length, c)[0]
-        if st.tick_style == "dot":
-            mid = (outer + inner) / 2
-            rad = max(1.0, thick * (1.6 if major else 0.9))
-            cv2.circle(img, _fx(mid), int(rad * _ONE), st.ink_bgr, -1, cv2.LINE_AA, _SHIFT)
-        elif st.tick_style == "line":
-            _bar(img, inner, outer, thick * (2 if major else 1), st.ink_bgr)
-        else:
-            raise ValueError(f"unknown tick_style {st.tick_style!r}; one of {TICK_STYLES}")
-    if st.arc_line:
-        arc = dial_point(np.linspace(angle_at(0.0), angle_at(1.0), 200), R, c)
-        cv2.polylines(img, [_poly(arc)], False, st.ink_bgr, thick, cv2.LINE_AA, _SHIFT)
-    if st.numbers:
-        if st.number_place not in NUMBER_PLACES:
-            raise ValueError(f"unknown number_place {st.number_place!r}; one of {NUMBER_PLACES}")
-        r_num = R * (0.7 if st.number_place == "inside" else 1.1)
-        scale = 0.0022 * R * st.number_scale * (0.8 if st.number_place == "outside" else 1.0)
-        for p, text in zip(majors, _label_values(spec, majors), strict=True):
-            (tw, th), _ = cv2.getTextSize(text, st.font, scale, 1)
-            pt = dial_point(float(angle_at(p)), r_num, c)[0]
-            org = (int(pt[0] - tw / 2), int(pt[1] + th / 2))
-            cv2.putText(img, text, org, st.font, scale, st.ink_bgr, max(1, thick), cv2.LINE_AA)
-    for i, text in enumerate(st.labels[:2]):
-        scale = 0.0018 * R
-        (tw, th), _ = cv2.getTextSize(text, st.font, scale, 1)
-        y = c[1] + (0.42 * R if i == 0 else -0.38 * R)
-        cv2.putText(
-            img, text, (int(c[0] - tw / 2), int(y + th / 2)), st.font, scale, st.ink_bgr, 1, cv2.LINE_AA
-        )
+    thick = _draw_ticks(img, c, R, st, majors, angle_at)
+    _draw_text(img, c, R, st, spec, majors, angle_at, thick)
     if st.logo:
         p = c + np.array([0.0, -0.55 * R])
         tri = p + np.array([[0, -0.06], [0.06, 0.05], [-0.06, 0.05]]) * R
