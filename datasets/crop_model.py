@@ -219,21 +219,12 @@ def train(
     net.train()
     try:
         while time.perf_counter() - t0 < minutes * 60:
-            x, kp, mask, vis, needle, needle_known = (torch.from_numpy(a).float() for a in producer.next())
-            x = x.contiguous(memory_format=torch.channels_last)
             done = (trained_s + time.perf_counter() - t0) / budget_s
             for g in opt.param_groups:
                 warm = min(1.0, (step + 1) / 200)
                 g["lr"] = lr * warm * 0.5 * (1 + np.cos(np.pi * min(done, 1.0)))
-            logits, vis_logits, mask_logits = net(x)
-            l1, ce, bce = loss_terms(logits, vis_logits, kp, mask, vis)
-            lm = mask_loss(mask_logits, needle, needle_known)
-            loss = l1 * 10 + ce * 0.1 + bce * 0.1 + lm * MASK_WEIGHT
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
             step += 1
-            history.append([step, l1.item() * CROP_SIZE, ce.item(), bce.item(), lm.item()])
+            history.append([step, *_train_step(net, opt, producer.next())])
             if step % checkpoint_every == 0:
                 _save(ckpt, net, opt, step, history, trained_s + time.perf_counter() - t0)
                 if shard_paths() != shards:
@@ -241,13 +232,12 @@ def train(
                     producer.close()
                     producer = BatchProducer(shards, real, seed + step, batch, real_fraction)
                     log(f"synthetic pool: {producer.synthetic} crops from {len(shards)} shard(s)")
-                rate = (step - seen0) * batch / (time.perf_counter() - t0)
                 recent = np.array(history[-checkpoint_every:])
                 log(
                     f"step {step} ({done * 100:.0f} % of the schedule): coordinate error "
                     f"{recent[:, 1].mean():.2f} crop px, heatmap CE {recent[:, 2].mean():.3f}, "
                     f"needle mask BCE {recent[:, -1].mean():.3f}, "
-                    f"{rate:.1f} crops/s"
+                    f"{(step - seen0) * batch / (time.perf_counter() - t0):.1f} crops/s"
                 )
     finally:
         producer.close()
@@ -258,6 +248,24 @@ def train(
 MASK_WEIGHT = 1.0
 """The needle mask's BCE in the training loss, beside 10 x the coordinates' L1 (crop
 fractions) and 0.1 x the heatmap cross-entropy."""
+
+
+def _train_step(net, opt, arrays) -> list[float]:
+    """One optimiser step on a batch (crops, keypoints, their mask, visibility, needle
+    targets, where the needle is known); the coordinate error (crop px), heatmap CE,
+    visibility BCE and needle mask BCE of the batch."""
+    import torch
+
+    x, kp, mask, vis, needle, needle_known = (torch.from_numpy(a).float() for a in arrays)
+    x = x.contiguous(memory_format=torch.channels_last)
+    logits, vis_logits, mask_logits = net(x)
+    l1, ce, bce = loss_terms(logits, vis_logits, kp, mask, vis)
+    lm = mask_loss(mask_logits, needle, needle_known)
+    loss = l1 * 10 + ce * 0.1 + bce * 0.1 + lm * MASK_WEIGHT
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    return [l1.item() * CROP_SIZE, ce.item(), bce.item(), lm.item()]
 
 
 def _save(path: Path, net, opt, step: int, history: list, seconds: float) -> None:
