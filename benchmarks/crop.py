@@ -105,15 +105,9 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     from pipeline.reader import ValidityParams
     from pipeline.schema import GaugeSpec, Method
 
-    # The same model with the tip left where the keypoint head puts it, and without the
-    # needle strip (their rows).
+    # The same model with the tip left where the keypoint head puts it (its row).
     keypoints_only = CropKeypointModel(
         crop.path, needle_from_mask=False, marks_at_peak=crop.marks_at_peak, needle_strip=None
-    )
-    no_strip = (
-        CropKeypointModel(crop.path, marks_at_peak=crop.marks_at_peak, needle_strip=None)
-        if crop.needle_strip is not None
-        else None
     )
     names = (
         "crop_median_keypoints",
@@ -163,9 +157,9 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
                 cands.append(("crop_median", med[3], med[4]))
                 (kd,) = keypoints_only.refine_detections(img, [d])
                 cands.append(("crop_median_keypoints", kd.keypoints_xy[3], kd.keypoints_xy[4]))
-                if no_strip is not None:
-                    (ns,) = no_strip.refine_detections(img, [d])
-                    cands.append(("crop_median_no_strip", ns.keypoints_xy[3], ns.keypoints_xy[4]))
+                if crop.needle_strip is not None:  # the crop model's own crops, before the strip
+                    own = np.median(perturbed, axis=0)
+                    cands.append(("crop_median_no_strip", own[3], own[4]))
             if d is not None:
                 cands += _line_fit_candidates(img, d, k)
             for name, pc, pt in cands:

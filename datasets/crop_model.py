@@ -142,27 +142,31 @@ class BatchProducer:
         self.proc.join()
 
 
-def _start(net, opt, ckpt: Path, init_from: Path | None, log) -> tuple[int, list, float]:
+def resume_or_start(
+    net, opt, ckpt: Path, init_from: Path | None, log, *, strict: bool = False
+) -> tuple[int, list, float, dict]:
     """Resume ``net`` and ``opt`` from ``ckpt`` if it exists, else start ``net`` from the
-    weights of ``init_from`` (the layers it lacks fresh); (step, history, seconds trained)."""
+    weights of ``init_from`` (with ``strict`` False the layers it lacks start fresh);
+    (step, history, seconds trained, the checkpoint's other entries).  Also the
+    needle strip's training (:mod:`datasets.needle_model`)."""
     import torch
 
     if ckpt.is_file():
         state = torch.load(ckpt, weights_only=False)
-        net.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        step, history, trained_s = state["step"], state["history"], state.get("seconds", 0.0)
+        net.load_state_dict(state.pop("model"))
+        opt.load_state_dict(state.pop("optimizer"))
+        step, history, trained_s = state.pop("step"), state.pop("history", []), state.pop("seconds", 0.0)
         log(f"resumed at step {step} ({trained_s / 60:.0f} min trained)")
-        return step, history, trained_s
+        return step, history, trained_s, state
     if init_from is not None:
         missing, unexpected = net.load_state_dict(
-            torch.load(init_from, weights_only=False)["model"], strict=False
+            torch.load(init_from, weights_only=False)["model"], strict=strict
         )
         if unexpected:
             raise ValueError(f"{init_from}: weights this network does not have: {unexpected}")
         fresh = ", ".join(sorted({m.split(".")[0] for m in missing})) or "none"
         log(f"started from the weights of {init_from} (fresh: {fresh})")
-    return 0, [], 0.0
+    return 0, [], 0.0, {}
 
 
 def train(
@@ -207,7 +211,7 @@ def train(
     net, _ = build_net()
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     ckpt = out / "last.pt"
-    step, history, trained_s = _start(net, opt, ckpt, init_from, log)
+    step, history, trained_s, _ = resume_or_start(net, opt, ckpt, init_from, log)
     budget_s = trained_s + minutes * 60
     # channels_last: 0.94 against 1.06 s a step of 32 crops on these CPUs
     # (torch.compile measured no faster, after 70 s of compiling).
@@ -226,7 +230,7 @@ def train(
             step += 1
             history.append([step, *_train_step(net, opt, producer.next())])
             if step % checkpoint_every == 0:
-                _save(ckpt, net, opt, step, history, trained_s + time.perf_counter() - t0)
+                save_checkpoint(ckpt, net, opt, step, history, trained_s + time.perf_counter() - t0)
                 if shard_paths() != shards:
                     shards = shard_paths()
                     producer.close()
@@ -241,7 +245,7 @@ def train(
                 )
     finally:
         producer.close()
-    _save(ckpt, net, opt, step, history, trained_s + time.perf_counter() - t0)
+    save_checkpoint(ckpt, net, opt, step, history, trained_s + time.perf_counter() - t0)
     return ckpt
 
 
@@ -268,7 +272,9 @@ def _train_step(net, opt, arrays) -> list[float]:
     return [l1.item() * CROP_SIZE, ce.item(), bce.item(), lm.item()]
 
 
-def _save(path: Path, net, opt, step: int, history: list, seconds: float) -> None:
+def save_checkpoint(path: Path, net, opt, step: int, history: list, seconds: float, **extra) -> None:
+    """Write the checkpoint :func:`resume_or_start` reads (weights, optimiser, step,
+    history, seconds trained, and ``extra`` entries), atomically."""
     import torch
 
     tmp = path.with_suffix(".tmp")
@@ -278,6 +284,7 @@ def _save(path: Path, net, opt, step: int, history: list, seconds: float) -> Non
         "step": step,
         "history": history,
         "seconds": seconds,
+        **extra,
     }
     torch.save(state, tmp)
     tmp.replace(path)

@@ -27,12 +27,12 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from pipeline.crop import CROP_FILL, crops_to_input, image_to_crop_xy
-from pipeline.strip import STRIP_KIND, STRIP_OUTPUTS, strip_affine
+from pipeline.crop import crops_to_input, image_to_crop_xy
+from pipeline.strip import STRIP_KIND, STRIP_OUTPUTS, strip_affine, strip_pixels
 
+from .crop_model import resume_or_start, save_checkpoint
 from .crop_pool import Pool, photometric
 
 STRIP_SIZE_HW = (48, 84)
@@ -113,13 +113,12 @@ def training_strip(
     t0 = tip + length * (rng.normal(0, st) * u + rng.normal(0, st) * n)
     if np.linalg.norm(t0 - c0) < 0.3 * length:
         t0 = tip
-    h, w = size_hw
     A = strip_affine(c0, t0, size_hw=size_hw, extent=extent)
-    x = cv2.warpAffine(image, A, (w, h), flags=cv2.INTER_LINEAR, borderValue=CROP_FILL)
+    x = strip_pixels(image, A, size_hw)
     target = image_to_crop_xy(A, np.stack([centre, tip]))
     if rng.random() < 0.5:  # mirrored across the needle: a gauge seen from behind its glass
         x = x[::-1].copy()
-        target[:, 1] = h - 1 - target[:, 1]
+        target[:, 1] = size_hw[0] - 1 - target[:, 1]
     return photometric(x, rng), target
 
 
@@ -183,22 +182,13 @@ def train(
     net = build_net()
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     ckpt = out / "last.pt"
-    step, trained_s = 0, 0.0
-    if ckpt.is_file():
-        state = torch.load(ckpt, weights_only=False)
-        net.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        step, trained_s = state["step"], state["seconds"]
-        size_hw, extent = tuple(state.get("size_hw", size_hw)), tuple(state.get("extent", extent))
-        log(f"resumed at step {step} ({trained_s / 60:.0f} min trained)")
-    elif init_from is not None:
-        net.load_state_dict(torch.load(init_from, weights_only=False)["model"])
-        log(f"started from the weights of {init_from}")
-    geometry = (tuple(size_hw), tuple(extent))
+    step, history, trained_s, saved = resume_or_start(net, opt, ckpt, init_from, log, strict=True)
+    geometry = (tuple(saved.get("size_hw", size_hw)), tuple(saved.get("extent", extent)))
+    size_hw = geometry[0]
     budget_s = trained_s + minutes * 60
     ex = ThreadPoolExecutor(1)
     nxt = ex.submit(_batch, pools, seed + step, batch, real_fraction, geometry)
-    t0, recent = time.perf_counter(), []
+    t0 = time.perf_counter()
     net.train()
     try:
         while time.perf_counter() - t0 < minutes * 60:
@@ -212,27 +202,23 @@ def train(
             loss.backward()
             opt.step()
             step += 1
-            recent.append(loss.item() / 10 * size_hw[1] / 2)
+            history.append(loss.item() / 10 * size_hw[1] / 2)
             if step % checkpoint_every == 0:
-                _save(ckpt, net, opt, step, trained_s + time.perf_counter() - t0, geometry)
+                _save(ckpt, net, opt, step, history, trained_s + time.perf_counter() - t0, geometry)
                 log(
                     f"step {step} ({done * 100:.0f} % of the schedule): mean point error "
-                    f"{np.mean(recent[-checkpoint_every:]):.2f} strip px (L1, x + y)"
+                    f"{np.mean(history[-checkpoint_every:]):.2f} strip px (L1, x + y)"
                 )
     finally:
         ex.shutdown(cancel_futures=True)
-    _save(ckpt, net, opt, step, trained_s + time.perf_counter() - t0, geometry)
+    _save(ckpt, net, opt, step, history, trained_s + time.perf_counter() - t0, geometry)
     return ckpt
 
 
-def _save(path: Path, net, opt, step: int, seconds: float, geometry: tuple) -> None:
-    import torch
-
-    tmp = path.with_suffix(".tmp")
-    state = {"model": net.state_dict(), "optimizer": opt.state_dict(), "step": step, "seconds": seconds}
-    state["size_hw"], state["extent"] = list(geometry[0]), list(geometry[1])
-    torch.save(state, tmp)
-    tmp.replace(path)
+def _save(path: Path, net, opt, step: int, history: list, seconds: float, geometry: tuple) -> None:
+    save_checkpoint(
+        path, net, opt, step, history, seconds, size_hw=list(geometry[0]), extent=list(geometry[1])
+    )
 
 
 def export_onnx(checkpoint: Path, dest: Path, *, status: str = "preview") -> Path:

@@ -25,7 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .crop import CROP_FILL, crops_to_input
+from .crop import CROP_FILL, crop_to_image_xy, crops_to_input
 from .errors import ModelFileError, require_kind
 
 STRIP_KIND = "needle_strip"
@@ -63,10 +63,11 @@ def strip_affine(
     return A
 
 
-def strip_to_image_xy(A: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Strip pixels (N, 2) → image pixels, the inverse of the map ``A``."""
-    M = np.linalg.inv(np.vstack([A, [0.0, 0.0, 1.0]]))
-    return np.asarray(pts, np.float64).reshape(-1, 2) @ M[:2, :2].T + M[:2, 2]
+def strip_pixels(image_bgr: np.ndarray, A: np.ndarray, size_hw: tuple[int, int]) -> np.ndarray:
+    """The strip (H, W, 3) of ``image_bgr`` under the map ``A`` (:func:`strip_affine`),
+    as the model is trained on it and reads it; beyond the image :data:`CROP_FILL`."""
+    h, w = size_hw
+    return cv2.warpAffine(image_bgr, A, (w, h), flags=cv2.INTER_LINEAR, borderValue=CROP_FILL)
 
 
 class NeedleStripModel:
@@ -100,11 +101,11 @@ class NeedleStripModel:
     def __repr__(self) -> str:
         return f"NeedleStripModel({str(self.path)!r}, strip={self.size_hw})"
 
-    def strips(self, image_bgr: np.ndarray, centres: np.ndarray, tips: np.ndarray) -> tuple[list, np.ndarray]:
-        """The strips (K, H, W, 3) uint8 of the needles that can be refined and their
-        maps; returns (indices of those needles, (K, 2, 3) maps)."""
+    def _maps(self, centres: np.ndarray, tips: np.ndarray) -> tuple[list[int], np.ndarray]:
+        """The needles that can be refined (finite, at least :data:`MIN_NEEDLE_PX`
+        long): their indices and their strips' maps (K, 2, 3)."""
         keep, maps = [], []
-        for i, (c, t) in enumerate(zip(np.asarray(centres, float), np.asarray(tips, float), strict=True)):
+        for i, (c, t) in enumerate(zip(centres, tips, strict=True)):
             if np.all(np.isfinite(c)) and np.all(np.isfinite(t)) and np.linalg.norm(t - c) >= MIN_NEEDLE_PX:
                 keep.append(i)
                 maps.append(strip_affine(c, t, size_hw=self.size_hw, extent=self.extent))
@@ -118,17 +119,11 @@ class NeedleStripModel:
         :data:`MIN_NEEDLE_PX` or not finite keeps its points."""
         c_out = np.array(centres, np.float64, copy=True).reshape(-1, 2)
         t_out = np.array(tips, np.float64, copy=True).reshape(-1, 2)
-        keep, maps = self.strips(image_bgr, c_out, t_out)
+        keep, maps = self._maps(c_out, t_out)
         if not keep:
             return c_out, t_out
-        h, w = self.size_hw
-        strips = np.stack(
-            [
-                cv2.warpAffine(image_bgr, A, (w, h), flags=cv2.INTER_LINEAR, borderValue=CROP_FILL)
-                for A in maps
-            ]
-        )
+        strips = np.stack([strip_pixels(image_bgr, A, self.size_hw) for A in maps])
         (pts,) = self.session.run(None, {self.input_name: crops_to_input(strips)})
         for i, A, p in zip(keep, maps, np.asarray(pts, np.float64), strict=True):
-            c_out[i], t_out[i] = strip_to_image_xy(A, p)
+            c_out[i], t_out[i] = crop_to_image_xy(A, p)
         return c_out, t_out

@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 
 from pipeline.config import DEFAULT_CROP_MODEL, DEFAULT_NEEDLE_MODEL
+from pipeline.crop import crop_to_image_xy, image_to_crop_xy
 from pipeline.detector import CropKeypointModel, _session
 from pipeline.errors import ModelFileError
-from pipeline.strip import NeedleStripModel, strip_affine, strip_to_image_xy
+from pipeline.strip import NeedleStripModel, strip_affine
 
 FIXTURE = Path(__file__).parent / "fixtures" / "strip"
 
@@ -32,12 +33,12 @@ def test_the_strip_lies_along_the_needle_whatever_its_direction():
         c = np.array([200.0, 150.0])
         t = c + 60.0 * np.array([np.cos(a), np.sin(a)])
         A = strip_affine(c, t, size_hw=size, extent=extent)
-        pts = np.stack([c, t]) @ A[:, :2].T + A[:, 2]
+        pts = image_to_crop_xy(A, np.stack([c, t]))
         s = 84 / (1.7 * 60.0)
         np.testing.assert_allclose(pts, [[0.35 * 60 * s, 30 * s], [1.35 * 60 * s, 30 * s]], atol=1e-9)
         side = c + 10.0 * np.array([-np.sin(a), np.cos(a)])  # the needle's left hand, y down
-        assert (side @ A[:, :2].T + A[:, 2])[1] > pts[0, 1]
-        np.testing.assert_allclose(strip_to_image_xy(A, pts), np.stack([c, t]), atol=1e-9)
+        assert image_to_crop_xy(A, side)[0, 1] > pts[0, 1]
+        np.testing.assert_allclose(crop_to_image_xy(A, pts), np.stack([c, t]), atol=1e-9)
 
 
 def test_the_export_matches_pytorch_on_the_same_weights(strip):
