@@ -133,6 +133,7 @@ def _match_rows(matches: list, refine: bool, refine_seed: str) -> tuple[list[dic
                 "kerr_px": kerr,
                 "kerr_pct": kerr / radius * 100,
                 "refined": "dial_refined" in r.flags,
+                "crop_fallback": "crop_keypoints" in r.flags,
                 "why": None
                 if r.ok
                 else (r.flags[0] if r.reason == Reason.DIAL_NOT_FOUND else r.reason.value),
@@ -292,7 +293,11 @@ def print_synthetic(name: str, res: dict) -> dict:
     print(f"\n### {name}")
     n_ref = sum(r.get("refined", False) for r in rows)
     if n_ref:
-        print(f"dial refinement found {n_ref} of {n} matched gauges (keypoints below: the skeleton read)")
+        n_fb = sum(r.get("crop_fallback", False) for r in rows)
+        print(
+            f"dial refinement found {n_ref} of {n} matched gauges (keypoints below: the skeleton read); "
+            f"{n_fb} more read from the crop model's keypoints where it found none"
+        )
     print(
         f"detection recall {res['recall'] * 100:.1f} % ({res['n_gt']} gauges), precision "
         f"{res['precision'] * 100:.1f} % ({res['n_det']} detections), OKS-AP {res['oks_ap']:.3f}"

@@ -38,6 +38,9 @@ class ReadConfig:
     refine_params: RefineParams = field(default_factory=RefineParams)
     refine_seed: str = "detector"
     """Seed the dial refinement with the detector's centre, or ``"crop"``: the crop model's."""
+    refine_fallback: bool = True
+    """Where the dial refinement finds no dial, read the crop model's keypoints instead
+    (virtual points at the registered sweep, behind the self-consistency gate)."""
 
 
 DEFAULT_READ = ReadConfig()
@@ -108,7 +111,15 @@ def read_image(
         if spec_for is not None:
             spec = spec_for(image, det) or spec
         reading = read_detection(
-            image, det, spec, c.method, c.params, c.refine, c.refine_params, refine_seed=c.refine_seed
+            image,
+            det,
+            spec,
+            c.method,
+            c.params,
+            c.refine,
+            c.refine_params,
+            refine_seed=c.refine_seed,
+            fallback=c.refine_fallback,
         )
         if model.status == "preview" or (crop_model is not None and crop_model.status == "preview"):
             reading = reading.model_copy(update={"flags": (*reading.flags, "preview_model")})
@@ -140,9 +151,14 @@ def read_detection(
     refine_params: RefineParams | None,
     *,
     refine_seed: str = "detector",
+    fallback: bool = True,
 ) -> Reading:
     """One detection read with ``spec``: from the dial refinement's skeleton when
-    ``refine`` and the spec has a layout (see :func:`read_image`), else the model's."""
+    ``refine`` and the spec has a layout (see :func:`read_image`), else the model's.
+    With ``fallback`` and method ``auto``, a detection whose dial the refinement does
+    not find is read from the crop model's keypoints where it has them
+    (:func:`_read_crop_keypoints`, flag ``crop_keypoints``), and is ``dial_not_found``
+    only when that refuses too (the message says why both)."""
     h, w = image.shape[:2]
     skeleton, flags = det.skeleton(), ()
     if refine and spec.layout is not None and Method(method) in (Method.AUTO, Method.LAYOUT):
@@ -151,9 +167,16 @@ def read_detection(
         seed = det.stage1_keypoints_xy[3] if refine_seed == "detector" else det.keypoints_xy[3]
         ref = refine_skeleton(image, det.box_xyxy, seed, spec, refine_params)
         if ref.skeleton_xy is None:
+            why = f"dial refinement: {ref.status.replace('_', ' ')} ({ref.detail})"
+            if fallback and Method(method) == Method.AUTO and det.keypoints_perturbed_xy is not None:
+                crop_reading = _read_crop_keypoints(image, det, spec, params)
+                if crop_reading.ok:
+                    flags = (f"refine_{ref.status}", "crop_keypoints", *crop_reading.flags)
+                    return crop_reading.model_copy(update={"flags": flags})
+                why += f"; the crop model's keypoints: {crop_reading.reason.value} ({crop_reading.message})"
             return unavailable(
                 Reason.DIAL_NOT_FOUND,
-                f"dial refinement: {ref.status.replace('_', ' ')} ({ref.detail})",
+                why,
                 requested_method=Method(method),
                 unit=spec.unit,
                 spec_id=spec.id,
@@ -182,6 +205,27 @@ def read_detection(
     if "dial_refined" not in flags and det.keypoints_perturbed_xy is not None and reading.ok:
         reading = consistency_gate(reading, det, spec, image_wh=(w, h), params=params)
     return reading
+
+
+def _read_crop_keypoints(
+    image: np.ndarray, det: Detection, spec: GaugeSpec, params: ValidityParams
+) -> Reading:
+    """A registered type read from the crop model's median keypoints where the dial
+    refinement found no dial: virtual points at the registered sweep's start and end
+    angles (the mid mark, the model's least certain point, is not used), then the
+    self-consistency gate.  Measured against the layout's exact homography from the
+    same keypoints in ``docs/experiments/2026-12-18-refine-fallback.md``."""
+    h, w = image.shape[:2]
+    reading = read_skeleton(
+        det.skeleton(),
+        spec,
+        image_wh=(w, h),
+        method=Method.VIRTUAL_POINTS_SWEEP,
+        params=params,
+        detection_confidence=det.score,
+        image=image,
+    )
+    return consistency_gate(reading, det, spec, image_wh=(w, h), params=params) if reading.ok else reading
 
 
 def consistency_gate(

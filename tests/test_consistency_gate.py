@@ -102,3 +102,25 @@ def test_the_reason_is_documented():
 
     readme = (Path(__file__).parents[1] / "README.md").read_text()
     assert "| `inconsistent` |" in readme and "`spread_fs`" in readme
+
+
+def test_a_registered_type_the_refinement_cannot_find_is_read_from_the_crop_keypoints():
+    # A blank image: the dial refinement finds no dial; the crop model's keypoints
+    # (virtual points at the registered sweep) read 30 % of the 0-10 scale.
+    h, w = IMAGE_WH[1], IMAGE_WH[0]
+    image = np.full((h, w, 3), 128, np.uint8)
+    spec = SPEC.model_copy(update={"layout": DialLayout.symmetric(270)})
+    det = _detection(_perturbed())
+    r = read_detection(image, det, spec, Method.AUTO, NO_IMAGE_CHECKS, True, None)
+    assert r.ok and r.value == pytest.approx(3.0, abs=0.05)
+    assert r.method == Method.VIRTUAL_POINTS_SWEEP and r.spread_fs is not None
+    assert "crop_keypoints" in r.flags and any(f.startswith("refine_") for f in r.flags)
+    # Without the fallback, or asked for the layout's homography, it stays dial_not_found.
+    off = read_detection(image, det, spec, Method.AUTO, NO_IMAGE_CHECKS, True, None, fallback=False)
+    assert off.reason == Reason.DIAL_NOT_FOUND and "crop model" not in off.message
+    layout = read_detection(image, det, spec, Method.LAYOUT, NO_IMAGE_CHECKS, True, None)
+    assert layout.reason == Reason.DIAL_NOT_FOUND
+    # Crops that disagree: refused, and the message says why both ways failed.
+    shaky = _detection(_perturbed((0, 12, 0, -12, 0, 12, 0)))
+    r = read_detection(image, shaky, spec, Method.AUTO, NO_IMAGE_CHECKS, True, None)
+    assert r.reason == Reason.DIAL_NOT_FOUND and "inconsistent" in r.message and r.value is None
