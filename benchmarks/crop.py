@@ -353,6 +353,74 @@ def print_pivot_table(res: dict) -> None:
             )
 
 
+def _print_real(res: dict, real: Path, n_real: int, took: float) -> None:
+    """The real development set's tables: the keypoints from each source, the pivot
+    table, the spread calibration, the gate and the needles at rest."""
+    print(f"\nReal development set ({real}/*/valid, {n_real} needles, {took:.0f} s)")
+    print(
+        "| keypoints from | found | centre ≤10 % | tip ≤10 % | both ≤10 % | dir ≤3° | dir ≤10° "
+        "| centre / tip median % | dir median ° |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, label in (
+        ("detector", "detector (its own keypoints)"),
+        ("detector_needle", "needle line fit from the detector's centre (refine.find_needle)"),
+        ("crop", "crop model on the detector's box"),
+        ("crop_median", "crop model, median of the 7 perturbed crops (the reader's keypoints)"),
+        ("crop_median_no_strip", "the same without the needle strip (the crop model and its mask)"),
+        ("crop_median_keypoints", "the crop model alone (no needle strip, no mask: its keypoint head)"),
+        ("crop_needle", "needle line fit from the crop model's centre"),
+        ("crop_polished", "crop model, needle turned to the line fit where they agree within 10°"),
+        ("crop_label_box", "crop model on the label's box (reference)"),
+    ):
+        r = res[name]
+        if not r["found"]:
+            continue
+        print(
+            f"| {label} | {r['found']} / {r['n']} | {r['centre_within_10']:.1f} % "
+            f"| {r['tip_within_10']:.1f} % | {r['both_within_10']:.1f} % "
+            f"| {r['direction_within_3']:.1f} % | {r['direction_within_10']:.1f} % "
+            f"| {r['centre_median']:.1f} / {r['tip_median']:.1f} | {r['direction_median']:.1f} |"
+        )
+    print_pivot_table(res)
+    print_spread_calibration(res["spread_vs_error"])
+    print_real_gate(res["gate_vs_error"], DEFAULT_PARAMS.max_spread_fs)
+    print_at_rest(*res["at_rest"], DEFAULT_PARAMS.max_spread_fs)
+
+
+def _print_synthetic(family: str, res: dict, seed: int, n: int) -> None:
+    """One synthetic style's tables: keypoint errors by source, readings without a
+    layout, the gate's calibration."""
+    print(
+        f"\nSynthetic, {family} style (seeds {seed}-{seed + n - 1}; {res['n']} fully visible gauges, "
+        f"{res['found']} found by stage 1): error in % of the tick-arc radius, median / p90"
+    )
+    print("| keypoints from | " + " | ".join(KEYPOINT_NAMES) + " |")
+    print("|---|" + "---|" * 5)
+    for name, label in (
+        ("detector", "detector"),
+        ("crop", "crop model, detector's box"),
+        ("crop_median", "crop model, detector's box, median of 7 perturbed crops"),
+        ("crop_true_box", "crop model, true box"),
+    ):
+        r = res[name]
+        cells = [f"{m:.1f} / {p:.1f}" for m, p in zip(r["median"], r["p90"], strict=True)]
+        print(f"| {label} | " + " | ".join(cells) + " |")
+    print("\nRead with the scale but no registered layout (virtual points), the found gauges:")
+    print("| keypoints from | unavailable | median % FS | p90 % FS | confidently wrong (> 5 % FS) |")
+    print("|---|---|---|---|---|")
+    for name, label in (
+        ("detector", "detector"),
+        ("crop", "crop model, detector's box (the reader's path, no gate)"),
+    ):
+        r = res["no_layout"][name]
+        print(
+            f"| {label} | {r['unavailable']:.1f} % | {r['median']:.2f} | {r['p90']:.2f} "
+            f"| {r['wrong']:.1f} % |"
+        )
+    print_gate_calibration(res["gated"], DEFAULT_PARAMS.max_spread_fs)
+
+
 def main(
     *,
     detector_path: Path,
@@ -386,65 +454,9 @@ def main(
         t0 = time.perf_counter()
         res = evaluate_real(detector, crop, samples, conf=conf)
         n_real, took = res["crop"]["n"], time.perf_counter() - t0
-        print(f"\nReal development set ({real}/*/valid, {n_real} needles, {took:.0f} s)")
-        print(
-            "| keypoints from | found | centre ≤10 % | tip ≤10 % | both ≤10 % | dir ≤3° | dir ≤10° "
-            "| centre / tip median % | dir median ° |"
-        )
-        print("|---|---|---|---|---|---|---|---|---|")
-        for name, label in (
-            ("detector", "detector (its own keypoints)"),
-            ("detector_needle", "needle line fit from the detector's centre (refine.find_needle)"),
-            ("crop", "crop model on the detector's box"),
-            ("crop_median", "crop model, median of the 7 perturbed crops (the reader's keypoints)"),
-            ("crop_median_no_strip", "the same without the needle strip (the crop model and its mask)"),
-            ("crop_median_keypoints", "the crop model alone (no needle strip, no mask: its keypoint head)"),
-            ("crop_needle", "needle line fit from the crop model's centre"),
-            ("crop_polished", "crop model, needle turned to the line fit where they agree within 10°"),
-            ("crop_label_box", "crop model on the label's box (reference)"),
-        ):
-            r = res[name]
-            if not r["found"]:
-                continue
-            print(
-                f"| {label} | {r['found']} / {r['n']} | {r['centre_within_10']:.1f} % "
-                f"| {r['tip_within_10']:.1f} % | {r['both_within_10']:.1f} % "
-                f"| {r['direction_within_3']:.1f} % | {r['direction_within_10']:.1f} % "
-                f"| {r['centre_median']:.1f} / {r['tip_median']:.1f} | {r['direction_median']:.1f} |"
-            )
-        print_pivot_table(res)
-        print_spread_calibration(res["spread_vs_error"])
-        print_real_gate(res["gate_vs_error"], DEFAULT_PARAMS.max_spread_fs)
-        print_at_rest(*res["at_rest"], DEFAULT_PARAMS.max_spread_fs)
+        _print_real(res, real, n_real, took)
     for family in ("train", "heldout") if n > 0 else ():
         scenes = [render_scene(np.random.default_rng(seed + i), SceneParams(family=family)) for i in range(n)]
         res = evaluate_synthetic(detector, crop, scenes, conf=conf)
-        print(
-            f"\nSynthetic, {family} style (seeds {seed}-{seed + n - 1}; {res['n']} fully visible gauges, "
-            f"{res['found']} found by stage 1): error in % of the tick-arc radius, median / p90"
-        )
-        print("| keypoints from | " + " | ".join(KEYPOINT_NAMES) + " |")
-        print("|---|" + "---|" * 5)
-        for name, label in (
-            ("detector", "detector"),
-            ("crop", "crop model, detector's box"),
-            ("crop_median", "crop model, detector's box, median of 7 perturbed crops"),
-            ("crop_true_box", "crop model, true box"),
-        ):
-            r = res[name]
-            cells = [f"{m:.1f} / {p:.1f}" for m, p in zip(r["median"], r["p90"], strict=True)]
-            print(f"| {label} | " + " | ".join(cells) + " |")
-        print("\nRead with the scale but no registered layout (virtual points), the found gauges:")
-        print("| keypoints from | unavailable | median % FS | p90 % FS | confidently wrong (> 5 % FS) |")
-        print("|---|---|---|---|---|")
-        for name, label in (
-            ("detector", "detector"),
-            ("crop", "crop model, detector's box (the reader's path, no gate)"),
-        ):
-            r = res["no_layout"][name]
-            print(
-                f"| {label} | {r['unavailable']:.1f} % | {r['median']:.2f} | {r['p90']:.2f} "
-                f"| {r['wrong']:.1f} % |"
-            )
-        print_gate_calibration(res["gated"], DEFAULT_PARAMS.max_spread_fs)
+        _print_synthetic(family, res, seed, n)
     return 0

@@ -392,6 +392,20 @@ def _plot_error_vs_tilt(by_tilt: dict[str, list], path: Path) -> None:
         print(f"wrote {path}")
 
 
+def _print_real(key: str, rr: dict, refine: bool) -> None:
+    """The real photos' table of :func:`evaluate_real`."""
+    what = "the refinement's needle and pivot" if refine else "the model's centre and tip"
+    print(f"\n### {key} / real photos, valid split ({rr['n']} needles, {rr['found']} found; {what})")
+    print("| point | PCK@5% needle length | PCK@10% | median error % |\n|---|---|---|---|")
+    print(f"| center | {rr['centre_pck5']:.1f} | {rr['centre_pck10']:.1f} | {_fmt(rr['centre_median'])} |")
+    print(f"| tip | {rr['tip_pck5']:.1f} | {rr['tip_pck10']:.1f} | {_fmt(rr['tip_median'])} |")
+    med = _fmt(rr["direction_median"], ".1f")
+    print(
+        f"needle direction within 3° of the label: {rr['direction_within_3']:.1f} % of needles, "
+        f"within 10°: {rr['direction_within_10']:.1f} % (median {med}° of those found)"
+    )
+
+
 def main(
     *,
     models: list[Path],
@@ -456,21 +470,7 @@ def main(
             if real:
                 rr = evaluate_real(model, real, two_pass=two_pass, refine=refine)
                 summary[f"{key} / real valid"] = rr
-                what = "the refinement's needle and pivot" if refine else "the model's centre and tip"
-                print(
-                    f"\n### {key} / real photos, valid split ({rr['n']} needles, {rr['found']} found; {what})"
-                )
-                print("| point | PCK@5% needle length | PCK@10% | median error % |\n|---|---|---|---|")
-                print(
-                    f"| center | {rr['centre_pck5']:.1f} | {rr['centre_pck10']:.1f} | "
-                    f"{_fmt(rr['centre_median'])} |"
-                )
-                print(f"| tip | {rr['tip_pck5']:.1f} | {rr['tip_pck10']:.1f} | {_fmt(rr['tip_median'])} |")
-                med = _fmt(rr["direction_median"], ".1f")
-                print(
-                    f"needle direction within 3° of the label: {rr['direction_within_3']:.1f} % of needles, "
-                    f"within 10°: {rr['direction_within_10']:.1f} % (median {med}° of those found)"
-                )
+                _print_real(key, rr, refine)
     if crop is not None:
         from benchmarks.speed import measure, print_table
 

@@ -11,8 +11,14 @@ synthetic seeds).  For each image, timed on an otherwise idle machine:
   the self-consistency gate), once for a type without a registered layout
   (virtual points) and once with its layout (which runs the dial refinement).
 
-The median of each over the images, the reader's overhead as a ratio, and images a
-second.  Also printed at the end of ``gauge bench model``.
+Each over the batch of images in a row, ``repeats`` times in turn, the fastest
+batch kept (the same for all three): milliseconds an image, the reader's overhead
+as a ratio, and images a second.  The machine's own noise (a shared virtual
+machine's: the same command gave 1.07–1.39 × and 1.23–1.70 × on two runs) moves
+that ratio more than the reader's own overhead does, so the last column times
+the models' inference calls inside the reader itself (the sessions wrapped,
+:func:`inference_share`): the reader's time over them, from the same runs (the
+median of ``repeats`` batches).  Also printed at the end of ``gauge bench model``.
 """
 
 from __future__ import annotations
@@ -46,6 +52,9 @@ def _scenes(image_wh: tuple[int, int], gauges: int, count: int, seed: int) -> li
 
 
 def bare_ms(detector: PoseModel, crop: CropKeypointModel, image: np.ndarray, conf: float) -> float:
+    """onnxruntime alone (ms) on the inputs the reader builds for ``image``: the
+    detector's blob, the perturbed crops of each detection, as many strips; the
+    inputs are made before the clock starts."""
     blob = to_blob(letterbox_image(image, detector.input_hw)[0])
     crops = []
     for d in detector.predict(image, conf=conf):
@@ -58,64 +67,131 @@ def bare_ms(detector: PoseModel, crop: CropKeypointModel, image: np.ndarray, con
     if crops and crop.needle_strip is not None:  # the strips the reader cuts: one a crop
         h, w = crop.needle_strip.size_hw
         strips = crops_to_input(np.zeros((len(crops), h, w, 3), np.uint8))
+    crop_input = crops_to_input(np.stack(crops)) if crops else None
     t0 = time.perf_counter()
     detector.infer(blob)
-    if crops:
-        crop.infer(np.stack(crops))
+    if crop_input is not None:
+        crop.session.run(None, {crop.input_name: crop_input})
     if strips is not None:
         crop.needle_strip.session.run(None, {crop.needle_strip.input_name: strips})
     return (time.perf_counter() - t0) * 1000
 
 
+def _batch_ms(
+    detector: PoseModel, crop: CropKeypointModel, scenes: list, conf: float, repeats: int
+) -> tuple[float, float, float, list[int]]:
+    """Milliseconds an image of the bare inference, the reader without and with the
+    layout over the batch ``scenes`` read in a row, each the fastest of ``repeats``
+    batches taken in turn (the machine's own noise hits all three alike); and the
+    detections read in each image."""
+    config = ReadConfig(conf=conf)
+    for sc in scenes[:2]:  # warm the caches
+        read_image(sc.image, detector, [sc.gauges[0].spec], config, crop_model=crop)
+    specs = [(sc.gauges[0].spec.model_copy(update={"layout": None}), sc.gauges[0].spec) for sc in scenes]
+    best = [np.inf, np.inf, np.inf]
+    found: list[int] = []
+    for _ in range(repeats):
+        best[0] = min(best[0], sum(bare_ms(detector, crop, sc.image, conf) for sc in scenes))
+        for way in (1, 2):
+            t0 = time.perf_counter()
+            found = [
+                len(read_image(sc.image, detector, [sp[way - 1]], config, crop_model=crop))
+                for sc, sp in zip(scenes, specs, strict=True)
+            ]
+            best[way] = min(best[way], (time.perf_counter() - t0) * 1000)
+    n = len(scenes)
+    return best[0] / n, best[1] / n, best[2] / n, found
+
+
+class _TimedSession:
+    """An onnxruntime session that adds the time of each ``run`` to ``clock[0]``: the
+    reader's own inference calls, timed inside the reader."""
+
+    def __init__(self, session, clock: list[float]) -> None:
+        self._session, self._clock = session, clock
+
+    def run(self, *args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return self._session.run(*args, **kwargs)
+        finally:
+            self._clock[0] += (time.perf_counter() - t0) * 1000
+
+    def __getattr__(self, name: str):
+        return getattr(self._session, name)
+
+
+def inference_share(detector: PoseModel, crop: CropKeypointModel, scenes: list, conf: float) -> float:
+    """The reader's time over its models' inference calls made within it (no layout),
+    over the batch ``scenes``: both from the same runs, so the machine's noise does
+    not favour either."""
+    clock = [0.0]
+    models = [detector, crop] + ([crop.needle_strip] if crop.needle_strip is not None else [])
+    saved = [m.session for m in models]
+    for m in models:
+        m.session = _TimedSession(m.session, clock)
+    try:
+        t0 = time.perf_counter()
+        for sc in scenes:
+            spec = sc.gauges[0].spec.model_copy(update={"layout": None})
+            read_image(sc.image, detector, [spec], ReadConfig(conf=conf), crop_model=crop)
+        total = (time.perf_counter() - t0) * 1000
+    finally:
+        for m, sess in zip(models, saved, strict=True):
+            m.session = sess
+    return total / max(clock[0], 1e-9)
+
+
 def measure(
-    detector: PoseModel, crop: CropKeypointModel, *, count: int = 8, seed: int = 50_000, conf: float = 0.25
+    detector: PoseModel,
+    crop: CropKeypointModel,
+    *,
+    count: int = 8,
+    seed: int = 50_000,
+    conf: float = 0.25,
+    repeats: int = 3,
 ) -> list[dict]:
-    """One row per (size, gauges): median bare and reader milliseconds an image, and the
-    number of detections the reader read."""
+    """One row per (size, gauges): the bare inference's and the reader's milliseconds an
+    image over a batch of ``count`` images (the fastest of ``repeats`` batches), and
+    the mean number of detections read."""
     rows = []
     for wh in SIZES:
         for gauges in GAUGES:
             scenes = _scenes(wh, gauges, count, seed + 1000 * gauges + wh[0])
-            bare, plain, layout, found = [], [], [], []
-            for sc in scenes:
-                spec = sc.gauges[0].spec
-                no_layout = spec.model_copy(update={"layout": None})
-                read_image(
-                    sc.image, detector, [no_layout], ReadConfig(conf=conf), crop_model=crop
-                )  # warm the caches
-                bare.append(min(bare_ms(detector, crop, sc.image, conf) for _ in range(2)))
-                for spec_used, out in ((no_layout, plain), (spec, layout)):
-                    t0 = time.perf_counter()
-                    res = read_image(sc.image, detector, [spec_used], ReadConfig(conf=conf), crop_model=crop)
-                    out.append((time.perf_counter() - t0) * 1000)
-                found.append(len(res))
+            bare, plain, layout, found = _batch_ms(detector, crop, scenes, conf, repeats)
+            share = float(np.median([inference_share(detector, crop, scenes, conf) for _ in range(repeats)]))
             rows.append(
                 {
                     "size": f"{wh[0]} × {wh[1]}",
                     "gauges": gauges,
                     "detections": float(np.mean(found)),
-                    "bare_ms": float(np.median(bare)),
-                    "reader_ms": float(np.median(plain)),
-                    "reader_layout_ms": float(np.median(layout)),
+                    "bare_ms": bare,
+                    "reader_ms": plain,
+                    "reader_layout_ms": layout,
+                    "reader_over_own_inference": share,
                 }
             )
     return rows
 
 
 def print_table(rows: list[dict], threads: int) -> None:
-    print(f"\nSpeed on {threads} threads (median over the images; images a second = 1000 / ms)")
+    print(
+        f"\nSpeed on {threads} threads (ms an image over a batch, the fastest of 3 batches; "
+        "images a second = 1000 / ms)"
+    )
     print(
         "| image | gauges (found) | bare inference ms | reader ms (no layout) | reader / bare "
-        "| images/s | reader ms (layout, dial refinement) | reader / bare | images/s |"
+        "| images/s | reader ms (layout, dial refinement) | reader / bare | images/s "
+        "| reader / its own inference calls (no layout) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
             f"| {r['size']} | {r['gauges']} ({r['detections']:.1f}) | {r['bare_ms']:.0f} "
             f"| {r['reader_ms']:.0f} "
             f"| {r['reader_ms'] / r['bare_ms']:.2f} × | {1000 / r['reader_ms']:.1f} "
             f"| {r['reader_layout_ms']:.0f} | {r['reader_layout_ms'] / r['bare_ms']:.2f} × "
-            f"| {1000 / r['reader_layout_ms']:.1f} |"
+            f"| {1000 / r['reader_layout_ms']:.1f} | {r['reader_over_own_inference']:.2f} × |"
         )
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.detector import PoseModel
@@ -71,6 +72,59 @@ def store_reading(
     return ws.readings.add([new])[0]
 
 
+@dataclass
+class _Recorder:
+    """The rows of one batch reading: each reading's flags, the jump check against
+    the previous ok reading of its inspection point (a jump is a change of one
+    physical gauge, so readings with no point are not compared at all: two gauges of
+    one type on a site differ by design)."""
+
+    model_id: str
+    settings: FlagSettings
+    last: dict
+
+    def record(self, im, reading: Reading, js: dict, time_ms: float, *, type_id=None, point_id=None):
+        previous = self.last.get(point_id) if point_id is not None else None
+        flags = flag_reading(js, previous_normalized=previous, settings=self.settings)
+        if point_id is not None and reading.ok and reading.normalized is not None:
+            self.last[point_id] = reading.normalized
+        return NewReading(
+            im.id, self.model_id, js, time_ms, tuple(flags), gauge_type_id=type_id, point_id=point_id
+        )
+
+    def refusal(self, im, reading: Reading, extra: dict, time_ms: float):
+        return self.record(im, reading, reading_to_json(reading, **extra), time_ms)
+
+
+def _image_rows(
+    ws: Workspace, im, model: PoseModel, specs: list, crop_model, rec: _Recorder, lookups
+) -> list:
+    """The rows of one image: a refusal when it cannot be loaded or holds no gauge,
+    else one a gauge found (``lookups``: type id by spec, inspection point by marker)."""
+    type_of, points_by_marker = lookups
+    t0 = time.perf_counter()
+    try:
+        image = ws.load(im.id)
+    except (ImageFileError, WorkspaceError) as e:  # unreadable, or a stored path outside images/
+        return [rec.refusal(im, unavailable(Reason.BAD_IMAGE, str(e)), {"image": im.file}, 0.0)]
+    h, w = image.shape[:2]
+    results = read_image(image, model, specs, BATCH_READ, crop_model=crop_model)
+    if not results:
+        r = unavailable(Reason.NO_GAUGE, "no gauge found", unit=specs[0].unit)
+        found = {"image": im.file, "image_size": [w, h]}
+        return [rec.refusal(im, r, found, (time.perf_counter() - t0) * 1000)]
+    rows = []
+    for i, res in enumerate(results):
+        js = result_to_json(res, image=im.file, gauge_index=i, image_wh=(w, h))
+        marker = None if res.aruco is None or res.aruco.marker is None else res.aruco.marker.id
+        point = points_by_marker.get(marker)
+        point_id = None if point is None else point.id
+        rows.append(
+            rec.record(im, res.reading, js, res.time_ms, type_id=type_of.get(id(res.spec)), point_id=point_id)
+        )
+    return rows
+
+
 def read_workspace(
     ws: Workspace,
     model: PoseModel,
@@ -85,72 +139,27 @@ def read_workspace(
     mid = reader_id(model_path, crop_model)
     types = ws.gauge_types()
     specs = list(types.values()) or [default_spec or GaugeSpec()]
-    type_of = {id(spec): tid for tid, spec in types.items()}
-    points_by_marker = {p.marker_id: p for p in ws.inspection_points() if p.marker_id is not None}
+    lookups = (
+        {id(spec): tid for tid, spec in types.items()},
+        {p.marker_id: p for p in ws.inspection_points() if p.marker_id is not None},
+    )
     done = ws.readings.images_read_by(mid)
     todo = [im for im in ws.images() if im.id not in done]
     counts = {"images": 0, "readings": 0, "ok": 0, "unavailable": 0, "flagged": 0, "skipped": len(done)}
-    settings = FlagSettings.from_workspace(ws)
-    # The previous ok reading of each inspection point: a jump is a change of one
-    # physical gauge, so readings with no point (no marker) are not compared at all
-    # (two gauges of one type on a site differ by design).
-    last = ws.readings.last_ok_normalized_by_point()
-
-    def flags_for(reading: Reading, js: dict, point_id: int | None) -> list[str]:
-        previous = last.get(point_id) if point_id is not None else None
-        out = flag_reading(js, previous_normalized=previous, settings=settings)
-        if point_id is not None and reading.ok and reading.normalized is not None:
-            last[point_id] = reading.normalized
-        return out
-
-    def record_row(im, reading, js, time_ms, *, type_id=None, point_id=None):
-        flags = flags_for(reading, js, point_id)
-        return NewReading(im.id, mid, js, time_ms, tuple(flags), gauge_type_id=type_id, point_id=point_id)
-
-    def row(im, reading, extra, time_ms):
-        return record_row(im, reading, reading_to_json(reading, **extra), time_ms)
-
+    rec = _Recorder(mid, FlagSettings.from_workspace(ws), ws.readings.last_ok_normalized_by_point())
     for n, im in enumerate(todo, 1):
         # Another run on the same workspace may be reading it: claim it first.
         if not ws.claim_image(im.id, mid):
             counts["skipped"] += 1
-            if progress is not None:
-                progress(n, len(todo))
-            continue
-        t0 = time.perf_counter()
-        rows = []
-        try:
-            image = ws.load(im.id)
-        except (ImageFileError, WorkspaceError) as e:  # unreadable, or a stored path outside images/
-            rows.append(row(im, unavailable(Reason.BAD_IMAGE, str(e)), {"image": im.file}, 0.0))
         else:
-            h, w = image.shape[:2]
-            results = read_image(image, model, specs, BATCH_READ, crop_model=crop_model)
-            if not results:
-                r = unavailable(Reason.NO_GAUGE, "no gauge found", unit=specs[0].unit)
-                found = {"image": im.file, "image_size": [w, h]}
-                rows.append(row(im, r, found, (time.perf_counter() - t0) * 1000))
-            for i, res in enumerate(results):
-                js = result_to_json(res, image=im.file, gauge_index=i, image_wh=(w, h))
-                marker = None if res.aruco is None or res.aruco.marker is None else res.aruco.marker.id
-                point = points_by_marker.get(marker)
-                rows.append(
-                    record_row(
-                        im,
-                        res.reading,
-                        js,
-                        res.time_ms,
-                        type_id=type_of.get(id(res.spec)),
-                        point_id=None if point is None else point.id,
-                    )
-                )
-        ws.readings.add(rows)
-        ws.release_claim(im.id, mid)
-        counts["images"] += 1
-        counts["readings"] += len(rows)
-        counts["ok"] += sum(1 for r in rows if r.ok)
-        counts["unavailable"] += sum(1 for r in rows if not r.ok)
-        counts["flagged"] += sum(1 for r in rows if r.flags)
+            rows = _image_rows(ws, im, model, specs, crop_model, rec, lookups)
+            ws.readings.add(rows)
+            ws.release_claim(im.id, mid)
+            counts["images"] += 1
+            counts["readings"] += len(rows)
+            counts["ok"] += sum(1 for r in rows if r.ok)
+            counts["unavailable"] += sum(1 for r in rows if not r.ok)
+            counts["flagged"] += sum(1 for r in rows if r.flags)
         if progress is not None:
             progress(n, len(todo))
     return counts

@@ -26,7 +26,15 @@ import cv2
 import numpy as np
 
 from .config import DEFAULT_NEEDLE_MODEL, DETECTION_CONF, NMS_IOU
-from .errors import ModelFileError, require_kind
+from .crop import (
+    crop_affine,
+    crop_to_image_xy,
+    crops_pixels,
+    crops_to_input,
+    marks_from_heatmaps,
+    needle_tip_from_mask,
+)
+from .errors import GeometryError, ModelFileError, require_kind
 from .schema import KEYPOINT_NAMES, Skeleton, Visibility
 from .strip import NeedleStripModel
 
@@ -82,8 +90,7 @@ def letterbox_image(image: np.ndarray, input_hw: tuple[int, int]) -> tuple[np.nd
 
 def to_blob(letterboxed_bgr: np.ndarray) -> np.ndarray:
     """(H, W, 3) uint8 BGR -> (1, 3, H, W) float32 RGB in [0, 1]."""
-    rgb = letterboxed_bgr[:, :, ::-1].transpose(2, 0, 1)
-    return np.ascontiguousarray(rgb, dtype=np.float32)[None] / 255.0
+    return crops_to_input(letterboxed_bgr[None])
 
 
 def nms_xyxy(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
@@ -478,7 +485,6 @@ class CropKeypointModel:
         stride-``mask_stride`` grid (None for a model without one).  With
         ``marks_at_peak``, the marks are placed from the model's heatmaps
         (:func:`pipeline.crop.marks_from_heatmaps`)."""
-        from .crop import crops_to_input, marks_from_heatmaps
 
         out = self.session.run(None, {self.input_name: crops_to_input(crops_bgr)})
         xy, spread, vis = (a.astype(np.float64) for a in out[:3])
@@ -490,7 +496,6 @@ class CropKeypointModel:
     def affine(self, box_xyxy: np.ndarray, rotation_deg=0.0, scale=1.0, shift_xy=(0.0, 0.0)) -> np.ndarray:
         """Image → crop pixels (2, 3) of this model's crop of ``box_xyxy``, turned, scaled
         and shifted (:func:`pipeline.crop.crop_affine`)."""
-        from .crop import crop_affine
 
         return crop_affine(
             box_xyxy,
@@ -507,7 +512,6 @@ class CropKeypointModel:
         """Keypoints in image pixels of the crops ``affines`` (image → crop, (2, 3) each)
         of ``image_bgr``, in one batch.  Each run of ``group`` affines (the perturbed
         crops of one box) is cut from one shrunk copy of the image under them."""
-        from .crop import crop_to_image_xy, crops_pixels, needle_tip_from_mask
 
         if not affines:
             return []
@@ -546,7 +550,6 @@ class CropKeypointModel:
         through confidently wrong at 1.5 %, against 0.9 % on the crop model's own).
         ``None`` or ``()`` reads the plain crop only.  A box too small to crop keeps
         the detector's keypoints."""
-        from .errors import GeometryError
 
         perts = tuple(perturbations or ((0.0, 1.0, (0.0, 0.0)),))
         usable, affines = [], []

@@ -8,6 +8,8 @@ line at infinity (``|w| < 1e-12``), which callers check with ``np.isfinite``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .errors import GeometryError
@@ -34,33 +36,37 @@ def warp_points(H: np.ndarray, points: np.ndarray) -> np.ndarray:
     [[1.0, 2.0]]
     """
     pts = as_points(points)
-    hom = np.hstack([pts, np.ones((len(pts), 1))]) @ np.asarray(H, dtype=np.float64).T
-    w = hom[:, 2:3]
+    H = np.asarray(H, dtype=np.float64)
+    w = pts @ H[2, :2] + H[2, 2]
+    ok = np.abs(w) > _W_EPS
     out = np.full_like(pts, np.inf)
-    ok = np.abs(w[:, 0]) > _W_EPS
-    out[ok] = hom[ok, :2] / w[ok]
+    out[ok] = (pts[ok] @ H[:2, :2].T + H[:2, 2]) / w[ok, None]
     return out
 
 
 def _normalize(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     # From Hartley and Zisserman, 4.4.4: centroid at 0, mean distance sqrt(2).
     mean = points.mean(axis=0)
-    dist = np.sqrt(((points - mean) ** 2).sum(axis=1)).mean()
-    if not np.isfinite(dist) or dist < 1e-12:
+    centred = points - mean
+    dist = float(np.sqrt((centred * centred).sum(axis=1)).mean())
+    if not math.isfinite(dist) or dist < 1e-12:
         raise GeometryError("points coincide: cannot normalize for the DLT")
-    s = np.sqrt(2.0) / dist
+    s = math.sqrt(2.0) / dist
     T = np.array([[s, 0.0, -s * mean[0]], [0.0, s, -s * mean[1]], [0.0, 0.0, 1.0]])
-    return T, warp_points(T, points)
+    return T, centred * s
 
 
 def triangle_area_ratio(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
     """Twice the triangle area over the squared longest side: 0 for collinear points,
     ≈0.87 for an equilateral triangle.  Scale-free collinearity measure."""
-    cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
-    longest = max(np.sum((b - a) ** 2), np.sum((c - b) ** 2), np.sum((a - c) ** 2))
+    ax, ay, bx, by, cx, cy = float(a[0]), float(a[1]), float(b[0]), float(b[1]), float(c[0]), float(c[1])
+    cross = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    longest = max(
+        (bx - ax) ** 2 + (by - ay) ** 2, (cx - bx) ** 2 + (cy - by) ** 2, (ax - cx) ** 2 + (ay - cy) ** 2
+    )
     if longest <= 0.0:
         return 0.0
-    return float(abs(cross) / longest)
+    return abs(cross) / longest
 
 
 def collinear_triple(points: np.ndarray, *, min_area_ratio: float = 1e-3) -> tuple[int, int, int] | None:
@@ -98,11 +104,11 @@ def find_homography_dlt(src: np.ndarray, dst: np.ndarray, *, min_area_ratio: flo
                 raise GeometryError(f"{label} points {', '.join(map(str, triple))} are collinear")
     T_src, s = _normalize(src)
     T_dst, d = _normalize(dst)
-    rows = []
-    for (x, y), (u, v) in zip(s, d, strict=True):
-        rows.append([-x, -y, -1, 0, 0, 0, u * x, u * y, u])
-        rows.append([0, 0, 0, -x, -y, -1, v * x, v * y, v])
-    A = np.asarray(rows)
+    x, y, u, v = s[:, 0:1], s[:, 1:2], d[:, 0:1], d[:, 1:2]
+    zero, one = np.zeros_like(x), np.ones_like(x)
+    A = np.empty((2 * len(s), 9))
+    A[0::2] = np.hstack([-x, -y, -one, zero, zero, zero, u * x, u * y, u])
+    A[1::2] = np.hstack([zero, zero, zero, -x, -y, -one, v * x, v * y, v])
     _, sv, vt = np.linalg.svd(A)
     if sv[-2] < 1e-10 * sv[0]:
         raise GeometryError("homography system is rank deficient")

@@ -42,6 +42,23 @@ def tick_centre(pol: Polar, p: RefineParams) -> tuple[np.ndarray, int, np.ndarra
     the scale is radial on the face, and lines stay lines under any view, so the
     marks' lines meet at the image of the centre exactly, where a ring's ellipse
     centre is off by the perspective."""
+    lines = _mark_lines(pol, p)
+    if lines is None:
+        return None
+    N, b, wt, ends = lines
+    c_frame = to_image(pol.G, [0.0], [0.0])[0]
+    radius = float(np.median(np.linalg.norm(to_image(pol.G, [0.0, 90.0], [1.0, 1.0]) - c_frame, axis=1)))
+    x = _where_lines_meet(N, b, wt, radius, p.seed)
+    if x is None:
+        return None
+    agree = np.abs(N @ x - b) < 2 * max(0.02 * radius, 0.5)
+    return x, int(agree.sum()), ends[agree]
+
+
+def _mark_lines(pol: Polar, p: RefineParams) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The tick marks' lines (image) as unit normals (M, 2) and offsets (M,) (``n · x =
+    b``), their weights (the surer a mark's direction, the more it counts) and their
+    outer ends (M, 2); None when fewer than 8 straight, radial marks are seen."""
     G, angles, rho, hp = pol.G, pol.angles, pol.rho, pol.hp
     band, outer = tick_band(hp, rho, p)
     rows = np.arange(band.start, min(len(rho) - 1, max(outer, band.stop - 1) + 4) + 1)
@@ -96,11 +113,17 @@ def tick_centre(pol: Polar, p: RefineParams) -> tuple[np.ndarray, int, np.ndarra
         ends.append(to_image(G, [ang[t, j]], [r_end])[0])
     if len(normals) < 8:
         return None
-    N, b, wt = np.array(normals), np.array(offsets), np.array(weights)
-    radius = float(np.median(np.linalg.norm(to_image(G, [0.0, 90.0], [1.0, 1.0]) - c_frame, axis=1)))
+    return np.array(normals), np.array(offsets), np.array(weights), np.array(ends)
+
+
+def _where_lines_meet(
+    N: np.ndarray, b: np.ndarray, wt: np.ndarray, radius: float, seed: int
+) -> np.ndarray | None:
+    """Where most of the lines (``N``, ``b``, weights ``wt``) meet (2,), or None when
+    they come from too few directions."""
     # Where most lines meet: the best of the pairwise crossings, then a robust fit
     # that narrows its scale (a narrow one from the start stays near its start).
-    rng = np.random.default_rng(p.seed)
+    rng = np.random.default_rng(seed)
     i, j = rng.integers(0, len(N), (2, 200))
     det = N[i, 0] * N[j, 1] - N[i, 1] * N[j, 0]
     keep = np.abs(det) > 0.3
@@ -119,8 +142,7 @@ def tick_centre(pol: Polar, p: RefineParams) -> tuple[np.ndarray, int, np.ndarra
         if np.linalg.eigvalsh(A)[0] < 0.05 * np.trace(A):
             return None  # the lines come from too few directions
         x = np.linalg.solve(A, (N * ww[:, None]).T @ b)
-    agree = np.abs(N @ x - b) < 2 * max(0.02 * radius, 0.5)
-    return x, int(agree.sum()), np.array(ends)[agree]
+    return x
 
 
 def tick_arc(ends: np.ndarray, centre: np.ndarray, G: np.ndarray, p: RefineParams, min_arc_deg: float = 0.0):
