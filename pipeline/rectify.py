@@ -26,6 +26,7 @@ Methods (see ``../shared/notes/geometry.md`` for their measured limits):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -65,9 +66,10 @@ def vp_quad(start: np.ndarray, end: np.ndarray, center: np.ndarray) -> np.ndarra
 def vp_side_ratio(start: np.ndarray, end: np.ndarray, center: np.ndarray) -> float:
     """|S − E| / |E − S'| of the virtual-point parallelogram; 0 or ``inf`` when
     degenerate (S = E, or S, C, E collinear)."""
-    q = vp_quad(start, end, center)
-    a = float(np.linalg.norm(q[1] - q[0]))
-    b = float(np.linalg.norm(q[2] - q[1]))
+    sx, sy, ex, ey = float(start[0]), float(start[1]), float(end[0]), float(end[1])
+    cx, cy = float(center[0]), float(center[1])
+    a = math.hypot(ex - sx, ey - sy)  # |E - S|
+    b = math.hypot(2.0 * cx - sx - ex, 2.0 * cy - sy - ey)  # |S' - E|, S' = 2C - S
     return float("inf") if b <= 1e-9 else a / b
 
 
@@ -85,8 +87,9 @@ def vp_stretch(
     quad's side ratio against the frontal target's, in either direction.  For the
     paper's square target this is the paper's aspect ratio."""
     img = vp_side_ratio(start, end, center)
-    s, e = dial_point([start_deg, end_deg], 1.0, np.zeros(2))
-    target = vp_side_ratio(s, e, np.zeros(2))
+    s_rad, e_rad = math.radians(start_deg), math.radians(end_deg)
+    s, e = (math.sin(s_rad), -math.cos(s_rad)), (math.sin(e_rad), -math.cos(e_rad))  # dial_point, radius 1
+    target = vp_side_ratio(s, e, (0.0, 0.0))
     if not (np.isfinite(img) and np.isfinite(target)) or img <= 1e-9 or target <= 1e-9:
         return float("inf")
     r = img / target
