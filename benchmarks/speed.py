@@ -17,13 +17,14 @@ as a ratio, and images a second.  The machine's own noise (a shared virtual
 machine's: the same command gave 1.07–1.39 × and 1.23–1.70 × on two runs) moves
 that ratio more than the reader's own overhead does, so the last column times
 the models' inference calls inside the reader itself (the sessions wrapped,
-:func:`inference_share`): the reader's time over them, from the same runs (the
-median of ``repeats`` batches).  Also printed at the end of ``gauge bench model``.
+:func:`_timed_sessions`): the reader's time over them, from the same batches (the
+median of ``repeats``).  Also printed at the end of ``gauge bench model``.
 """
 
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -77,30 +78,53 @@ def bare_ms(detector: PoseModel, crop: CropKeypointModel, image: np.ndarray, con
     return (time.perf_counter() - t0) * 1000
 
 
+@contextmanager
+def _timed_sessions(detector: PoseModel, crop: CropKeypointModel):
+    """The models' sessions wrapped while inside: yields a clock whose ``[0]`` adds up
+    the milliseconds of their ``run`` calls (the reader's own inference calls)."""
+    clock = [0.0]
+    models = [detector, crop] + ([crop.needle_strip] if crop.needle_strip is not None else [])
+    saved = [m.session for m in models]
+    for m in models:
+        m.session = _TimedSession(m.session, clock)
+    try:
+        yield clock
+    finally:
+        for m, sess in zip(models, saved, strict=True):
+            m.session = sess
+
+
 def _batch_ms(
     detector: PoseModel, crop: CropKeypointModel, scenes: list, conf: float, repeats: int
-) -> tuple[float, float, float, list[int]]:
+) -> tuple[float, float, float, float, list[int]]:
     """Milliseconds an image of the bare inference, the reader without and with the
     layout over the batch ``scenes`` read in a row, each the fastest of ``repeats``
-    batches taken in turn (the machine's own noise hits all three alike); and the
-    detections read in each image."""
+    batches taken in turn (the machine's own noise hits all three alike); the
+    reader's time without a layout over its own inference calls within it
+    (:func:`_timed_sessions`; the median over the batches); and the detections read
+    in each image."""
     config = ReadConfig(conf=conf)
     for sc in scenes[:2]:  # warm the caches
         read_image(sc.image, detector, [sc.gauges[0].spec], config, crop_model=crop)
     specs = [(sc.gauges[0].spec.model_copy(update={"layout": None}), sc.gauges[0].spec) for sc in scenes]
     best = [np.inf, np.inf, np.inf]
+    shares: list[float] = []
     found: list[int] = []
     for _ in range(repeats):
         best[0] = min(best[0], sum(bare_ms(detector, crop, sc.image, conf) for sc in scenes))
         for way in (1, 2):
-            t0 = time.perf_counter()
-            found = [
-                len(read_image(sc.image, detector, [sp[way - 1]], config, crop_model=crop))
-                for sc, sp in zip(scenes, specs, strict=True)
-            ]
-            best[way] = min(best[way], (time.perf_counter() - t0) * 1000)
+            with _timed_sessions(detector, crop) as clock:
+                t0 = time.perf_counter()
+                found = [
+                    len(read_image(sc.image, detector, [sp[way - 1]], config, crop_model=crop))
+                    for sc, sp in zip(scenes, specs, strict=True)
+                ]
+                took = (time.perf_counter() - t0) * 1000
+            best[way] = min(best[way], took)
+            if way == 1:
+                shares.append(took / max(clock[0], 1e-9))
     n = len(scenes)
-    return best[0] / n, best[1] / n, best[2] / n, found
+    return best[0] / n, best[1] / n, best[2] / n, float(np.median(shares)), found
 
 
 class _TimedSession:
@@ -121,27 +145,6 @@ class _TimedSession:
         return getattr(self._session, name)
 
 
-def inference_share(detector: PoseModel, crop: CropKeypointModel, scenes: list, conf: float) -> float:
-    """The reader's time over its models' inference calls made within it (no layout),
-    over the batch ``scenes``: both from the same runs, so the machine's noise does
-    not favour either."""
-    clock = [0.0]
-    models = [detector, crop] + ([crop.needle_strip] if crop.needle_strip is not None else [])
-    saved = [m.session for m in models]
-    for m in models:
-        m.session = _TimedSession(m.session, clock)
-    try:
-        t0 = time.perf_counter()
-        for sc in scenes:
-            spec = sc.gauges[0].spec.model_copy(update={"layout": None})
-            read_image(sc.image, detector, [spec], ReadConfig(conf=conf), crop_model=crop)
-        total = (time.perf_counter() - t0) * 1000
-    finally:
-        for m, sess in zip(models, saved, strict=True):
-            m.session = sess
-    return total / max(clock[0], 1e-9)
-
-
 def measure(
     detector: PoseModel,
     crop: CropKeypointModel,
@@ -158,8 +161,7 @@ def measure(
     for wh in SIZES:
         for gauges in GAUGES:
             scenes = _scenes(wh, gauges, count, seed + 1000 * gauges + wh[0])
-            bare, plain, layout, found = _batch_ms(detector, crop, scenes, conf, repeats)
-            share = float(np.median([inference_share(detector, crop, scenes, conf) for _ in range(repeats)]))
+            bare, plain, layout, share, found = _batch_ms(detector, crop, scenes, conf, repeats)
             rows.append(
                 {
                     "size": f"{wh[0]} × {wh[1]}",

@@ -566,12 +566,12 @@ class CropKeypointModel:
             placed[:, 3], placed[:, 4] = self.needle_strip.refine(image_bgr, first[:, 3], first[:, 4])
         out = list(detections)
         for j, i in enumerate(usable):
-            group = found[j * len(perts) : (j + 1) * len(perts)]
-            kps = first[j * len(perts) : (j + 1) * len(perts)]
+            box = slice(j * len(perts), (j + 1) * len(perts))  # this box's perturbed crops
+            group, kps = found[box], first[box]
             d = detections[i]
             out[i] = replace(
                 d,
-                keypoints_xy=np.median(placed[j * len(perts) : (j + 1) * len(perts)], axis=0),
+                keypoints_xy=np.median(placed[box], axis=0),
                 keypoints_conf=np.mean([ck.visibility for ck in group], axis=0),
                 detector_keypoints_xy=d.keypoints_xy,
                 keypoints_spread_px=group[0].spread_px,

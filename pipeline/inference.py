@@ -156,8 +156,8 @@ def read_detection(
     """One detection read with ``spec``: from the dial refinement's skeleton when
     ``refine`` and the spec has a layout (see :func:`read_image`), else the model's.
     With ``fallback`` and method ``auto``, a detection whose dial the refinement does
-    not find is read from the crop model's keypoints where it has them
-    (:func:`_read_crop_keypoints`, flag ``crop_keypoints``), and is ``dial_not_found``
+    not find is read from the crop model's keypoints where it has them (method
+    ``virtual_points_sweep``, flag ``crop_keypoints``), and is ``dial_not_found``
     only when that refuses too (the message says why both)."""
     h, w = image.shape[:2]
     skeleton, flags = det.skeleton(), ()
@@ -169,7 +169,13 @@ def read_detection(
         if ref.skeleton_xy is None:
             why = f"dial refinement: {ref.status.replace('_', ' ')} ({ref.detail})"
             if fallback and Method(method) == Method.AUTO and det.keypoints_perturbed_xy is not None:
-                crop_reading = _read_crop_keypoints(image, det, spec, params)
+                # The crop model's median keypoints, virtual points at the registered
+                # sweep's start and end (the mid mark, the model's least certain point,
+                # unused; against the layout's homography:
+                # docs/experiments/2026-12-18-refine-fallback.md), gated as below.
+                crop_reading = read_detection(
+                    image, det, spec, Method.VIRTUAL_POINTS_SWEEP, params, False, None
+                )
                 if crop_reading.ok:
                     flags = (f"refine_{ref.status}", "crop_keypoints", *crop_reading.flags)
                     return crop_reading.model_copy(update={"flags": flags})
@@ -205,27 +211,6 @@ def read_detection(
     if "dial_refined" not in flags and det.keypoints_perturbed_xy is not None and reading.ok:
         reading = consistency_gate(reading, det, spec, image_wh=(w, h), params=params)
     return reading
-
-
-def _read_crop_keypoints(
-    image: np.ndarray, det: Detection, spec: GaugeSpec, params: ValidityParams
-) -> Reading:
-    """A registered type read from the crop model's median keypoints where the dial
-    refinement found no dial: virtual points at the registered sweep's start and end
-    angles (the mid mark, the model's least certain point, is not used), then the
-    self-consistency gate.  Measured against the layout's exact homography from the
-    same keypoints in ``docs/experiments/2026-12-18-refine-fallback.md``."""
-    h, w = image.shape[:2]
-    reading = read_skeleton(
-        det.skeleton(),
-        spec,
-        image_wh=(w, h),
-        method=Method.VIRTUAL_POINTS_SWEEP,
-        params=params,
-        detection_confidence=det.score,
-        image=image,
-    )
-    return consistency_gate(reading, det, spec, image_wh=(w, h), params=params) if reading.ok else reading
 
 
 def consistency_gate(
