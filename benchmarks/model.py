@@ -288,8 +288,6 @@ def print_synthetic(name: str, res: dict) -> dict:
     rows = res["rows"]
     n = len(rows)
     _, unav, cbw = _rates(rows)
-    kpx = np.array([r["kerr_px"] for r in rows]) if rows else np.zeros((0, 5))
-    kpc = np.array([r["kerr_pct"] for r in rows]) if rows else np.zeros((0, 5))
     print(f"\n### {name}")
     n_ref = sum(r.get("refined", False) for r in rows)
     if n_ref:
@@ -302,17 +300,7 @@ def print_synthetic(name: str, res: dict) -> dict:
         f"detection recall {res['recall'] * 100:.1f} % ({res['n_gt']} gauges), precision "
         f"{res['precision'] * 100:.1f} % ({res['n_det']} detections), OKS-AP {res['oks_ap']:.3f}"
     )
-    print("| point | median px | median % radius | PCK@2% | PCK@5% |\n|---|---|---|---|---|")
-    for k, nm in enumerate(KEYPOINT_NAMES):
-        col = kpc[:, k][np.isfinite(kpc[:, k])] if len(kpc) else np.zeros(0)
-        colpx = kpx[:, k][np.isfinite(kpx[:, k])] if len(kpx) else np.zeros(0)
-        if not col.size:
-            print(f"| {nm} | – | – | – | – |")
-            continue
-        print(
-            f"| {nm} | {np.median(colpx):.2f} | {np.median(col):.2f} | {np.mean(col <= 2) * 100:.1f} | "
-            f"{np.mean(col <= 5) * 100:.1f} |"
-        )
+    _print_keypoint_errors(rows)
     print("| tilt | gauges | median % FS | p90 | max | unavailable | confident-but-wrong |")
     print("|---|---|---|---|---|---|---|")
     for lo, hi in (*TILT_BANDS, (0, 61)):
@@ -338,13 +326,7 @@ def print_synthetic(name: str, res: dict) -> dict:
             f"| {label} | {len(sel)} | {_fmt(np.median(e) if e.size else None)} | "
             f"{_fmt(np.percentile(e, 90) if e.size else None)} | {un:.1f} % | {wrong:.1f} % |"
         )
-    whys: dict[str, int] = {}
-    for r in rows:
-        if r.get("why"):
-            whys[r["why"]] = whys.get(r["why"], 0) + 1
-    if whys:
-        top = sorted(whys.items(), key=lambda kv: -kv[1])
-        print("unavailable, why: " + ", ".join(f"{k} {100 * v / max(n, 1):.1f} %" for k, v in top))
+    _print_reasons(rows)
     print(
         f"time per image: reader {res['t_reader_ms']:.1f} ms, bare inference {res['t_bare_ms']:.1f} ms "
         f"(ratio {res['t_reader_ms'] / max(res['t_bare_ms'], 1e-9):.2f})"
@@ -366,6 +348,34 @@ def print_synthetic(name: str, res: dict) -> dict:
         "all_cbw_pct": cbw,
         "by_radius": by_radius,
     }
+
+
+def _print_keypoint_errors(rows: list[dict]) -> None:
+    """Each keypoint's error on the matched gauges (px and % of the tick-arc radius)."""
+    kpx = np.array([r["kerr_px"] for r in rows]) if rows else np.zeros((0, 5))
+    kpc = np.array([r["kerr_pct"] for r in rows]) if rows else np.zeros((0, 5))
+    print("| point | median px | median % radius | PCK@2% | PCK@5% |\n|---|---|---|---|---|")
+    for k, nm in enumerate(KEYPOINT_NAMES):
+        col = kpc[:, k][np.isfinite(kpc[:, k])] if len(kpc) else np.zeros(0)
+        colpx = kpx[:, k][np.isfinite(kpx[:, k])] if len(kpx) else np.zeros(0)
+        if not col.size:
+            print(f"| {nm} | – | – | – | – |")
+            continue
+        print(
+            f"| {nm} | {np.median(colpx):.2f} | {np.median(col):.2f} | {np.mean(col <= 2) * 100:.1f} | "
+            f"{np.mean(col <= 5) * 100:.1f} |"
+        )
+
+
+def _print_reasons(rows: list[dict]) -> None:
+    """The refusals' reasons, most frequent first, in % of the matched gauges."""
+    whys: dict[str, int] = {}
+    for r in rows:
+        if r.get("why"):
+            whys[r["why"]] = whys.get(r["why"], 0) + 1
+    if whys:
+        top = sorted(whys.items(), key=lambda kv: -kv[1])
+        print("unavailable, why: " + ", ".join(f"{k} {100 * v / max(len(rows), 1):.1f} %" for k, v in top))
 
 
 def _plot_error_vs_tilt(by_tilt: dict[str, list], path: Path) -> None:

@@ -276,18 +276,7 @@ def train(
     if resume and last.is_file():
         YOLO(str(last), task="pose").train(resume=True)
         return run_dir / "weights" / "best.pt"
-    if init_weights is not None:
-        yolo = YOLO(str(init_weights), task="pose")
-    elif model == "p2":
-        # The scale letter comes from the file name: copy to yolo11n-pose-p2.yaml.
-        out.mkdir(parents=True, exist_ok=True)
-        run_cfg = out / MODEL_YAMLS["p2"]
-        shutil.copy(MODELS_DIR / "yolo11-pose-p2.yaml", run_cfg)
-        yolo = YOLO(str(run_cfg), task="pose")
-    elif model == "baseline":
-        yolo = YOLO(MODEL_YAMLS["baseline"], task="pose")
-    else:
-        raise ValueError(f"model must be one of {sorted(MODEL_YAMLS)}, got {model!r}")
+    yolo = _initial_model(YOLO, model, out, init_weights)
     dev = device or ("0" if torch.cuda.is_available() else "cpu")
     extra: dict = {}
     if init_weights is not None:
@@ -319,6 +308,22 @@ def train(
         **extra,
     )
     return run_dir / "weights" / "best.pt"
+
+
+def _initial_model(YOLO, model: str, out: Path, init_weights: Path | None):
+    """The Ultralytics model a run starts from: ``init_weights`` where given, else the
+    architecture ``model`` names (``p2`` or ``baseline``), untrained."""
+    if init_weights is not None:
+        return YOLO(str(init_weights), task="pose")
+    if model == "p2":
+        # The scale letter comes from the file name: copy to yolo11n-pose-p2.yaml.
+        out.mkdir(parents=True, exist_ok=True)
+        run_cfg = out / MODEL_YAMLS["p2"]
+        shutil.copy(MODELS_DIR / "yolo11-pose-p2.yaml", run_cfg)
+        return YOLO(str(run_cfg), task="pose")
+    if model == "baseline":
+        return YOLO(MODEL_YAMLS["baseline"], task="pose")
+    raise ValueError(f"model must be one of {sorted(MODEL_YAMLS)}, got {model!r}")
 
 
 def with_kpt_sigmas(data_yaml: Path, sigmas: tuple[float, ...], dest: Path) -> Path:

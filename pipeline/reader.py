@@ -241,8 +241,13 @@ def read_skeleton(
     position, refused = _scale_position(angles, needle_deg, spec, params, flags)
     if refused is not None:
         return unavailable(*refused, position=position, flags=tuple(flags), **base)
-    value = float(position_to_value(min(max(position, 0.0), 1.0), spec))
     quality = min(ratio, _view_quality(H, xy[3]) if used != Method.RAW else 1.0)
+    return _reading_at(position, spec, quality, flags, base)
+
+
+def _reading_at(position: float, spec: GaugeSpec, quality: float, flags: list[str], base: dict) -> Reading:
+    """The reading at scale ``position`` (0-1 over the sweep; clipped for the value)."""
+    value = float(position_to_value(min(max(position, 0.0), 1.0), spec))
     return Reading(
         status=Status.OK,
         value=value,

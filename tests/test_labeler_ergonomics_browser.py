@@ -11,12 +11,27 @@ from test_labeler_integrity_browser import _ready
 
 from labeler import label_scene
 from labeler.demo import open_demo_workspace
-from labeler.model import page_position, world_from_pixel
+from labeler.model import page_position, view_height, world_from_pixel
 
 
 def _pixels(page, clip: dict) -> np.ndarray:
     png = page.screenshot(clip=clip)
     return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE).astype(float)
+
+
+def _settled_pixels(page, clip: dict) -> np.ndarray:
+    """The clip once two grabs 300 ms apart agree: the scene has finished drawing."""
+    last = _pixels(page, clip)
+
+    def settled():
+        nonlocal last
+        page.wait_for_timeout(300)
+        now = _pixels(page, clip)
+        same, last = np.abs(now - last).mean() < 0.5, now
+        return same
+
+    _wait(settled, what="the scene drawn")
+    return last
 
 
 def test_the_next_slot_is_on_the_photo_and_lines_can_be_hidden(tmp_path):
@@ -28,10 +43,9 @@ def test_the_next_slot_is_on_the_photo_and_lines_can_be_hidden(tmp_path):
         _wait(lambda: sess.marks.next_text.startswith(starts), what="the next slot")
         # Scene labels are drawn in WebGL, not in the page: the photo's top-right corner,
         # where the label stands, changes when the next slot does.
-        page.wait_for_timeout(2000)
         x, y = _screen(sess.client.camera, world_from_pixel(sess.image_wh[0] - 8.0, 8.0, sess.image_wh))
         clip = {"x": x - 320, "y": y - 4, "width": 324, "height": 40}
-        before = _pixels(page, clip)
+        before = _settled_pixels(page, clip)
         page.evaluate("document.activeElement && document.activeElement.blur()")
         page.keyboard.press("4")
         _wait(lambda: "center" in sess.marks.next_text, what="the slot following the key")
@@ -233,5 +247,9 @@ def test_viser_camera_keys_never_leave_the_photo_tilted(tmp_path):
                 ),
                 what=f"the face-on camera after {key}",
             )
-        # Turning it back keeps the point of the photo in view (W zooms, nothing pans).
-        assert np.allclose(np.array(cam.look_at)[:2], look0[:2], atol=0.05)
+        # Turning it back keeps the point of the photo in view (W zooms, nothing pans): the
+        # point first looked at stays in the middle half of the view.  How far a held key
+        # orbits depends on the frame rate, so the bound is the view's, not a fixed step.
+        view_h = view_height(np.array(cam.position), np.array(cam.look_at), float(cam.fov))
+        shift = np.abs(np.array(cam.look_at)[:2] - look0[:2])
+        assert shift[0] < 0.25 * view_h * float(cam.aspect) and shift[1] < 0.25 * view_h, (shift, view_h)

@@ -74,11 +74,11 @@ def test_the_type_shown_is_the_type_saved_and_the_first_click_honours_the_slot(t
         assert typed == 0 and sess.type_pick.value.endswith("Boiler pressure")
         sess.go("Next unlabelled")
         image_id = sess.state.image_id
-        page.wait_for_timeout(1500)
-        # No gauge here yet: the panel must not show the previous image's type.
-        assert sess.type_pick.value == "(none)"
         page.keyboard.press("4")  # center next
         _wait(lambda: sess.state.cursor == 3, what="the cursor on center")
+        # No gauge here yet: the panel must not show the previous image's type (checked
+        # once the key, sent after the image change, has been handled).
+        assert sess.type_pick.value == "(none)"
         _click_pixel(page, sess, *TARGETS[3], changed=lambda: len(_instances(root, image_id)) == 1)
         (inst,) = _instances(root, image_id)
         assert inst.keypoints[:, 2].tolist() == [0, 0, 0, 2, 0]
@@ -199,10 +199,11 @@ def test_label_hotkeys_do_nothing_in_review_mode(tmp_path):
         first = sess.review.current.reading_id
         for key in ("n", "4", "g", "x"):
             page.keyboard.press(key)
-        page.wait_for_timeout(1500)
-        assert sess.index == index and sess.image_handle is None and sess.state.cursor == 0
+        # Keys are handled in order: once J has moved the review on, the labelling keys
+        # before it have been handled, and must have done nothing.
         page.keyboard.press("j")
         _wait(lambda: sess.review.current.reading_id != first, what="the next reading (J)")
+        assert sess.index == index and sess.image_handle is None and sess.state.cursor == 0
         page.keyboard.press("k")
         _wait(lambda: sess.review.current.reading_id == first, what="the previous reading (K)")
         page.keyboard.press("r")

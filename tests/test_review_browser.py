@@ -140,6 +140,7 @@ def test_the_trend_plot_shows_full_width_under_the_panels(tmp_path):
         trend = sess.review.nodes["trend"]
         # As wide as the photo and the rectified panels beside it, below them all.
         assert trend.render_width > 3.0 and trend.position[1] > 1.5
-        page.wait_for_timeout(1500)
-        look = np.array(sess.client.camera.look_at)
-        assert abs(look[1] - trend.position[1]) < 0.2 * trend.render_height + 0.05
+        _wait(
+            lambda: abs(sess.client.camera.look_at[1] - trend.position[1]) < 0.2 * trend.render_height + 0.05,
+            what="the camera on the trend",
+        )
