@@ -29,6 +29,7 @@ from benchmarks.gate import WRONG_FS, print_gate_calibration
 from benchmarks.speed import bare_ms
 from datasets.training import KPT_OKS_SIGMAS
 from pipeline.compat import require_our_datasets
+from pipeline.config import DETECTION_CONF
 from pipeline.detector import CropKeypointModel, PoseModel, letterbox_image, to_blob
 from pipeline.inference import ReadConfig, read_image
 from pipeline.reader import DEFAULT_PARAMS
@@ -179,7 +180,7 @@ def evaluate_synthetic(
             model.infer(blob)
             t_bare.append(time.perf_counter() - t1)
         else:
-            t_bare.append(bare_ms(model, crop, img, 0.25) / 1000)
+            t_bare.append(bare_ms(model, crop, img, DETECTION_CONF) / 1000)
         n_det += len(results)
         used: set[int] = set()
         for res in sorted(results, key=lambda r: -r.detection.score):

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.config import DETECTION_CONF
 from pipeline.crop import crops_pixels, crops_to_input
 from pipeline.detector import PERTURBATIONS, CropKeypointModel, PoseModel, letterbox_image, to_blob
 from pipeline.errors import GeometryError
@@ -151,7 +152,7 @@ def measure(
     *,
     count: int = 8,
     seed: int = 50_000,
-    conf: float = 0.25,
+    conf: float = DETECTION_CONF,
     repeats: int = 3,
 ) -> list[dict]:
     """One row per (size, gauges): the bare inference's and the reader's milliseconds an
