@@ -135,8 +135,16 @@ def test_the_trend_plot_shows_full_width_under_the_panels(tmp_path):
         page.get_by_role("button", name="Review", exact=True).click()
         _wait(lambda: sess.mode == "Review" and sess.review.current is not None, what="the review tab")
         page.get_by_text("History").first.click()
-        page.get_by_role("button", name="Show the trend full width").click()
-        _wait(lambda: "trend" in sess.review.nodes, what="the wide trend plot")
+        # The button is clicked as the History folder opens: a click that lands while it
+        # still moves is lost (seen once in a full run), and a person clicks again too.
+        for _attempt in range(3):
+            page.get_by_role("button", name="Show the trend full width").click()
+            try:
+                _wait(lambda: "trend" in sess.review.nodes, timeout=10.0, what="the wide trend plot")
+                break
+            except AssertionError:
+                continue
+        assert "trend" in sess.review.nodes, "the wide trend plot never shown"
         trend = sess.review.nodes["trend"]
         # As wide as the photo and the rectified panels beside it, below them all.
         assert trend.render_width > 3.0 and trend.position[1] > 1.5
