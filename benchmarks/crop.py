@@ -24,10 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.eye import evaluate_eye, print_eye
 from benchmarks.gate import print_gate_calibration, reading_rates
 from benchmarks.model import direction_err_deg as _direction_err_deg
 from benchmarks.real_at_rest import AT_REST, needle_key
 from datasets.crop_pool import box_holding
+from datasets.eye_labels import load_eye_labels
 from datasets.real_needles import with_marks_pivots
 from pipeline.config import DEFAULT_NEEDLE_MODEL
 from pipeline.detector import CropKeypointModel, PoseModel
@@ -455,6 +457,7 @@ def main(
         res = evaluate_real(detector, crop, samples, conf=conf)
         n_real, took = res["crop"]["n"], time.perf_counter() - t0
         _print_real(res, real, n_real, took)
+        print_eye(evaluate_eye(detector, crop, samples, load_eye_labels(Path(real)), conf=conf))
     for family in ("train", "heldout") if n > 0 else ():
         scenes = [render_scene(np.random.default_rng(seed + i), SceneParams(family=family)) for i in range(n)]
         res = evaluate_synthetic(detector, crop, scenes, conf=conf)

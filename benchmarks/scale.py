@@ -116,12 +116,76 @@ def _print_synthetic(res: dict, n: int, seed: int, tilt: float) -> None:
             print(f"- {v} x {k}")
 
 
-def main(*, detector_path: Path, crop_path: Path, n: int, seed: int, tilt: float = 15.0) -> int:
+def evaluate_real(real: Path, detector, crop, ocr) -> list[dict]:
+    """The proposals on the real development photos (``real``/*/valid) whose scale
+    was read by eye (:mod:`datasets.eye_labels`): min and max against the printed
+    ones, the unit against the one by eye."""
+    from datasets.crop_pool import box_holding
+    from datasets.eye_labels import eye_key, load_eye_labels
+    from pipeline.images import load_image
+
+    eye = load_eye_labels(real)
+    rows = []
+    for image_path in sorted(Path(real).glob("*/valid/images/*.jpg")):
+        lab = eye.get(eye_key(image_path))
+        if lab is None or lab.centre is None or lab.min_value is None or lab.max_value is None:
+            continue
+        img = load_image(image_path)
+        t0 = time.perf_counter()
+        d = box_holding(crop.refine_detections(img, detector.predict(img, conf=0.05)), lab.centre)
+        row = {"found": d is not None, "ok": False, "clear": lab.quality == "clear"}
+        if d is not None:
+            p = ocr.propose(img, d.box_xyxy, d.keypoints_xy)
+            row |= {"ok": p.ok, "reason": p.reason, "time": time.perf_counter() - t0}
+            if p.ok:
+                row["right"] = bool(
+                    np.isclose(p.min_value, lab.min_value) and np.isclose(p.max_value, lab.max_value)
+                )
+                row["unit"] = (p.unit or "").lower() == (lab.unit or "").lower()
+        rows.append(row)
+    return rows
+
+
+def _print_real(rows: list[dict], real: Path) -> None:
+    n = len(rows)
+    found = [r for r in rows if r["found"]]
+    ok = [r for r in found if r["ok"]]
+    right = [r for r in ok if r["right"]]
+    clear = [r for r in rows if r["clear"]]
+    print(
+        f"\nReal development photos ({real}/*/valid) with the scale read by eye "
+        f"(datasets/labels/real-needles-eye.jsonl): {n} dials, {len(clear)} labelled 'clear', "
+        f"{len(found)} found by the detector"
+    )
+    print(
+        "| dials | proposed | min and max right | wrong | unit right (of right) | right on the 'clear' ones |"
+    )
+    print("|---|---|---|---|---|---|")
+    right_clear = sum(1 for r in right if r["clear"])
+    print(
+        f"| {n} | {len(ok)} | {len(right)} | {len(ok) - len(right)} | {sum(r['unit'] for r in right)} / "
+        f"{len(right)} | {right_clear} / {len(clear)} |"
+    )
+    reasons: dict[str, int] = {}
+    for r in found:
+        if not r["ok"]:
+            key = (r["reason"] or "").split(":")[0][:70]
+            reasons[key] = reasons.get(key, 0) + 1
+    for k, v in sorted(reasons.items(), key=lambda kv: -kv[1]):
+        print(f"- {v} x {k}")
+
+
+def main(
+    *, detector_path: Path, crop_path: Path, n: int, seed: int, tilt: float = 15.0, real: Path | None = None
+) -> int:
     from pipeline.detector import CropKeypointModel, PoseModel
     from pipeline.numerals import DialOcr
 
     detector, crop, ocr = PoseModel(detector_path), CropKeypointModel(crop_path), DialOcr()
     print(f"stage 1: {detector_path}; stage 2: {crop_path}; OCR: rapidocr's bundled PP-OCR models")
-    res = evaluate_synthetic(n, seed, tilt, detector, crop, ocr)
-    _print_synthetic(res, n, seed, tilt)
+    if n > 0:
+        res = evaluate_synthetic(n, seed, tilt, detector, crop, ocr)
+        _print_synthetic(res, n, seed, tilt)
+    if real is not None:
+        _print_real(evaluate_real(real, detector, crop, ocr), real)
     return 0

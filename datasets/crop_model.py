@@ -47,6 +47,7 @@ from .crop_pool import (
     real_pool,
     synthetic_pool,
 )
+from .eye_labels import load_eye_labels
 
 # -- training -----------------------------------------------------------------------------------
 
@@ -365,23 +366,28 @@ def run(
     real_fraction: float = 0.25,
     detector: Path | None = None,
     init_from: Path | None = None,
+    eye_labels: Path | None = None,
     log=print,
 ) -> Path:
     """The recipe of the bundled crop model: ``workers`` processes render the synthetic
     pool (``scenes`` scenes from seed ``seed``, in shards) while the training takes the
     shards as they appear; the real pool is built from ``real``'s ``train`` splits
     (with ``detector``, also on its boxes: :func:`real_pool`), ``real_fraction`` of
-    each batch; a new run may start from ``init_from``'s weights.  Resumes where a
-    previous call stopped.  Returns the checkpoint."""
+    each batch; a new run may start from ``init_from``'s weights.  With
+    ``eye_labels`` (:mod:`datasets.eye_labels`) the real photos' start and end marks
+    and pivots by eye join the real pool.  Resumes where a previous call stopped.
+    Returns the checkpoint."""
     import multiprocessing as mp
 
     pool_dir = run_dir / "pool"
     pool_dir.mkdir(parents=True, exist_ok=True)
     real_path = None
     if real is not None:
-        real_path = pool_dir / ("real-train.npz" if detector is None else "real-train-stage1.npz")
+        name = "real-train" + ("" if detector is None else "-stage1") + ("" if eye_labels is None else "-eye")
+        real_path = pool_dir / f"{name}.npz"
         if not real_path.exists():
-            real_pool(real, "train", detector=detector).save(real_path)
+            eye = None if eye_labels is None else load_eye_labels(real, eye_labels)
+            real_pool(real, "train", detector=detector, eye=eye).save(real_path)
     per = -(-scenes // workers)
     procs = [
         mp.get_context("spawn").Process(

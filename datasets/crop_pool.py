@@ -24,6 +24,8 @@ from pipeline.crop import crop_affine, crop_pixels, image_to_crop_xy
 from pipeline.errors import GeometryError
 
 from .crop_net import CROP_SIZE, STRIDE
+from .eye_labels import eye_key
+from .yolo_pose import PoseLabel
 
 CROP_MARGIN = 0.25
 CONTEXT_SIZE = 256
@@ -170,7 +172,13 @@ def synthetic_pool(seeds: range, *, params=None, progress=None) -> Pool:
 
 
 def real_pool(
-    root: Path, split: str = "train", *, detector: Path | None = None, conf: float = 0.05, pivots: bool = True
+    root: Path,
+    split: str = "train",
+    *,
+    detector: Path | None = None,
+    conf: float = 0.05,
+    pivots: bool = True,
+    eye: dict | None = None,
 ) -> Pool:
     """Context crops of the real needle photos of ``root/*/split`` (centre, tip and the
     needle's polygon).  With ``pivots``, each centre is the needle's pivot as
@@ -182,7 +190,12 @@ def real_pool(
     boxes); with ``detector`` (a stage-1 ONNX model) also about the stage-1 box that
     holds its centre at score >= ``conf``, so that training sees the real framing
     the reader hands the model (v1 read the development set's tips better on the
-    detector's boxes than on the needle boxes it was trained on: 61 against 48 %)."""
+    detector's boxes than on the needle boxes it was trained on: 61 against 48 %).
+
+    ``eye`` (:func:`datasets.eye_labels.load_eye_labels`) adds the by-eye labels:
+    the scale's start and end marks, labelled where given (the mid mark stays
+    masked), and the pivot by eye in place of the estimate, on the needle that
+    turns about it (:func:`with_eye_labels`)."""
     from pipeline.detector import PoseModel
 
     from .real_needles import load_split, with_marks_pivots
@@ -194,6 +207,8 @@ def real_pool(
             image = cv2.imread(str(sample.image_path), cv2.IMREAD_COLOR)
             dets = stage1.predict(image, conf=conf) if stage1 is not None else []
             labels = with_marks_pivots(image, sample.labels, source.name)[0] if pivots else sample.labels
+            if eye is not None:
+                labels = with_eye_labels(labels, eye.get(eye_key(sample.image_path)), image.shape[1::-1])
             for lb, polygon in zip(labels, sample.polygons, strict=True):
                 boxes = [lb.box_xyxy]
                 holding = box_holding(dets, lb.keypoints[3])
@@ -212,6 +227,33 @@ def real_pool(
                     out["real"].append(1.0)
                     out["needles"].append(quad)
     return Pool(**{k: np.asarray(v) for k, v in out.items()})
+
+
+def with_eye_labels(labels: list, lab, image_wh: tuple[int, int]) -> list:
+    """``labels`` (pose labels of one photo's needles) with the by-eye ``lab``
+    (:class:`datasets.eye_labels.EyeLabel`, or None: unchanged) on the needles that
+    turn about its pivot (label centre within 25 % of the needle's length of it):
+    their centre moved to the pivot by eye (box recentred), the start and end marks
+    set and labelled where given and inside the photo."""
+    from .real_needles import needle_box
+
+    if lab is None or lab.centre is None or lab.quality == "unreadable":
+        return labels
+    w, h = image_wh
+    out = []
+    for lb in labels:
+        kp, vis = lb.keypoints.copy(), lb.visibility.copy()
+        length = float(np.linalg.norm(kp[4] - kp[3]))
+        if length <= 0 or np.linalg.norm(kp[3] - lab.centre) > 0.25 * length:
+            out.append(lb)
+            continue
+        kp[3], vis[3] = lab.centre, 2
+        for i, p in ((0, lab.start), (2, lab.end)):
+            if p is not None and 0 <= p[0] < w and 0 <= p[1] < h:
+                kp[i], vis[i] = p, 2
+        box = needle_box(kp[3], kp[4], image_wh)
+        out.append(PoseLabel(class_id=lb.class_id, box_xyxy=box, keypoints=kp, visibility=vis))
+    return out
 
 
 def box_holding(dets, xy: np.ndarray):

@@ -51,6 +51,7 @@ def _cmd_train_crop(args: argparse.Namespace) -> int:
         real_fraction=args.real_fraction,
         detector=Path(args.detector) if args.detector else None,
         init_from=Path(args.init_from) if args.init_from else None,
+        eye_labels=Path(args.eye_labels) if args.eye_labels else None,
         log=lambda m: print(m, file=sys.stderr, flush=True),
     )
     return _checkpoint_made(ckpt, args, export_onnx)
@@ -91,7 +92,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         from benchmarks.scale import main as bench_scale
 
         detector, crop = _bench_model_files(args)
-        return bench_scale(detector_path=detector, crop_path=crop, n=args.n, seed=args.seed)
+        real = Path(args.real) if args.real else None
+        return bench_scale(detector_path=detector, crop_path=crop, n=args.n, seed=args.seed, real=real)
     if args.what == "crop":
         from benchmarks.crop import main as bench_crop
 
@@ -345,6 +347,12 @@ def _add_train_crop(sub) -> None:
     tc.add_argument(
         "--real", help="real-needles folder (its */train splits), e.g. ../shared/data/real-needles"
     )
+    tc.add_argument(
+        "--eye-labels",
+        metavar="FILE.jsonl",
+        help="by-eye marks and pivots of the real photos (e.g. datasets/labels/real-needles-eye.jsonl): "
+        "their start and end marks are then supervised",
+    )
     tc.add_argument("--workers", type=int, default=2, help="processes rendering the pool beside the training")
     tc.add_argument("--real-fraction", type=float, default=0.25, help="share of each batch from real photos")
     tc.add_argument(
@@ -419,7 +427,10 @@ def _add_bench(sub) -> None:
         action="store_true",
         help="'model': also a set whose needles rest on the start or end mark (a gauge at zero)",
     )
-    bn.add_argument("--real", help="real-needles folder for 'model' (e.g. ../shared/data/real-needles)")
+    bn.add_argument(
+        "--real",
+        help="real-needles folder for 'model', 'crop' and 'scale' (e.g. ../shared/data/real-needles)",
+    )
     bn.add_argument("--out", default="bench-out", help="folder for the plot and CSV")
     bn.add_argument(
         "--n", type=int, default=200, help="readings per row (geometry) or scenes per set (model)"
