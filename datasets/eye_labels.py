@@ -6,8 +6,12 @@ the needle only, so the crop model never saw a real scale mark and the real
 development set could not measure one.  ``labels/real-needles-eye.jsonl`` holds,
 for every valid photo and for one copy of every train photo (Roboflow's three
 augmented copies differ only by flips and photometric changes), points placed by
-eye on a zoomed, gridded view (2026-12-22; each point checked at 6 × on the
-photo), in the photo's own pixels:
+eye on a gridded view of the photo at 2 ×, each checked on a 6 × zoom, in the
+photo's own pixels.  They were placed on 2026-12-22 by this project's helper
+sessions (AI agents looking at the rendered views, eight batches), not by plant
+staff, and checked on contact sheets of 32 photos; most are marked ``unsure`` (a
+start mark hidden under a needle at rest, estimated along it; heavy noise on the
+train copies).  Fields:
 
 - ``start`` / ``end``: on the tick arc (the outer ends of the tick marks) at the
   scale's minimum / maximum, the outermost scale where a dial has two;
