@@ -105,6 +105,11 @@ class ScaleFit:
         """The dial angle (degrees, 0-360) where ``value`` lies on the fitted scale."""
         return float((self.cut_deg + (value - self.intercept) / self.slope) % 360.0)
 
+    def value_at(self, angle_deg: float) -> float:
+        """The value the fitted scale gives at dial angle ``angle_deg`` (unwrapped from
+        the cut, as the fit was)."""
+        return float(self.slope * ((angle_deg - self.cut_deg) % 360.0) + self.intercept)
+
 
 MIN_NUMERALS = 3
 """A scale needs at least this many numerals on its line."""
@@ -120,6 +125,14 @@ END_TOL_DEG = 15.0
 """The lowest and highest numerals must lie within this of the scale's start and end
 marks where those are known (keypoints): otherwise the numerals read stop short of
 an end (a "0" under the needle, a last numeral missed) and min or max is unknown."""
+EXTEND_STEPS = 1
+"""Where the extreme numeral read stops short of its mark, the scale is carried on to
+the mark (by the fitted line) when the value there falls within
+:data:`EXTEND_TOL` of one of the numerals' steps, at most this many steps on: the
+"0" a needle at rest covers, or that the OCR misses alone at an end.  A person
+reading the dial does the same."""
+EXTEND_TOL = 0.2
+"""... within this fraction of a step (a fifth of the angle between numerals)."""
 CENTRE_PRIOR = 0.1
 """A shift of the given centre by this fraction of the numerals' radius weighs as much
 as one degree of a numeral off the line."""
@@ -226,6 +239,9 @@ class ScaleProposal:
     confidence: float = 0.0
     second_scale: bool = False
     """The numerals the fit left out form a second scale (another unit): said, not used."""
+    extended: tuple[str, ...] = ()
+    """The ends (``start``, ``end``) whose value no numeral read gives: the fitted scale
+    carried on to the mark (:data:`EXTEND_STEPS`)."""
 
     @property
     def ok(self) -> bool:
@@ -262,6 +278,7 @@ class ScaleProposal:
             "numerals": [n.to_json() for n in self.numerals],
             "confidence": round(self.confidence, 3),
             "second_scale": self.second_scale,
+            "extended": list(self.extended),
         }
 
 
@@ -365,6 +382,9 @@ def propose_scale(
         )
     used = fit.inliers
     lo, hi = float(values[used].min()), float(values[used].max())
+    lo, extended_start = _carried_to_mark(fit, values[used], lo, start_xy, c, -1)
+    hi, extended_end = _carried_to_mark(fit, values[used], hi, end_xy, c, +1)
+    extended = tuple(n for n, e in (("start", extended_start), ("end", extended_end)) if e)
     start, end = fit.angle_of(lo), fit.angle_of(hi)
     mid = fit.angle_of((lo + hi) / 2)
     # The registered layout's angles, with the mid mark at 0 (only the angles between
@@ -385,6 +405,7 @@ def propose_scale(
     confidence = (
         min(1.0, len(used) / 5) * min(1.0, span / 180.0) * max(0.0, 1.0 - fit.residual_deg / TOL_DEG)
     ) * (len(used) / len(values)) ** 0.5
+    confidence *= 0.8 ** len(extended)
     ticks = sorted((float(values[k]), float(angles[k])) for k in used)
     return ScaleProposal(
         "ok",
@@ -398,7 +419,32 @@ def propose_scale(
         numerals=numerals,
         confidence=float(confidence),
         second_scale=bool(second),
+        extended=extended,
     )
+
+
+def _carried_to_mark(
+    fit: ScaleFit, used_values: np.ndarray, value: float, mark, centre: np.ndarray, side: int
+) -> tuple[float, bool]:
+    """The scale's end value (``side`` -1: its minimum ``value``, +1: its maximum)
+    carried on to its ``mark`` (:data:`EXTEND_STEPS`, :data:`EXTEND_TOL`), and
+    whether it was; ``value`` itself where the numeral lies at the mark, where the mark
+    is not known, or where the line does not reach a step there."""
+    if mark is None:
+        return value, False
+    mark_deg = float(dial_angle_deg(np.asarray(mark, float)[None], centre)[0])
+    if circular_distance_deg(mark_deg, fit.angle_of(value)) <= END_TOL_DEG:
+        return value, False
+    steps = np.diff(np.unique(used_values))
+    if not steps.size:
+        return value, False
+    step = float(np.min(steps))
+    at_mark = fit.value_at(mark_deg)
+    k = round(at_mark / step)
+    beyond = side * (k * step - value) / step
+    if abs(at_mark - k * step) > EXTEND_TOL * step or not 0.5 < beyond <= EXTEND_STEPS + 1e-9:
+        return value, False
+    return float(round(k * step, 10)), True
 
 
 OCR_SIDE = 480

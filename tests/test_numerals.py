@@ -88,12 +88,29 @@ def test_too_few_numerals_scattered_ones_or_a_missed_end_give_no_proposal():
     rng = np.random.default_rng(0)
     scattered = propose_scale(_tokens(rng.integers(0, 999, 6), rng.uniform(0, 360, 6)), C)
     assert not scattered.ok
-    # The "0" under the needle was not read: the lowest numeral is one step short of the start mark.
-    values, angles = [50, 100, 150, 200, 250, 300], np.linspace(-90, 135, 6)
+    # Two numerals missed at the start: the lowest read is two steps short of the start mark.
+    values, angles = [100, 150, 200, 250, 300], np.linspace(-45, 135, 5)
     start, end = dial_point([-135.0, 135.0], 100.0, C)
     short = propose_scale(_tokens(values, angles), C, start_xy=start, end_xy=end)
     assert not short.ok and "stop short of the scale's start" in short.reason
-    assert propose_scale(_tokens(values, angles), C).ok  # without the marks it cannot tell
+    # A start mark between two steps of the scale: no value to carry the scale to.
+    between = dial_point([-112.0], 100.0, C)[0]
+    short = propose_scale(_tokens(values[1:], angles[1:]), C, start_xy=between, end_xy=end)
+    assert not short.ok and "stop short of the scale's start" in short.reason
+
+
+def test_a_scale_one_numeral_short_of_its_mark_is_carried_on_to_it():
+    """The "0" under the needle at rest was not read: the lowest numeral is one step
+    short of the start mark, and the fitted line puts a step there: min 0, said."""
+    values, angles = [50, 100, 150, 200, 250, 300], np.linspace(-90, 135, 6)
+    start, end = dial_point([-135.0, 135.0], 100.0, C)
+    p = propose_scale(_tokens(values, angles), C, start_xy=start, end_xy=end)
+    assert p.ok and (p.min_value, p.max_value) == (0, 300) and p.extended == ("start",)
+    assert p.layout.start_deg == pytest.approx(-135, abs=0.5) and p.to_json()["extended"] == ["start"]
+    plain = propose_scale(_tokens(values, angles), C)  # without the marks: the numerals' own range
+    assert plain.ok and plain.min_value == 50 and plain.extended == ()
+    full = propose_scale(_tokens([0, *values], [-135.0, *angles]), C, start_xy=start, end_xy=end)
+    assert full.confidence > p.confidence  # a carried end costs confidence
 
 
 def test_fit_scale_needs_a_span():
