@@ -234,7 +234,8 @@ def with_eye_labels(labels: list, lab, image_wh: tuple[int, int]) -> list:
     (:class:`datasets.eye_labels.EyeLabel`, or None: unchanged) on the needles that
     turn about its pivot (label centre within 25 % of the needle's length of it):
     their centre moved to the pivot by eye (box recentred), the start and end marks
-    set and labelled where given and inside the photo."""
+    set and labelled where given and inside the photo, and the mid mark halfway
+    along the arc between them where the direction is known (:func:`_mid_on_arc`)."""
     from .real_needles import needle_box
 
     if lab is None or lab.centre is None or lab.quality == "unreadable":
@@ -248,12 +249,33 @@ def with_eye_labels(labels: list, lab, image_wh: tuple[int, int]) -> list:
             out.append(lb)
             continue
         kp[3], vis[3] = lab.centre, 2
-        for i, p in ((0, lab.start), (2, lab.end)):
+        for i, p in ((0, lab.start), (2, lab.end), (1, _mid_on_arc(lab))):
             if p is not None and 0 <= p[0] < w and 0 <= p[1] < h:
                 kp[i], vis[i] = p, 2
         box = needle_box(kp[3], kp[4], image_wh)
         out.append(PoseLabel(class_id=lb.class_id, box_xyxy=box, keypoints=kp, visibility=vis))
     return out
+
+
+def _mid_on_arc(lab) -> np.ndarray | None:
+    """The mid mark of a by-eye label: on the arc about its pivot, halfway (in the
+    photo's angle) from the start to the end mark the way the scale runs, at their
+    mean radius; None without both marks and a direction, or for a sweep under 30°.
+    Exact on a frontal dial; on an oblique or stretched photo a few degrees off the
+    definition's dial angle.  Without it the crop model learnt no real mid mark, and
+    a mid mark on the wrong side of the pivot turns the skeleton's direction round
+    (``direction_mismatch``)."""
+    if lab.start is None or lab.end is None or lab.centre is None or lab.direction not in ("cw", "ccw"):
+        return None
+    c = lab.centre
+    a0, a1 = (float(np.arctan2(p[1] - c[1], p[0] - c[0])) for p in (lab.start, lab.end))
+    cw = (a1 - a0) % (2 * np.pi)  # image angles grow clockwise (y down)
+    sweep = cw if lab.direction == "cw" else cw - 2 * np.pi
+    if abs(sweep) < np.radians(30):
+        return None
+    r = 0.5 * (np.linalg.norm(lab.start - c) + np.linalg.norm(lab.end - c))
+    a = a0 + sweep / 2
+    return c + r * np.array([np.cos(a), np.sin(a)])
 
 
 def box_holding(dets, xy: np.ndarray):

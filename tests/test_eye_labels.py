@@ -1,6 +1,7 @@
 """The by-eye labels of the real photos: reading them, carrying them to the
 augmented copies, and putting them into the crop model's real pool."""
 
+import dataclasses
 import json
 
 import cv2
@@ -77,7 +78,11 @@ def test_flip_between_finds_each_of_the_four_flips():
 
 
 def test_the_pool_labels_take_the_marks_and_the_pivot_on_the_needle_about_it():
-    lab = next(lab for lab in read_eye_labels().values() if lab.has_marks and lab.centre is not None)
+    lab = next(
+        lab
+        for lab in read_eye_labels().values()
+        if lab.has_marks and lab.centre is not None and lab.direction == "cw"
+    )
     kp = np.zeros((5, 2))
     kp[3], kp[4] = lab.centre + [3.0, 0.0], lab.centre + [60.0, -40.0]
     near = PoseLabel(0, np.array([0, 0, 416, 416.0]), kp, np.array([0, 0, 0, 2, 2]))
@@ -85,6 +90,14 @@ def test_the_pool_labels_take_the_marks_and_the_pivot_on_the_needle_about_it():
     far = PoseLabel(0, np.array([0, 0, 416, 416.0]), far_kp, np.array([0, 0, 0, 2, 2]))
     out_near, out_far = with_eye_labels([near, far], lab, (416, 416))
     assert np.allclose(out_near.keypoints[3], lab.centre) and np.allclose(out_near.keypoints[0], lab.start)
-    assert out_near.visibility.tolist() == [2, 0, 2, 2, 2]  # the mid mark stays masked
+    assert out_near.visibility.tolist() == [2, 2, 2, 2, 2]
+    # The mid mark halfway along the arc the way the scale runs, at the marks' radius.
+    c, mid = lab.centre, out_near.keypoints[1]
+    radius = np.mean([np.linalg.norm(lab.start - c), np.linalg.norm(lab.end - c)])
+    assert np.linalg.norm(mid - c) == pytest.approx(radius)
+    ang = [np.degrees(np.arctan2(q[1] - c[1], q[0] - c[0])) for q in (lab.start, mid, lab.end)]
+    assert (ang[1] - ang[0]) % 360 == pytest.approx((ang[2] - ang[1]) % 360)  # clockwise, halfway
+    undirected = with_eye_labels([near], dataclasses.replace(lab, direction=None), (416, 416))[0]
+    assert undirected.visibility.tolist() == [2, 0, 2, 2, 2]  # no direction: the mid stays masked
     assert out_far is far  # another needle: not this dial's pivot
     assert with_eye_labels([near], None, (416, 416))[0] is near
