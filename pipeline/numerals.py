@@ -126,11 +126,13 @@ END_TOL_DEG = 15.0
 marks where those are known (keypoints): otherwise the numerals read stop short of
 an end (a "0" under the needle, a last numeral missed) and min or max is unknown."""
 EXTEND_STEPS = 1
-"""Where the extreme numeral read stops short of its mark, the scale is carried on to
-the mark (by the fitted line) when the value there falls within
-:data:`EXTEND_TOL` of one of the numerals' steps, at most this many steps on: the
-"0" a needle at rest covers, or that the OCR misses alone at an end.  A person
-reading the dial does the same."""
+"""Where the lowest numeral read stops short of the start mark, the scale is carried
+on to the mark (by the fitted line) when the value there is 0, within
+:data:`EXTEND_TOL` of a step, at most this many steps on: the "0" a needle at rest
+covers, or that the OCR misses alone.  A person reading the dial does the same.
+Only to 0: carried to other values (the end, a vacuum or differential range) it
+proposed a wrong range on 2 of 72 real dials (a compound gauge's -30 inHg start
+stays wrong even so: its vacuum part is spaced otherwise)."""
 EXTEND_TOL = 0.2
 """... within this fraction of a step (a fifth of the angle between numerals)."""
 CENTRE_PRIOR = 0.1
@@ -240,8 +242,8 @@ class ScaleProposal:
     second_scale: bool = False
     """The numerals the fit left out form a second scale (another unit): said, not used."""
     extended: tuple[str, ...] = ()
-    """The ends (``start``, ``end``) whose value no numeral read gives: the fitted scale
-    carried on to the mark (:data:`EXTEND_STEPS`)."""
+    """``("start",)`` where no numeral read gives the minimum: the fitted scale carried
+    on to the start mark, at 0 (:data:`EXTEND_STEPS`)."""
 
     @property
     def ok(self) -> bool:
@@ -383,8 +385,7 @@ def propose_scale(
     used = fit.inliers
     lo, hi = float(values[used].min()), float(values[used].max())
     lo, extended_start = _carried_to_mark(fit, values[used], lo, start_xy, c, -1)
-    hi, extended_end = _carried_to_mark(fit, values[used], hi, end_xy, c, +1)
-    extended = tuple(n for n, e in (("start", extended_start), ("end", extended_end)) if e)
+    extended = ("start",) if extended_start else ()
     start, end = fit.angle_of(lo), fit.angle_of(hi)
     mid = fit.angle_of((lo + hi) / 2)
     # The registered layout's angles, with the mid mark at 0 (only the angles between
@@ -429,7 +430,7 @@ def _carried_to_mark(
     """The scale's end value (``side`` -1: its minimum ``value``, +1: its maximum)
     carried on to its ``mark`` (:data:`EXTEND_STEPS`, :data:`EXTEND_TOL`), and
     whether it was; ``value`` itself where the numeral lies at the mark, where the mark
-    is not known, or where the line does not reach a step there."""
+    is not known, or where the line does not reach 0 there."""
     if mark is None:
         return value, False
     mark_deg = float(dial_angle_deg(np.asarray(mark, float)[None], centre)[0])
@@ -442,7 +443,7 @@ def _carried_to_mark(
     at_mark = fit.value_at(mark_deg)
     k = round(at_mark / step)
     beyond = side * (k * step - value) / step
-    if abs(at_mark - k * step) > EXTEND_TOL * step or not 0.5 < beyond <= EXTEND_STEPS + 1e-9:
+    if k != 0 or abs(at_mark) > EXTEND_TOL * step or not 0.5 < beyond <= EXTEND_STEPS + 1e-9:
         return value, False
     return float(round(k * step, 10)), True
 
