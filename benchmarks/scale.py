@@ -105,15 +105,7 @@ def _print_synthetic(res: dict, n: int, seed: int, tilt: float) -> None:
         f"| {pct(len(ok))} | {pct(len(right))} | {pct(len(wrong))} | {unit_ok} / {len(right)} "
         f"| {within} / {len(right)} | {med} | {tm} |"
     )
-    reasons: dict[str, int] = {}
-    for r in found:
-        if not r["ok"]:
-            key = (r["reason"] or "").split(":")[0][:70]
-            reasons[key] = reasons.get(key, 0) + 1
-    if reasons:
-        print("\nNo proposal, why (first words of the reason):")
-        for k, v in sorted(reasons.items(), key=lambda kv: -kv[1]):
-            print(f"- {v} x {k}")
+    _print_reasons(found)
 
 
 def evaluate_real(real: Path, detector, crop, ocr) -> list[dict]:
@@ -166,13 +158,20 @@ def _print_real(rows: list[dict], real: Path) -> None:
         f"| {n} | {len(ok)} | {len(right)} | {len(ok) - len(right)} | {sum(r['unit'] for r in right)} / "
         f"{len(right)} | {right_clear} / {len(clear)} |"
     )
+    _print_reasons(found)
+
+
+def _print_reasons(found: list[dict]) -> None:
+    """Why the found dials got no proposal: the first words of each reason, counted."""
     reasons: dict[str, int] = {}
     for r in found:
         if not r["ok"]:
             key = (r["reason"] or "").split(":")[0][:70]
             reasons[key] = reasons.get(key, 0) + 1
-    for k, v in sorted(reasons.items(), key=lambda kv: -kv[1]):
-        print(f"- {v} x {k}")
+    if reasons:
+        print("\nNo proposal, why (first words of the reason):")
+        for k, v in sorted(reasons.items(), key=lambda kv: -kv[1]):
+            print(f"- {v} x {k}")
 
 
 def main(
