@@ -22,6 +22,7 @@ import numpy as np
 
 from pipeline.crop import crop_affine, crop_pixels, image_to_crop_xy
 from pipeline.errors import GeometryError
+from pipeline.geometry import cw_delta_deg, dial_angle_deg, dial_point
 
 from .crop_net import CROP_SIZE, STRIDE
 from .eye_labels import eye_key
@@ -193,9 +194,9 @@ def real_pool(
     detector's boxes than on the needle boxes it was trained on: 61 against 48 %).
 
     ``eye`` (:func:`datasets.eye_labels.load_eye_labels`) adds the by-eye labels:
-    the scale's start and end marks, labelled where given (the mid mark stays
-    masked), and the pivot by eye in place of the estimate, on the needle that
-    turns about it (:func:`with_eye_labels`)."""
+    the scale's start and end marks, labelled where given (the mid mark halfway
+    along the arc between them), and the pivot by eye in place of the estimate, on
+    the needle that turns about it (:func:`with_eye_labels`)."""
     from pipeline.detector import PoseModel
 
     from .real_needles import load_split, with_marks_pivots
@@ -268,14 +269,14 @@ def _mid_on_arc(lab) -> np.ndarray | None:
     if lab.start is None or lab.end is None or lab.centre is None or lab.direction not in ("cw", "ccw"):
         return None
     c = lab.centre
-    a0, a1 = (float(np.arctan2(p[1] - c[1], p[0] - c[0])) for p in (lab.start, lab.end))
-    cw = (a1 - a0) % (2 * np.pi)  # image angles grow clockwise (y down)
-    sweep = cw if lab.direction == "cw" else cw - 2 * np.pi
-    if abs(sweep) < np.radians(30):
+    a0, a1 = dial_angle_deg(np.stack([lab.start, lab.end]), c)
+    sweep = float(cw_delta_deg(a0, a1))
+    if lab.direction == "ccw":
+        sweep -= 360.0
+    if abs(sweep) < 30.0:
         return None
     r = 0.5 * (np.linalg.norm(lab.start - c) + np.linalg.norm(lab.end - c))
-    a = a0 + sweep / 2
-    return c + r * np.array([np.cos(a), np.sin(a)])
+    return dial_point(a0 + sweep / 2, r, c)[0]
 
 
 def box_holding(dets, xy: np.ndarray):

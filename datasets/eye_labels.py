@@ -66,9 +66,7 @@ class EyeLabel:
 
     def flipped(self, key: str, fx: bool, fy: bool, wh: tuple[int, int]) -> EyeLabel:
         def f(p):
-            if p is None:
-                return None
-            return np.array([wh[0] - p[0] if fx else p[0], wh[1] - p[1] if fy else p[1]])
+            return None if p is None else _flipped(p, fx, fy, wh)
 
         direction = self.direction
         if direction in ("cw", "ccw") and fx != fy:  # one mirror turns the sweep round
@@ -87,6 +85,11 @@ class EyeLabel:
     @property
     def has_marks(self) -> bool:
         return self.start is not None and self.end is not None and self.quality != "unreadable"
+
+
+def _flipped(p: np.ndarray, fx: bool, fy: bool, wh: tuple[int, int]) -> np.ndarray:
+    """Point ``p`` in a copy of a ``wh`` photo flipped in x (``fx``) and / or y (``fy``)."""
+    return np.array([wh[0] - p[0] if fx else p[0], wh[1] - p[1] if fy else p[1]])
 
 
 def _point(v, where: str) -> np.ndarray | None:
@@ -146,9 +149,7 @@ def flip_between(a: list[np.ndarray], b: list[np.ndarray], wh: tuple[int, int]) 
     best = (False, False, float("inf"))
     for fx in (False, True):
         for fy in (False, True):
-            moved = [
-                np.stack([[wh[0] - p[0] if fx else p[0], wh[1] - p[1] if fy else p[1]] for p in n]) for n in a
-            ]
+            moved = [np.stack([_flipped(p, fx, fy, wh) for p in n]) for n in a]
             err = max(min(float(np.abs(m - o).max()) for o in b) for m in moved) if a and b else float("inf")
             if err < best[2]:
                 best = (fx, fy, err)
@@ -161,8 +162,6 @@ def load_eye_labels(
     """Every real photo's by-eye labels, by key: those labelled and their augmented
     copies (through :func:`flip_between` on the sources' needle labels; a copy whose
     needles no flip maps within ``max_flip_error_px`` is left out)."""
-    import cv2
-
     from .real_needles import load_split
 
     eye = read_eye_labels(path)
@@ -180,11 +179,9 @@ def load_eye_labels(
                 lab = by_group.get(copy_group(key))
                 if key in out or lab is None or lab.key not in samples:
                     continue
-                image = cv2.imread(str(smp.image_path), cv2.IMREAD_COLOR)
-                wh = (image.shape[1], image.shape[0])
-                fx, fy, err = flip_between(_needles(samples[lab.key]), _needles(smp), wh)
+                fx, fy, err = flip_between(_needles(samples[lab.key]), _needles(smp), smp.image_wh)
                 if err <= max_flip_error_px:
-                    out[key] = lab.flipped(key, fx, fy, wh)
+                    out[key] = lab.flipped(key, fx, fy, smp.image_wh)
     return out
 
 

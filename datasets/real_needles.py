@@ -39,6 +39,8 @@ class NeedleSample:
     labels: list[PoseLabel]
     polygons: list[np.ndarray]
     """Each label's needle polygon (N, 2) in pixels, as the source drew it."""
+    image_wh: tuple[int, int] = (416, 416)
+    """The photo's width and height, pixels."""
 
 
 def needle_box(centre: np.ndarray, tip: np.ndarray, image_wh: tuple[int, int]) -> np.ndarray:
@@ -166,5 +168,5 @@ def load_split(root: Path, split: str) -> list[NeedleSample]:
                 PoseLabel(class_id=0, box_xyxy=box, keypoints=kpts, visibility=np.array([0, 0, 0, 2, 2]))
             )
         if labels:
-            out.append(NeedleSample(image_path=img_path, labels=labels, polygons=polygons))
+            out.append(NeedleSample(image_path=img_path, labels=labels, polygons=polygons, image_wh=(w, h)))
     return out

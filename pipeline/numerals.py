@@ -384,7 +384,7 @@ def propose_scale(
         )
     used = fit.inliers
     lo, hi = float(values[used].min()), float(values[used].max())
-    lo, extended_start = _carried_to_mark(fit, values[used], lo, start_xy, c, -1)
+    lo, extended_start = _carried_to_zero(fit, values[used], lo, start_xy, c)
     extended = ("start",) if extended_start else ()
     start, end = fit.angle_of(lo), fit.angle_of(hi)
     mid = fit.angle_of((lo + hi) / 2)
@@ -424,28 +424,25 @@ def propose_scale(
     )
 
 
-def _carried_to_mark(
-    fit: ScaleFit, used_values: np.ndarray, value: float, mark, centre: np.ndarray, side: int
+def _carried_to_zero(
+    fit: ScaleFit, used_values: np.ndarray, lo: float, start_xy, centre: np.ndarray
 ) -> tuple[float, bool]:
-    """The scale's end value (``side`` -1: its minimum ``value``, +1: its maximum)
-    carried on to its ``mark`` (:data:`EXTEND_STEPS`, :data:`EXTEND_TOL`), and
-    whether it was; ``value`` itself where the numeral lies at the mark, where the mark
-    is not known, or where the line does not reach 0 there."""
-    if mark is None:
-        return value, False
-    mark_deg = float(dial_angle_deg(np.asarray(mark, float)[None], centre)[0])
-    if circular_distance_deg(mark_deg, fit.angle_of(value)) <= END_TOL_DEG:
-        return value, False
+    """The scale's minimum: ``lo`` (the lowest numeral on the line), or 0 where the
+    line reaches 0 at the ``start_xy`` mark one step on (:data:`EXTEND_STEPS`,
+    :data:`EXTEND_TOL`); and whether it was carried.  ``lo`` itself where the
+    numeral lies at the mark or the mark is not known."""
+    if start_xy is None:
+        return lo, False
+    mark_deg = float(dial_angle_deg(np.asarray(start_xy, float)[None], centre)[0])
+    if circular_distance_deg(mark_deg, fit.angle_of(lo)) <= END_TOL_DEG:
+        return lo, False
     steps = np.diff(np.unique(used_values))
     if not steps.size:
-        return value, False
+        return lo, False
     step = float(np.min(steps))
-    at_mark = fit.value_at(mark_deg)
-    k = round(at_mark / step)
-    beyond = side * (k * step - value) / step
-    if k != 0 or abs(at_mark) > EXTEND_TOL * step or not 0.5 < beyond <= EXTEND_STEPS + 1e-9:
-        return value, False
-    return float(round(k * step, 10)), True
+    if abs(fit.value_at(mark_deg)) > EXTEND_TOL * step or not 0.5 < lo / step <= EXTEND_STEPS + 1e-9:
+        return lo, False
+    return 0.0, True
 
 
 OCR_SIDE = 480
