@@ -79,6 +79,9 @@ def _errors(lab: EyeLabel, k: np.ndarray) -> dict[str, float]:
         if length > 0:
             out["centre"] = float(np.linalg.norm(k[3] - lab.centre)) / length * 100
             out["tip"] = float(np.linalg.norm(k[4] - lab.tip)) / length * 100
+            a, b = lab.tip - lab.centre, k[4] - k[3]
+            turn = np.degrees(np.arctan2(a[0] * b[1] - a[1] * b[0], a @ b))
+            out["direction"] = float(abs(turn))
     return out
 
 
@@ -92,9 +95,9 @@ def print_eye(res: dict) -> None:
     )
     print(
         "| keypoints from | start ≤10 % | end ≤10 % | both marks ≤10 % | start / end median % "
-        "| centre ≤10 % | tip ≤10 % | centre and tip ≤10 % |"
+        "| centre ≤10 % | tip ≤10 % | centre and tip ≤10 % | direction ≤3° |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name, label in (
         ("detector", "detector (its own keypoints)"),
         ("reader", "the reader (crop model, strip)"),
@@ -125,7 +128,8 @@ def _row(recs: list[dict[str, float]], n: int) -> str:
     med = " / ".join(f"{np.median(col(k)):.1f}" if col(k).size else "–" for k in ("start", "end"))
     return (
         f"{pct('start')} | {pct('end')} | {both('start', 'end')} | {med} "
-        f"| {pct('centre')} | {pct('tip')} | {both('centre', 'tip')}"
+        f"| {pct('centre')} | {pct('tip')} | {both('centre', 'tip')} "
+        f"| {np.sum(col('direction') <= 3) / n * 100:.1f} %"
     )
 
 
