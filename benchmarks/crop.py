@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.eye import evaluate_eye, print_eye
-from benchmarks.gate import print_gate_calibration, reading_rates
+from benchmarks.gate import Gated, fitted_max_risk, print_gate_calibration, reading_rates
 from benchmarks.model import direction_err_deg as _direction_err_deg
 from benchmarks.real_at_rest import AT_REST, needle_key
 from datasets.crop_pool import box_holding
@@ -124,10 +124,10 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     )
     rows: dict[str, dict[str, list]] = {k: {"c": [], "t": [], "d": [], "p": []} for k in names}
     spread_vs_err: list[tuple[float, float]] = []
-    gate_vs_err: list[tuple[float, float]] = []
+    gate_vs_err: list[tuple[float, float, float]] = []  # spread_fs, risk, direction error
     at_rest: list[float | None] = []  # the reading (0-1, no gate) of each needle at rest found
-    at_rest_spread: list[float] = []
-    measure = ValidityParams(max_spread_fs=None)
+    at_rest_spread: list[tuple[float, float]] = []  # spread_fs, risk
+    measure = ValidityParams(max_spread_fs=None, max_risk=None)
     n = 0
     for smp in samples:
         img = load_image(smp.image_path)
@@ -150,10 +150,12 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
                 # layout (the sources give no scale): its spread against the direction error.
                 r = read_detection(img, rd, GaugeSpec(), Method.AUTO, measure, True, None)
                 spread = float("inf") if r.spread_fs is None else r.spread_fs
-                gate_vs_err.append((spread, _direction_err_deg(rd.keypoints_xy[3], rd.keypoints_xy[4], c, t)))
+                risk = np.inf if r.risk is None else r.risk
+                err = _direction_err_deg(rd.keypoints_xy[3], rd.keypoints_xy[4], c, t)
+                gate_vs_err.append((spread, risk, err))
                 if needle_key(smp.image_path, j) in AT_REST:
                     at_rest.append(r.value if r.ok else None)
-                    at_rest_spread.append(spread)
+                    at_rest_spread.append((spread, risk))
                 med = rd.keypoints_xy
                 cands += [("detector", d.keypoints_xy[3], d.keypoints_xy[4]), ("crop", k[3], k[4])]
                 cands.append(("crop_median", med[3], med[4]))
@@ -201,10 +203,10 @@ def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: lis
     from pipeline.reader import ValidityParams
     from pipeline.schema import Method
 
-    measure = ValidityParams(max_spread_fs=None)
+    measure = ValidityParams(max_spread_fs=None, max_risk=None)
     errs: dict[str, list] = {"detector": [], "crop_true_box": [], "crop": [], "crop_median": []}
     readings: dict[str, list] = {"detector": [], "crop": []}
-    gated: list[tuple[float | None, float]] = []  # (error % FS or None, spread_fs) of the reader's path
+    gated: Gated = []  # (error % FS or None, spread_fs, risk) of the reader's path
     n, found = 0, 0
     for sc in scenes:
         dets = crop.refine_detections(sc.image, detector.predict(sc.image, conf=conf))
@@ -231,7 +233,7 @@ def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: lis
             r = read_detection(sc.image, d, spec, Method.AUTO, measure, True, None)
             err = abs(r.value - g.value) / (spec.max_value - spec.min_value) * 100 if r.ok else None
             readings["crop"].append(err)
-            gated.append((err, float("inf") if r.spread_fs is None else r.spread_fs))
+            gated.append((err, float("inf") if r.spread_fs is None else r.spread_fs, r.risk))
     out = {"n": n, "found": found, "no_layout": {}, "gated": gated}
     for name, rs in readings.items():
         out["no_layout"][name] = reading_rates(rs)
@@ -245,23 +247,34 @@ def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: lis
     return out
 
 
-def print_real_gate(pairs: list[tuple[float, float]], default: float | None) -> None:
-    """The reader's gate on the real development set: read with a nominal scale and no
-    layout, the perturbed readings' spread (``spread_fs``) against the needle direction's
-    error (a needle 1 % of a 270° sweep off is 2.7° off)."""
-    a = np.array(pairs, float).reshape(-1, 2)
-    spread, err = a[:, 0], a[:, 1]
+def _passes(spread: float, risk: float, tau: float | None, max_risk: float | None) -> bool:
+    """Whether a reading with ``spread`` and ``risk`` passes a spread threshold ``tau``
+    and the reliability gate at ``max_risk`` (None: not applied)."""
+    return (tau is None or spread <= tau) and (max_risk is None or risk <= max_risk)
+
+
+def print_real_gate(rows: list[tuple[float, float, float]], params) -> None:
+    """The reader's gates on the real development set: read with a nominal scale and
+    no layout, kept by a threshold on the perturbed readings' spread (``spread_fs``)
+    alone, and by the reader's gates (``params``: the spread cap, then the risk),
+    against the needle direction's error (a needle 1 % of a 270° sweep off is 2.7° off)."""
+    a = np.array(rows, float).reshape(-1, 3)
+    spread, risk, err = a.T
     read = np.isfinite(spread)
     print(
-        f"\nThe reader's gate on the real set (nominal 0-1 scale, no layout; default {default} %): "
-        f"{read.sum()} of {len(a)} needles give a reading at all"
+        f"\nThe reader's gates on the real set (nominal 0-1 scale, no layout): {read.sum()} of "
+        f"{len(a)} needles give a reading at all"
     )
-    print("| refuse spread above | kept | kept direction ≤ 3° | kept > 10° (wrong) |")
+    print("| keep | kept | kept direction ≤ 3° | kept > 10° (wrong) |")
     print("|---|---|---|---|")
-    for tau in (0.5, 1.0, 2.0, 3.0, 5.0, None):
-        keep = read if tau is None else read & (spread <= tau)
+    cap, top = params.max_spread_fs, fitted_max_risk()
+    ways = [(f"spread ≤ {t:g} %", t, None) for t in (0.5, 1.0, 1.5, 2.0, 3.0, 5.0)]
+    ways += [(f"the reader's: spread ≤ {cap} %, risk ≤ {top}", cap, top), ("all", None, None)]
+    for label, tau, max_risk in ways:
+        keep = read & np.array(
+            [_passes(s, r, tau, max_risk) for s, r in zip(spread, risk, strict=True)], bool
+        )
         kept = err[keep]
-        label = "no gate" if tau is None else f"{tau:g} %"
         if not kept.size:
             print(f"| {label} | 0 % | – | – |")
             continue
@@ -271,19 +284,27 @@ def print_real_gate(pairs: list[tuple[float, float]], default: float | None) -> 
         )
 
 
-def print_at_rest(values: list[float | None], spreads: list[float], default: float | None) -> None:
+def print_at_rest(values: list[float | None], gates: list[tuple[float, float]], params) -> None:
     """Readings (nominal 0-1 scale, no layout) of the needles at rest on their start mark
     (:data:`benchmarks.real_at_rest.AT_REST`, judged by eye): right at 0, wrong where
-    more than 5 % of the sweep, with and without the reader's gate."""
+    more than 5 % of the sweep, with the reader's gates (``params``), the spread
+    threshold used before the reliability gate, and none."""
     print(
         f"\nNeedles at rest on the scale's start (judged by eye, {len(AT_REST)}; {len(values)} found "
         "by stage 1), read with a nominal 0-1 scale and no layout: the start mark decides"
     )
     print("| gate | read | right (≤ 3 %) | wrong (> 5 %) |")
     print("|---|---|---|---|")
-    for label, tau in ((f"the reader's ({default} %)", default), ("none", None)):
+    cap, top = params.max_spread_fs, fitted_max_risk()
+    for label, tau, max_risk in (
+        (f"the reader's (spread ≤ {cap} %, risk ≤ {top})", cap, top),
+        ("spread ≤ 1.5 % alone (the gate before the reliability gate)", 1.5, None),
+        ("none", None, None),
+    ):
         kept = [
-            v for v, sp in zip(values, spreads, strict=True) if v is not None and (tau is None or sp <= tau)
+            v
+            for v, (s, r) in zip(values, gates, strict=True)
+            if v is not None and _passes(s, r, tau, max_risk)
         ]
         a = np.array(kept, float)
         print(f"| {label} | {len(a)} | {int(np.sum(a <= 0.03))} | {int(np.sum(a > 0.05))} |")
@@ -386,8 +407,8 @@ def _print_real(res: dict, real: Path, n_real: int, took: float) -> None:
         )
     print_pivot_table(res)
     print_spread_calibration(res["spread_vs_error"])
-    print_real_gate(res["gate_vs_error"], DEFAULT_PARAMS.max_spread_fs)
-    print_at_rest(*res["at_rest"], DEFAULT_PARAMS.max_spread_fs)
+    print_real_gate(res["gate_vs_error"], DEFAULT_PARAMS)
+    print_at_rest(*res["at_rest"], DEFAULT_PARAMS)
 
 
 def _print_synthetic(family: str, res: dict, seed: int, n: int) -> None:

@@ -46,7 +46,8 @@ def evaluate_eye(
         rows["reader"].append(_errors(lab, rd.keypoints_xy))
         spec = _spec(lab)
         if spec is not None and lab.value is not None:
-            for gate, params in (("gate", DEFAULT_PARAMS), ("no gate", ValidityParams(max_spread_fs=None))):
+            ungated = ValidityParams(max_spread_fs=None, max_risk=None)
+            for gate, params in (("gate", DEFAULT_PARAMS), ("no gate", ungated)):
                 r = read_detection(img, rd, spec, Method.AUTO, params, True, None)
                 span = spec.max_value - spec.min_value
                 readings[gate].append(

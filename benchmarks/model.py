@@ -102,13 +102,13 @@ def oks_ap(per_image: list[tuple[list, list]]) -> float:
 def _match_rows(matches: list, refine: bool, refine_seed: str) -> tuple[list[dict], list]:
     """Every matched gauge read with its own registered type (what deployment does:
     the timed pass's reading where it used that type, else read again): its error,
-    keypoint errors and refusal; and (error % FS or None, spread_fs) of it read
-    without its layout, the self-consistency gate measuring, not refusing."""
+    keypoint errors and refusal; and (error % FS or None, spread_fs, risk) of it read
+    without its layout, the gates measuring, not refusing."""
     from pipeline.inference import read_detection
     from pipeline.reader import DEFAULT_PARAMS
 
     rows, gated = [], []
-    measure = DEFAULT_PARAMS.model_copy(update={"max_spread_fs": None})
+    measure = DEFAULT_PARAMS.model_copy(update={"max_spread_fs": None, "max_risk": None})
     for m in matches:
         r = m.reading
         if r is None:
@@ -119,7 +119,7 @@ def _match_rows(matches: list, refine: bool, refine_seed: str) -> tuple[list[dic
             spec = m.gt.spec.model_copy(update={"layout": None})
             rn = read_detection(m.image, m.det, spec, "auto", measure, refine, None)
             err = abs(rn.value - m.gt.value) / (spec.max_value - spec.min_value) * 100 if rn.ok else None
-            gated.append((err, float("inf") if rn.spread_fs is None else rn.spread_fs))
+            gated.append((err, float("inf") if rn.spread_fs is None else rn.spread_fs, rn.risk))
         fs = m.gt.spec.max_value - m.gt.spec.min_value
         err = abs(r.value - m.gt.value) / fs * 100.0 if r.ok else None
         radius = float(np.mean(np.linalg.norm(m.gt.keypoints[:3] - m.gt.keypoints[3], axis=1)))

@@ -8,7 +8,7 @@ never renamed or dropped.  One JSON object per line per gauge, the record of
     unit, confidence, quality, method, requested_method, keypoints {name: [x, y]},
     rectified_keypoints, homography, needle_angle_deg, needle_source, flags,
     image_size [w, h], box_xyxy, model_keypoints, detector_keypoints (with the
-    second stage), class_name, time_ms, spec, spread_fs, aruco (with --aruco)
+    second stage), class_name, time_ms, spec, spread_fs, risk, aruco (with --aruco)
 
 Exit status: 0 when every input was read (some readings may be unavailable);
 1 when at least one input could not be read (reason ``bad_image`` or

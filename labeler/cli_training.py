@@ -77,6 +77,71 @@ def _cmd_train_needle(args: argparse.Namespace) -> int:
     return _checkpoint_made(ckpt, args, export_onnx)
 
 
+def _cmd_fit_trust(args: argparse.Namespace) -> int:
+    from datasets.trust_fit import collect, fit_trust
+    from pipeline.config import DEFAULT_NEEDLE_MODEL
+    from pipeline.detector import CropKeypointModel, PoseModel
+    from pipeline.trust import TrustGates
+
+    detector, crop_path = _bench_model_files(args)
+    strip = Path(args.needle_model) if args.needle_model else DEFAULT_NEEDLE_MODEL
+    if args.scenes < 20:
+        raise UsageError("--scenes must be at least 20 (half fit the weights, half pick the threshold)")
+    det, crop = (
+        PoseModel(detector),
+        CropKeypointModel(crop_path, needle_strip=strip if strip.is_file() else None),
+    )
+    half = args.scenes // 2
+
+    def log(m: str) -> None:
+        print(m, file=sys.stderr, flush=True)
+
+    log(f"fit: scenes {args.seed}-{args.seed + half - 1}")
+    fit = collect(det, crop, seed=args.seed, n=half, log=log)
+    log(f"threshold: scenes {args.seed + half}-{args.seed + args.scenes - 1}")
+    calibration = collect(det, crop, seed=args.seed + half, n=args.scenes - half, log=log)
+    meta = {
+        "scenes": f"training style, seeds {args.seed}-{args.seed + args.scenes - 1} (the first half fits, "
+        "the second picks max_risk)",
+        "crop_model": crop_path.name,
+        "needle_model": strip.name if strip.is_file() else None,
+        "target_wrong_pct": args.target_wrong,
+    }
+    models = {}
+    for method, (x, err) in fit.items():
+        models[method] = fit_trust(
+            x,
+            err,
+            calibration=calibration[method],
+            wrong_fs=args.wrong_fs,
+            target_wrong=args.target_wrong,
+            meta=meta,
+        )
+        _print_trust(method, models[method], err, calibration[method], args.wrong_fs)
+    print(f"written: {TrustGates(models).save(Path(args.out))}")
+    return 0
+
+
+def _print_trust(method: str, model, err, calibration, wrong_fs: float) -> None:
+    """The fitted gate of ``method`` on its threshold half (``calibration``: features, errors)."""
+    import numpy as np
+
+    from datasets.trust_fit import gate_rates
+
+    cx, cerr = calibration
+    risk = np.array([model.risk(v) if np.isfinite(e) else np.nan for v, e in zip(cx, cerr, strict=True)])
+    n_read, n_off = int(np.isfinite(err).sum()), int(np.sum(err > wrong_fs))
+    print(
+        f"\n{method}: fitted on {n_read} readings ({n_off} off by > {wrong_fs:g} %); "
+        f"max_risk {model.max_risk:g} on the second half's {len(cerr)} gauges:"
+    )
+    print("| refuse risk above | unavailable | confidently wrong (> 5 % FS) |")
+    print("|---|---|---|")
+    for tau in sorted({0.05, 0.1, 0.15, 0.2, 0.3, 0.5, model.max_risk}) + [None]:
+        un, wrong = gate_rates(risk, cerr, tau)
+        print(f"| {'no gate' if tau is None else f'{tau:g}'} | {un:.1f} % | {wrong:.1f} % |")
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "geometry":
         from benchmarks.geometry import main as bench_geometry
@@ -270,6 +335,7 @@ def add_parsers(sub) -> None:
     _add_train(sub)
     _add_train_crop(sub)
     _add_train_needle(sub)
+    _add_fit_trust(sub)
     _add_bench(sub)
 
 
@@ -392,6 +458,26 @@ def _add_train_needle(sub) -> None:
     tn.add_argument("--export", metavar="FILE.onnx", help="export the checkpoint to ONNX here")
     tn.add_argument("--status", default="preview", help="model status in the ONNX metadata")
     tn.set_defaults(func=_cmd_train_needle)
+
+
+def _add_fit_trust(sub) -> None:
+    """``gauge fit-trust``."""
+    ft = sub.add_parser(
+        "fit-trust", help="fit the reliability gate on synthetic scenes (numpy; datasets/trust_fit.py)"
+    )
+    ft.add_argument("out", help="the gate's JSON (bundled: static/models/gauge-trust.json)")
+    ft.add_argument(
+        "--scenes", type=int, default=1600, help="training-style scenes (half fit, half threshold)"
+    )
+    ft.add_argument("--seed", type=int, default=50000, help="the first scene's seed")
+    ft.add_argument("--wrong-fs", type=float, default=3.0, help="the risk is of being off by more (% FS)")
+    ft.add_argument(
+        "--target-wrong", type=float, default=0.5, help="confidently wrong (% of gauges) the threshold allows"
+    )
+    ft.add_argument("--model", nargs=1, help="stage-1 detector (default: bundled)")
+    ft.add_argument("--crop-model", help="crop keypoint model (default: bundled)")
+    ft.add_argument("--needle-model", help="needle strip (default: bundled)")
+    ft.set_defaults(func=_cmd_fit_trust)
 
 
 def _add_bench(sub) -> None:

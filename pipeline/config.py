@@ -22,6 +22,8 @@ DEFAULT_CROP_MODEL = MODELS_DIR / "gauge-crop.onnx"
 """The bundled second-stage crop keypoint model (ONNX)."""
 DEFAULT_NEEDLE_MODEL = MODELS_DIR / "gauge-needle.onnx"
 """The bundled needle strip model (ONNX), the crop model's third stage."""
+DEFAULT_TRUST_MODEL = MODELS_DIR / "gauge-trust.json"
+"""The bundled reliability gate's weights (:mod:`pipeline.trust`)."""
 DEMO_DIR = STATIC_DIR / "demo"
 SAMPLES_DIR = STATIC_DIR / "samples"
 

@@ -16,6 +16,7 @@ from .detector import CropKeypointModel, Detection, PoseModel
 from .reader import DEFAULT_PARAMS, ValidityParams, read_skeleton
 from .refine import RefineParams, dial_view, refine_skeleton
 from .schema import GaugeSpec, Method, Reading, Reason, Skeleton, Status, unavailable
+from .trust import features, load_trust
 
 
 @dataclass(frozen=True)
@@ -219,7 +220,10 @@ def consistency_gate(
     """``reading`` (ok, read from the crop model's keypoints) with ``spread_fs``, the
     largest deviation of its perturbed crops' readings from their median in % of
     the sweep; unavailable (``inconsistent``) when that exceeds
-    ``params.max_spread_fs`` or when most perturbed crops give no reading at all.
+    ``params.max_spread_fs`` or when most perturbed crops give no reading at all;
+    then, with the bundled reliability gate (:mod:`pipeline.trust`), with ``risk``,
+    unavailable (``low_trust``) above ``params.max_risk`` (the gate of the
+    reading's method, :meth:`pipeline.trust.TrustGates.for_method`).
     Each perturbed skeleton is read with the method ``reading`` used, from its own
     needle keypoint (no image): the gate measures the model, not the needle search.
     Not applied to readings from the dial refinement's skeleton."""
@@ -242,20 +246,41 @@ def consistency_gate(
     if params.max_spread_fs is not None and spread > params.max_spread_fs:
         msg = f"the perturbed crops' readings spread {spread:.1f} % of the sweep > {params.max_spread_fs}"
         return _refused(reading, msg, spread)
-    return reading.model_copy(update={"spread_fs": spread})
+    gates = load_trust()
+    gate = None if gates is None else gates.for_method(reading.method)
+    if gate is None or det.keypoints_spread_px is None:
+        return reading.model_copy(update={"spread_fs": spread})
+    risk = gate.risk(features(det, spec, spread))
+    limit = gate.max_risk if params.max_risk == "fitted" else params.max_risk
+    if limit is not None and risk > limit:
+        msg = (
+            f"the reliability gate puts the chance of this reading being more than {gate.wrong_fs:g} % "
+            f"of the sweep off at {risk:.2f} > {limit:g} (spread {spread:.1f} %)"
+        )
+        return _refused(reading, msg, spread, risk=risk, reason=Reason.LOW_TRUST)
+    return reading.model_copy(update={"spread_fs": spread, "risk": risk})
 
 
-def _refused(reading: Reading, message: str, spread_fs: float | None) -> Reading:
-    """``reading`` made unavailable (``inconsistent``): its geometry kept, its value gone."""
+def _refused(
+    reading: Reading,
+    message: str,
+    spread_fs: float | None,
+    *,
+    risk: float | None = None,
+    reason: Reason = Reason.INCONSISTENT,
+) -> Reading:
+    """``reading`` made unavailable (``inconsistent`` or ``low_trust``): its geometry
+    kept, its value gone."""
     return reading.model_copy(
         update={
             "status": Status.UNAVAILABLE,
-            "reason": Reason.INCONSISTENT,
+            "reason": reason,
             "message": message,
             "value": None,
             "normalized": None,
             "position": None,
             "spread_fs": spread_fs,
+            "risk": risk,
         }
     )
 

@@ -49,7 +49,7 @@ skeleton is wrong, and neither gives a number worth trusting.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -115,14 +115,19 @@ class ValidityParams(BaseModel):
     """With an image: no number unless the needle is found in the image along the
     tip keypoint's direction (refinement succeeded and agrees).  Geometry cannot
     catch a skeleton that is consistent but misplaced; the image can."""
-    max_spread_fs: float | None = Field(1.5, ge=0)
-    """Self-consistency gate of the crop model (reason ``inconsistent``): the
+    max_spread_fs: float | None = Field(5.0, ge=0)
+    """Self-consistency cap of the crop model (reason ``inconsistent``): the
     readings of its perturbed crops may deviate from their median by at most this
-    (% of the sweep); None measures the spread without refusing.  Calibrated on
-    synthetic scenes no benchmark reports (``gauge bench crop --n 60 --seed 20000``,
-    seeds 40000-40059, read without a layout): the largest threshold that left at
-    most 1 % of gauges confidently wrong (> 5 % FS) in both styles — 0 % at 1.5
-    (unavailable 62 / 76 %), 0.9 / 1.8 % at 2 (CROP_MODEL_CARD.md)."""
+    (% of the sweep); None measures the spread without refusing.  A loose cap: below
+    it the reliability gate (``max_risk``), which weighs the spread with the model's
+    other signs, decides (measured against a threshold on the spread alone:
+    ``docs/experiments/2026-12-22-reliability-gate.md``)."""
+    max_risk: Annotated[float, Field(ge=0, le=1)] | Literal["fitted"] | None = "fitted"
+    """The learned reliability gate (:mod:`pipeline.trust`, reason ``low_trust``):
+    refuse a reading from the crop model's keypoints whose estimated chance of being
+    off (``Reading.risk``) is above this; ``"fitted"``: the threshold each reading
+    method's gate was fitted with (``static/models/gauge-trust.json``); None
+    measures without refusing."""
 
 
 DEFAULT_PARAMS = ValidityParams()

@@ -43,6 +43,7 @@ FIELDS = (
     "flags",
     "spec",
     "spread_fs",
+    "risk",
     "image_size",
 )
 """Fields of every record (``image_size`` [w, h] null where no image was read)."""
@@ -80,6 +81,7 @@ def reading_to_json(reading: Reading, **extra: Any) -> dict[str, Any]:
         "flags": list(reading.flags),
         "spec": reading.spec_id,
         "spread_fs": _finite_or_none(reading.spread_fs),
+        "risk": _finite_or_none(reading.risk),
         "image_size": None,
     }
     if reading.skeleton is not None:

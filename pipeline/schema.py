@@ -272,6 +272,9 @@ class Reason(StrEnum):
     """The crop model reads the gauge differently under small turns, scalings and
     shifts of its crop (``Reading.spread_fs`` over ``ValidityParams.max_spread_fs``),
     or most perturbed crops give no reading: it has not learnt this gauge."""
+    LOW_TRUST = "low_trust"
+    """The reliability gate (pipeline.trust) puts the chance that this reading is off
+    above ``ValidityParams.max_risk`` (``Reading.risk``)."""
 
 
 class Method(StrEnum):
@@ -318,6 +321,11 @@ class Reading(_Frozen):
         default=None,
         description="largest deviation of the readings of the crop model's perturbed crops from "
         "their median, % of the sweep (self-consistency; None without a crop model)",
+    )
+    risk: float | None = Field(
+        default=None,
+        description="the reliability gate's estimate (pipeline.trust) of the chance that this reading is "
+        "off by more than its wrong_fs (3 % of the sweep); None where it does not apply",
     )
 
     @property

@@ -14,7 +14,7 @@ from pipeline.reader import ValidityParams, read_skeleton
 from pipeline.schema import DialLayout, GaugeSpec, Method, Reason, Status
 
 SPEC = GaugeSpec(min_value=0, max_value=10, unit="bar")  # no layout: virtual points
-NO_IMAGE_CHECKS = ValidityParams(refine_needle=False, require_needle_confirmation=False)
+NO_IMAGE_CHECKS = ValidityParams(refine_needle=False, require_needle_confirmation=False, max_spread_fs=1.5)
 
 
 def _detection(perturbed: np.ndarray) -> Detection:
