@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from pipeline.camera import look_at_homography
+from pipeline.detector import Detection
 from pipeline.geometry import dial_point, warp_points
 from pipeline.schema import DialLayout, Skeleton
 
@@ -119,3 +120,18 @@ def view_skeleton(layout: DialLayout, position: float, **view) -> Skeleton:
 @pytest.fixture
 def layout270() -> DialLayout:
     return DialLayout.symmetric(270)
+
+
+def perturbed_detection(perturbed: np.ndarray, *, visibility: float = 1.0, spread_px=None) -> Detection:
+    """A whole-image detection read under perturbations: the keypoints of each
+    perturbed crop (P, 5, 2), their median the detection's keypoints."""
+    return Detection(
+        box_xyxy=np.array([0.0, 0.0, *IMAGE_WH]),
+        score=0.9,
+        class_id=0,
+        class_name="gauge",
+        keypoints_xy=np.median(perturbed, axis=0),
+        keypoints_conf=np.full(5, visibility),
+        keypoints_spread_px=spread_px,
+        keypoints_perturbed_xy=perturbed,
+    )

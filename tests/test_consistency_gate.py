@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import IMAGE_WH, view_skeleton
+from conftest import IMAGE_WH, perturbed_detection, view_skeleton
 
 from pipeline.detector import Detection
 from pipeline.inference import consistency_gate, read_detection
@@ -18,15 +18,7 @@ NO_IMAGE_CHECKS = ValidityParams(refine_needle=False, require_needle_confirmatio
 
 
 def _detection(perturbed: np.ndarray) -> Detection:
-    return Detection(
-        box_xyxy=np.array([0.0, 0.0, *IMAGE_WH]),
-        score=0.9,
-        class_id=0,
-        class_name="gauge",
-        keypoints_xy=np.median(perturbed, axis=0),
-        keypoints_conf=np.ones(5),
-        keypoints_perturbed_xy=perturbed,
-    )
+    return perturbed_detection(perturbed)
 
 
 def _perturbed(tip_turns_deg=(0.0,) * 7, rng_seed=0) -> np.ndarray:

@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import IMAGE_WH, view_skeleton
+from conftest import IMAGE_WH, perturbed_detection, view_skeleton
 
 import pipeline.inference as inference
 from datasets.trust_fit import choose_max_risk, fit_logistic, fit_trust, gate_rates
@@ -28,16 +28,7 @@ def _detection(visibility=1.0, jitter=0.2) -> Detection:
     xy = view_skeleton(DialLayout.symmetric(270), 0.3).xy()
     rng = np.random.default_rng(0)
     perturbed = np.stack([xy + rng.uniform(-jitter, jitter, xy.shape) for _ in range(7)])
-    return Detection(
-        box_xyxy=np.array([0.0, 0.0, *IMAGE_WH]),
-        score=0.9,
-        class_id=0,
-        class_name="gauge",
-        keypoints_xy=np.median(perturbed, axis=0),
-        keypoints_conf=np.full(5, visibility),
-        keypoints_spread_px=np.full(5, 3.0),
-        keypoints_perturbed_xy=perturbed,
-    )
+    return perturbed_detection(perturbed, visibility=visibility, spread_px=np.full(5, 3.0))
 
 
 def _model(weights: np.ndarray, bias: float, max_risk: float = 0.2) -> TrustModel:
