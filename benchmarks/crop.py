@@ -127,7 +127,7 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     gate_vs_err: list[tuple[float, float, float]] = []  # spread_fs, risk, direction error
     at_rest: list[float | None] = []  # the reading (0-1, no gate) of each needle at rest found
     at_rest_spread: list[tuple[float, float]] = []  # spread_fs, risk
-    measure = ValidityParams(max_spread_fs=None, max_risk=None)
+    measure = ValidityParams(max_spread_fs=None, max_spread_ungated_fs=None, max_risk=None)
     n = 0
     for smp in samples:
         img = load_image(smp.image_path)
@@ -203,7 +203,7 @@ def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: lis
     from pipeline.reader import ValidityParams
     from pipeline.schema import Method
 
-    measure = ValidityParams(max_spread_fs=None, max_risk=None)
+    measure = ValidityParams(max_spread_fs=None, max_spread_ungated_fs=None, max_risk=None)
     errs: dict[str, list] = {"detector": [], "crop_true_box": [], "crop": [], "crop_median": []}
     readings: dict[str, list] = {"detector": [], "crop": []}
     gated: Gated = []  # (error % FS or None, spread_fs, risk) of the reader's path

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from benchmarks.model import direction_err_deg
 from datasets.crop_pool import box_holding
 from datasets.eye_labels import EyeLabel, eye_key
 from pipeline.detector import CropKeypointModel, PoseModel
@@ -46,7 +47,7 @@ def evaluate_eye(
         rows["reader"].append(_errors(lab, rd.keypoints_xy))
         spec = _spec(lab)
         if spec is not None and lab.value is not None:
-            ungated = ValidityParams(max_spread_fs=None, max_risk=None)
+            ungated = ValidityParams(max_spread_fs=None, max_spread_ungated_fs=None, max_risk=None)
             for gate, params in (("gate", DEFAULT_PARAMS), ("no gate", ungated)):
                 r = read_detection(img, rd, spec, Method.AUTO, params, True, None)
                 span = spec.max_value - spec.min_value
@@ -80,9 +81,7 @@ def _errors(lab: EyeLabel, k: np.ndarray) -> dict[str, float]:
         if length > 0:
             out["centre"] = float(np.linalg.norm(k[3] - lab.centre)) / length * 100
             out["tip"] = float(np.linalg.norm(k[4] - lab.tip)) / length * 100
-            a, b = lab.tip - lab.centre, k[4] - k[3]
-            turn = np.degrees(np.arctan2(a[0] * b[1] - a[1] * b[0], a @ b))
-            out["direction"] = float(abs(turn))
+            out["direction"] = direction_err_deg(k[3], k[4], lab.centre, lab.tip)
     return out
 
 

@@ -8,8 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-WRONG_FS = 5.0
-"""A reading more than this far off (% FS) and still ok is confidently wrong."""
+from datasets.trust_fit import WRONG_FS
 
 
 def reading_rates(errors: list[float | None]) -> dict:
@@ -71,8 +70,7 @@ def print_risk_calibration(gated: Gated) -> None:
 
     gates, cap = load_trust(), DEFAULT_PARAMS.max_spread_fs
     gate = None if gates is None else gates.for_method("virtual_points")
-    rows = [(e, s, r) for e, s, r in gated if r is not None or e is None]
-    if gate is None or not any(r is not None for _, _, r in rows):
+    if gate is None or not any(r is not None for _, _, r in gated):
         return
     print(
         f"\nReliability gate (pipeline.trust; refuse spread above {cap} %, then risk above): risk = "
@@ -85,7 +83,9 @@ def print_risk_calibration(gated: Gated) -> None:
     for tau in (*taus, None):
 
         def kept(e, s, r, tau=tau):
-            return e is not None and (cap is None or s <= cap) and (tau is None or r <= tau)
+            return (
+                e is not None and (cap is None or s <= cap) and (tau is None or (r is not None and r <= tau))
+            )
 
         rates = reading_rates([e if kept(e, s, r) else None for e, s, r in gated])
         label = "no gate" if tau is None else f"**{tau:g} (default)**" if tau == default else f"{tau:g}"
@@ -94,7 +94,9 @@ def print_risk_calibration(gated: Gated) -> None:
             f"| {rates['wrong']:.1f} % |"
         )
     scored = [(e, r) for e, _, r in gated if e is not None and r is not None]
-    print(f"| risk | readings | mean risk | off by > {gate.wrong_fs:g} % FS | off by > 5 % FS |")
+    print(
+        f"| risk (no spread cap) | readings | mean risk | off by > {gate.wrong_fs:g} % FS | off by > 5 % FS |"
+    )
     print("|---|---|---|---|---|")
     for lo, hi in ((0.0, 0.05), (0.05, 0.1), (0.1, 0.2), (0.2, 0.4), (0.4, 1.01)):
         sel = [(e, r) for e, r in scored if lo <= r < hi]

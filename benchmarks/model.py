@@ -108,7 +108,8 @@ def _match_rows(matches: list, refine: bool, refine_seed: str) -> tuple[list[dic
     from pipeline.reader import DEFAULT_PARAMS
 
     rows, gated = [], []
-    measure = DEFAULT_PARAMS.model_copy(update={"max_spread_fs": None, "max_risk": None})
+    ungated = {"max_spread_fs": None, "max_spread_ungated_fs": None, "max_risk": None}
+    measure = DEFAULT_PARAMS.model_copy(update=ungated)
     for m in matches:
         r = m.reading
         if r is None:

@@ -24,6 +24,10 @@ from pipeline.trust import FEATURES, GATE_METHODS, TrustModel, features
 
 WRONG_FS = 5.0
 """Confidently wrong: ok and more than this far off (% of the sweep)."""
+RISK_FS = 3.0
+"""The gate estimates the chance of a reading being more than this far off (% of the sweep)."""
+TARGET_WRONG = 1.0
+"""The threshold allows at most this share (% of gauges) confidently wrong."""
 
 
 Readings = dict[str, tuple[np.ndarray, np.ndarray]]
@@ -48,7 +52,7 @@ def collect(
     from pipeline.reader import ValidityParams
     from pipeline.schema import Method
 
-    measure = ValidityParams(max_spread_fs=None, max_risk=None)
+    measure = ValidityParams(max_spread_fs=None, max_spread_ungated_fs=None, trust_gate=False)
     rows: dict[str, tuple[list, list]] = {m: ([], []) for m in GATE_METHODS}
     gauges = 0
     for i in range(n):
@@ -85,7 +89,8 @@ def fit_logistic(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """(mean, scale, weights, bias) of a logistic regression of ``y`` (0 / 1) on the
     standardised ``x``; the penalty ``l2`` spares the bias."""
-    mean, scale = x.mean(axis=0), x.std(axis=0) + 1e-9
+    mean, std = x.mean(axis=0), x.std(axis=0)
+    scale = np.where(std > 1e-6, std, 1.0)  # a feature constant here: weight ~0, not x / 1e-9
     z = np.c_[np.ones(len(x)), (x - mean) / scale]
     w = np.zeros(z.shape[1])
     penalty = l2 * np.diag(np.r_[0.0, np.ones(z.shape[1] - 1)])
@@ -122,8 +127,8 @@ def fit_trust(
     err: np.ndarray,
     *,
     calibration: tuple[np.ndarray, np.ndarray],
-    wrong_fs: float = 3.0,
-    target_wrong: float = 0.5,
+    wrong_fs: float = RISK_FS,
+    target_wrong: float = TARGET_WRONG,
     l2: float = 1.0,
     meta: dict | None = None,
 ) -> TrustModel:

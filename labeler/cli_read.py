@@ -190,6 +190,7 @@ def _read_keypoints_file(args: argparse.Namespace, choice: SpecChoice) -> int:
 def _crop_model(args: argparse.Namespace):
     """The second-stage crop model the options ask for (None: the detector's keypoints)."""
     from pipeline.detector import CropKeypointModel
+    from pipeline.trust import load_trust
 
     if args.no_crop_model:
         return None
@@ -197,6 +198,7 @@ def _crop_model(args: argparse.Namespace):
     if not args.crop_model and not path.is_file():
         return None
     try:
+        load_trust()  # the reliability gate it is read with: a broken file stops here, not every reading
         return CropKeypointModel(path, needle_strip=None if args.no_needle_strip else DEFAULT_NEEDLE_MODEL)
     except ModelFileError as e:
         raise UsageError(str(e)) from e

@@ -7,6 +7,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from datasets.trust_fit import RISK_FS, TARGET_WRONG
 from pipeline.config import DEFAULT_CROP_MODEL, DEFAULT_MODEL
 from pipeline.schema import KEYPOINT_NAMES
 
@@ -85,6 +86,8 @@ def _cmd_fit_trust(args: argparse.Namespace) -> int:
 
     detector, crop_path = _bench_model_files(args)
     strip = Path(args.needle_model) if args.needle_model else DEFAULT_NEEDLE_MODEL
+    if args.needle_model and not strip.is_file():
+        raise UsageError(f"model file not found: {strip}")
     if args.scenes < 20:
         raise UsageError("--scenes must be at least 20 (half fit the weights, half pick the threshold)")
     det, crop = (
@@ -118,6 +121,8 @@ def _cmd_fit_trust(args: argparse.Namespace) -> int:
             meta=meta,
         )
         _print_trust(method, models[method], err, calibration[method], args.wrong_fs)
+        if models[method].max_risk == 0:
+            log(f"warning: no threshold keeps {args.target_wrong} % or fewer wrong: {method} refuses all")
     print(f"written: {TrustGates(models).save(Path(args.out))}")
     return 0
 
@@ -470,9 +475,12 @@ def _add_fit_trust(sub) -> None:
         "--scenes", type=int, default=1600, help="training-style scenes (half fit, half threshold)"
     )
     ft.add_argument("--seed", type=int, default=50000, help="the first scene's seed")
-    ft.add_argument("--wrong-fs", type=float, default=3.0, help="the risk is of being off by more (% FS)")
+    ft.add_argument("--wrong-fs", type=float, default=RISK_FS, help="the risk is of being off by more (% FS)")
     ft.add_argument(
-        "--target-wrong", type=float, default=0.5, help="confidently wrong (% of gauges) the threshold allows"
+        "--target-wrong",
+        type=float,
+        default=TARGET_WRONG,
+        help="confidently wrong (% of gauges) the threshold allows",
     )
     ft.add_argument("--model", nargs=1, help="stage-1 detector (default: bundled)")
     ft.add_argument("--crop-model", help="crop keypoint model (default: bundled)")

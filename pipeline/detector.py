@@ -132,6 +132,9 @@ class Detection:
     """(P, 5, 2) the crop model's keypoints of each perturbed crop (:data:`PERTURBATIONS`),
     where it read several: ``keypoints_xy`` is their median, their spread the
     self-consistency the reader's gate measures."""
+    strip_placed: bool = False
+    """Whether the needle strip placed ``keypoints_xy``'s centre and tip (the reliability
+    gate, fitted on such readings, scores only these)."""
 
     @property
     def stage1_keypoints_xy(self) -> np.ndarray:
@@ -576,6 +579,7 @@ class CropKeypointModel:
                 detector_keypoints_xy=d.keypoints_xy,
                 keypoints_spread_px=group[0].spread_px,
                 keypoints_perturbed_xy=kps if len(perts) > 1 else None,
+                strip_placed=self.needle_strip is not None,
             )
         return out
 

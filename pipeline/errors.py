@@ -22,7 +22,8 @@ class GaugeError(Exception):
 
 
 class ModelFileError(GaugeError):
-    """The model file cannot be used (missing, not ONNX, wrong keypoint shape, no metadata)."""
+    """A model or gate file cannot be used (missing, not ONNX, wrong keypoint shape, no
+    metadata; a reliability gate of other features or with bad numbers)."""
 
 
 def require_kind(meta: dict[str, str], path, kind: str, what: str) -> None:

@@ -246,12 +246,21 @@ def consistency_gate(
     if params.max_spread_fs is not None and spread > params.max_spread_fs:
         msg = f"the perturbed crops' readings spread {spread:.1f} % of the sweep > {params.max_spread_fs}"
         return _refused(reading, msg, spread)
-    gates = load_trust()
-    gate = None if gates is None else gates.for_method(reading.method)
-    if gate is None or det.keypoints_spread_px is None:
-        return reading.model_copy(update={"spread_fs": spread})
+    gates = load_trust() if params.trust_gate else None
+    scored = gates is not None and det.strip_placed and det.keypoints_spread_px is not None
+    gate = gates.for_method(reading.method) if scored else None
+    if gate is None:
+        limit = params.max_spread_ungated_fs
+        if limit is not None and spread > limit:
+            msg = f"the perturbed crops' readings spread {spread:.1f} % of the sweep > {limit} (ungated)"
+            return _refused(reading, msg, spread)
+        flags = (*reading.flags, "no_reliability_gate") if params.trust_gate else reading.flags
+        return reading.model_copy(update={"spread_fs": spread, "flags": flags})
     risk = gate.risk(features(det, spec, spread))
     limit = gate.max_risk if params.max_risk == "fitted" else params.max_risk
+    if not np.isfinite(risk):
+        msg = "the reliability gate cannot score this reading (its features are not finite)"
+        return _refused(reading, msg, spread, reason=Reason.LOW_TRUST)
     if limit is not None and risk > limit:
         msg = (
             f"the reliability gate puts the chance of this reading being more than {gate.wrong_fs:g} % "

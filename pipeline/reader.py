@@ -122,6 +122,15 @@ class ValidityParams(BaseModel):
     it the reliability gate (``max_risk``), which weighs the spread with the model's
     other signs, decides (measured against a threshold on the spread alone:
     ``docs/experiments/2026-12-22-reliability-gate.md``)."""
+    max_spread_ungated_fs: float | None = Field(1.5, ge=0)
+    """The spread threshold instead, where no reliability gate scores the reading
+    (no gate file, a method without a gate, a crop read without the needle strip or
+    its heatmap spreads; flag ``no_reliability_gate``): the one calibrated before the
+    gate (``gauge bench crop --seed 20000``, seeds 40000-40059: at most 1 % of
+    gauges confidently wrong in both styles)."""
+    trust_gate: bool = True
+    """False: no reliability gate at all, the spread thresholds alone
+    (``gauge fit-trust`` reads so, to fit one)."""
     max_risk: Annotated[float, Field(ge=0, le=1)] | Literal["fitted"] | None = "fitted"
     """The learned reliability gate (:mod:`pipeline.trust`, reason ``low_trust``):
     refuse a reading from the crop model's keypoints whose estimated chance of being

@@ -93,7 +93,9 @@ def features(det: Detection, spec: GaugeSpec, spread_fs: float) -> np.ndarray:
 
 
 GATE_METHODS = ("virtual_points", "virtual_points_sweep")
-"""The reading methods with a gate of their own; any other uses the first's."""
+"""The reading methods with a gate of their own (a bundled file has both); readings
+of any other method are not scored (the reader falls back to the spread threshold
+``ValidityParams.max_spread_ungated_fs``)."""
 
 
 @dataclass(frozen=True)
@@ -139,6 +141,8 @@ class TrustModel:
             raise ValueError("scale must be positive")
         mean, scale, weights = arrays
         bias, wrong_fs, max_risk = (float(js[k]) for k in ("bias", "wrong_fs", "max_risk"))
+        if not (np.isfinite(bias) and np.isfinite(wrong_fs) and wrong_fs > 0 and 0 <= max_risk <= 1):
+            raise ValueError(f"bias {bias}, wrong_fs {wrong_fs} (> 0), max_risk {max_risk} (0-1): bad")
         return cls(mean, scale, weights, bias, wrong_fs, max_risk, dict(js.get("meta", {})))
 
 
@@ -149,8 +153,8 @@ class TrustGates:
     models: dict[str, TrustModel]
 
     def for_method(self, method: str | None) -> TrustModel | None:
-        key = method if method in self.models else GATE_METHODS[0]
-        return self.models.get(key)
+        """The gate of readings of ``method``; None for a method without one."""
+        return self.models.get(str(method)) if method is not None else None
 
     def save(self, path: Path) -> Path:
         path = Path(path)
@@ -164,9 +168,8 @@ class TrustGates:
         """Raises ModelFileError for a file that is not a gate of these features."""
         try:
             js = json.loads(Path(path).read_text())
-            unknown = set(js["gates"]) - set(GATE_METHODS)
-            if unknown or not js["gates"]:
-                raise ValueError(f"gates must be some of {GATE_METHODS}, got {sorted(js['gates'])}")
+            if sorted(js["gates"]) != sorted(GATE_METHODS):
+                raise ValueError(f"gates must be {GATE_METHODS}, got {sorted(js['gates'])}")
             return cls({k: TrustModel.from_json(v) for k, v in js["gates"].items()})
         except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
             raise ModelFileError(f"{path}: not a reliability gate: {e}") from e

@@ -122,7 +122,9 @@ def layout270() -> DialLayout:
     return DialLayout.symmetric(270)
 
 
-def perturbed_detection(perturbed: np.ndarray, *, visibility: float = 1.0, spread_px=None) -> Detection:
+def perturbed_detection(
+    perturbed: np.ndarray, *, visibility: float = 1.0, spread_px=None, strip_placed: bool = False
+) -> Detection:
     """A whole-image detection read under perturbations: the keypoints of each
     perturbed crop (P, 5, 2), their median the detection's keypoints."""
     return Detection(
@@ -134,4 +136,5 @@ def perturbed_detection(perturbed: np.ndarray, *, visibility: float = 1.0, sprea
         keypoints_conf=np.full(5, visibility),
         keypoints_spread_px=spread_px,
         keypoints_perturbed_xy=perturbed,
+        strip_placed=strip_placed,
     )

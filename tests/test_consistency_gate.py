@@ -14,7 +14,14 @@ from pipeline.reader import ValidityParams, read_skeleton
 from pipeline.schema import DialLayout, GaugeSpec, Method, Reason, Status
 
 SPEC = GaugeSpec(min_value=0, max_value=10, unit="bar")  # no layout: virtual points
-NO_IMAGE_CHECKS = ValidityParams(refine_needle=False, require_needle_confirmation=False, max_spread_fs=1.5)
+# The spread threshold alone (the reliability gate: tests/test_trust.py).
+NO_IMAGE_CHECKS = ValidityParams(
+    refine_needle=False,
+    require_needle_confirmation=False,
+    max_spread_fs=1.5,
+    max_spread_ungated_fs=None,
+    trust_gate=False,
+)
 
 
 def _detection(perturbed: np.ndarray) -> Detection:

@@ -28,7 +28,7 @@ def _detection(visibility=1.0, jitter=0.2) -> Detection:
     xy = view_skeleton(DialLayout.symmetric(270), 0.3).xy()
     rng = np.random.default_rng(0)
     perturbed = np.stack([xy + rng.uniform(-jitter, jitter, xy.shape) for _ in range(7)])
-    return perturbed_detection(perturbed, visibility=visibility, spread_px=np.full(5, 3.0))
+    return perturbed_detection(perturbed, visibility=visibility, spread_px=np.full(5, 3.0), strip_placed=True)
 
 
 def _model(weights: np.ndarray, bias: float, max_risk: float = 0.2) -> TrustModel:
@@ -65,17 +65,26 @@ def test_the_gate_file_round_trips_and_bad_files_are_refused(tmp_path):
     vp, vps = back.for_method("virtual_points"), back.for_method("virtual_points_sweep")
     assert vp.risk(x) == pytest.approx(m.risk(x)) and vps.risk(x) == pytest.approx(sweep.risk(x))
     assert (vp.max_risk, vps.max_risk) == (0.2, 0.1)
-    assert back.for_method("layout") is vp and back.for_method(None) is vp  # the others use the first's
+    assert back.for_method("layout") is None and back.for_method(None) is None  # no gate of their own
     js = json.loads((tmp_path / "g.json").read_text())
     one = js["gates"]["virtual_points"]
     for broken in (
-        {"gates": {"virtual_points": {**one, "features": one["features"][:-1]}}},
-        {"gates": {"virtual_points": {**one, "weights": one["weights"][:-1]}}},
-        {"gates": {"virtual_points": {**one, "scale": [0.0] * len(FEATURES)}}},
-        {"gates": {"virtual_points": {**one, "bias": "x"}}},
-        {"gates": {"virtual_points": {k: v for k, v in one.items() if k != "max_risk"}}},
-        {"gates": {"raw": one}},
+        {"gates": {"virtual_points": {**one, "features": one["features"][:-1]}, "virtual_points_sweep": one}},
+        {"gates": {"virtual_points": {**one, "weights": one["weights"][:-1]}, "virtual_points_sweep": one}},
+        {"gates": {"virtual_points": {**one, "scale": [0.0] * len(FEATURES)}, "virtual_points_sweep": one}},
+        {"gates": {"virtual_points": {**one, "bias": "x"}, "virtual_points_sweep": one}},
+        {
+            "gates": {
+                "virtual_points": {k: v for k, v in one.items() if k != "max_risk"},
+                "virtual_points_sweep": one,
+            }
+        },
+        {"gates": {"raw": one, "virtual_points_sweep": one}},
+        {"gates": {"virtual_points": one}},  # both methods or none
         {"gates": {}},
+        {"gates": {"virtual_points": {**one, "max_risk": float("nan")}, "virtual_points_sweep": one}},
+        {"gates": {"virtual_points": {**one, "max_risk": 2.0}, "virtual_points_sweep": one}},
+        {"gates": {"virtual_points": {**one, "wrong_fs": 0.0}, "virtual_points_sweep": one}},
         one,  # a lone model, not a file of gates
         [1, 2],
     ):
@@ -108,7 +117,11 @@ def test_the_fit_separates_what_it_was_shown():
     model = fit_trust(x, err, calibration=(x, err), target_wrong=0.5)
     risk = np.array([model.risk(v) for v in x])
     assert risk[err > 3].mean() > 0.5 > risk[err <= 3].mean()
-    assert gate_rates(risk, err, model.max_risk)[1] <= 0.5
+    assert model.max_risk > 0.05 and gate_rates(risk, err, model.max_risk)[0] < 50  # a threshold that reads
+    # A feature constant in the fit gets scale 1, not 1e-9: a new value there moves the risk a little.
+    x[:, 5] = 2.0
+    flat = fit_trust(x, err, calibration=(x, err))
+    assert flat.scale[5] == 1.0 and abs(flat.risk(np.r_[x[0, :5], 3.0, x[0, 6:]]) - flat.risk(x[0])) < 0.01
 
 
 def test_the_threshold_is_the_largest_that_meets_the_target():
@@ -147,12 +160,64 @@ def test_the_reader_refuses_above_the_threshold_with_low_trust(monkeypatch):
     assert consistency_gate(first, det, SPEC, image_wh=IMAGE_WH, params=fitted).ok  # 0.5 ≤ 0.6
 
 
-def test_without_a_gate_file_the_spread_alone_decides(monkeypatch):
+def test_each_method_has_its_own_fitted_threshold(monkeypatch):
     det = _detection()
+    w = np.zeros(len(FEATURES))
+    gates = TrustGates({"virtual_points": _model(w, 0.0, 0.6), "virtual_points_sweep": _model(w, 0.0, 0.4)})
+    monkeypatch.setattr(inference, "load_trust", lambda: gates)
+    fitted = NO_IMAGE_CHECKS.model_copy(update={"max_risk": "fitted"})
+    layout = GaugeSpec(min_value=0, max_value=10, unit="bar", layout=DialLayout.symmetric(270))
+    for method, spec, ok in ((Method.AUTO, SPEC, True), (Method.VIRTUAL_POINTS_SWEEP, layout, False)):
+        first = read_skeleton(det.skeleton(), spec, image_wh=IMAGE_WH, method=method, params=fitted)
+        assert first.ok
+        r = consistency_gate(first, det, spec, image_wh=IMAGE_WH, params=fitted)
+        assert r.risk == pytest.approx(0.5) and r.ok == ok  # 0.5 against 0.6 / 0.4
+        assert ok or (r.reason == Reason.LOW_TRUST and "> 0.4" in r.message)
+
+
+def test_a_reading_the_gate_cannot_score_is_refused(monkeypatch):
+    det = _detection()
+    det = replace(det, keypoints_spread_px=np.array([3.0, np.nan, 3.0, 3.0, 3.0]))
     first = read_skeleton(det.skeleton(), SPEC, image_wh=IMAGE_WH, method=Method.AUTO, params=NO_IMAGE_CHECKS)
-    monkeypatch.setattr(inference, "load_trust", lambda: None)
+    monkeypatch.setattr(
+        inference, "load_trust", lambda: TrustGates({"virtual_points": _model(np.ones(23), -3.0)})
+    )
     r = consistency_gate(first, det, SPEC, image_wh=IMAGE_WH, params=NO_IMAGE_CHECKS)
-    assert r.ok and r.risk is None and r.spread_fs is not None
+    assert r.reason == Reason.LOW_TRUST and "cannot score" in r.message and r.value is None
+
+
+def test_where_no_gate_scores_the_reading_the_old_spread_threshold_applies(monkeypatch):
+    w = np.zeros(len(FEATURES))
+    shaky = _detection(jitter=0.2)
+    shaky = replace(shaky, keypoints_perturbed_xy=_turned_tips(shaky.keypoints_perturbed_xy, 10.0))
+    cases = (
+        ("no gate file", lambda: None, _detection(), shaky),
+        ("read without the strip", lambda: TrustGates({"virtual_points": _model(w, -9.0)}), None, None),
+    )
+    for what, loader, calm, wobbly in cases:
+        monkeypatch.setattr(inference, "load_trust", loader)
+        calm = calm or replace(_detection(), strip_placed=False)
+        wobbly = wobbly or replace(shaky, strip_placed=False)
+        for det, ok in ((calm, True), (wobbly, False)):
+            first = read_skeleton(
+                det.skeleton(), SPEC, image_wh=IMAGE_WH, method=Method.AUTO, params=NO_IMAGE_CHECKS
+            )
+            r = consistency_gate(first, det, SPEC, image_wh=IMAGE_WH, params=NO_IMAGE_CHECKS)
+            assert r.risk is None, what
+            if ok:
+                assert r.ok and "no_reliability_gate" in r.flags, what
+            else:  # 3.7 % of the sweep: under the 5 % cap, over the 1.5 % threshold without a gate
+                assert r.reason == Reason.INCONSISTENT and "(ungated)" in r.message, what
+
+
+def _turned_tips(perturbed: np.ndarray, deg: float) -> np.ndarray:
+    """Three of the seven crops' tips turned by ``deg`` about their centre, alternately."""
+    out = perturbed.copy()
+    for i, sign in ((1, 1), (3, -1), (5, 1)):
+        c, t = out[i, 3], out[i, 4] - out[i, 3]
+        a = np.radians(sign * deg)
+        out[i, 4] = c + [t[0] * np.cos(a) - t[1] * np.sin(a), t[0] * np.sin(a) + t[1] * np.cos(a)]
+    return out
 
 
 def test_the_reason_and_the_field_are_documented():
@@ -160,3 +225,19 @@ def test_the_reason_and_the_field_are_documented():
 
     readme = (Path(__file__).parents[1] / "README.md").read_text()
     assert "| `low_trust` |" in readme and "`risk`" in readme
+
+
+def test_gauge_read_stops_on_a_broken_gate_file_before_reading(tmp_path, monkeypatch):
+    from conftest import gauge_main
+
+    import pipeline.trust as trust
+
+    broken = tmp_path / "gauge-trust.json"
+    broken.write_text('{"gates": {"virtual_points": {"features": []}}}')
+    monkeypatch.setattr(trust, "DEFAULT_TRUST_MODEL", broken)
+    load_trust.cache_clear()
+    try:
+        rc, out, err = gauge_main("read", "static/samples/real-0.jpg", "--min", "0", "--max", "10")
+    finally:
+        load_trust.cache_clear()
+    assert rc == 2 and "not a reliability gate" in err and out == ""
