@@ -248,7 +248,7 @@ def consistency_gate(
         return _refused(reading, msg, spread)
     gates = load_trust() if params.trust_gate else None
     scored = gates is not None and det.strip_placed and det.keypoints_spread_px is not None
-    gate = gates.for_method(reading.method) if scored else None
+    gate = gates.for_reading(reading.requested_method, reading.method) if scored else None
     if gate is None:
         limit = params.max_spread_ungated_fs
         if limit is not None and spread > limit:

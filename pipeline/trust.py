@@ -93,9 +93,21 @@ def features(det: Detection, spec: GaugeSpec, spread_fs: float) -> np.ndarray:
 
 
 GATE_METHODS = ("virtual_points", "virtual_points_sweep")
-"""The reading methods with a gate of their own (a bundled file has both); readings
-of any other method are not scored (the reader falls back to the spread threshold
+"""The ways of reading with a gate of their own (a gate file has both): without a
+layout (virtual points, or the raw geometry where their aspect ratio is too large:
+what ``auto`` does with no layout) and at a registered sweep.  Readings any other
+way are not scored (:func:`gate_key`; the reader falls back to the spread threshold
 ``ValidityParams.max_spread_ungated_fs``)."""
+
+
+def gate_key(requested: str | None, method: str | None) -> str | None:
+    """Which gate scores a reading asked for with ``requested`` and read with
+    ``method`` (both :class:`pipeline.schema.Method` values), or None."""
+    if requested == "virtual_points_sweep":
+        return "virtual_points_sweep"
+    if requested in ("auto", "virtual_points") and method in ("virtual_points", "raw"):
+        return "virtual_points"
+    return None
 
 
 @dataclass(frozen=True)
@@ -153,8 +165,12 @@ class TrustGates:
     models: dict[str, TrustModel]
 
     def for_method(self, method: str | None) -> TrustModel | None:
-        """The gate of readings of ``method``; None for a method without one."""
+        """The gate named ``method`` (:data:`GATE_METHODS`), or None."""
         return self.models.get(str(method)) if method is not None else None
+
+    def for_reading(self, requested: str | None, method: str | None) -> TrustModel | None:
+        """The gate of a reading asked for with ``requested``, read with ``method``."""
+        return self.for_method(gate_key(requested, method))
 
     def save(self, path: Path) -> Path:
         path = Path(path)

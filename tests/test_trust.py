@@ -18,7 +18,7 @@ from pipeline.errors import ModelFileError
 from pipeline.inference import consistency_gate
 from pipeline.reader import ValidityParams, read_skeleton
 from pipeline.schema import DialLayout, GaugeSpec, Method, Reason, Status
-from pipeline.trust import FEATURES, GATE_METHODS, TrustGates, TrustModel, features, load_trust
+from pipeline.trust import FEATURES, GATE_METHODS, TrustGates, TrustModel, features, gate_key, load_trust
 
 SPEC = GaugeSpec(min_value=0, max_value=10, unit="bar")
 NO_IMAGE_CHECKS = ValidityParams(refine_needle=False, require_needle_confirmation=False, max_risk=0.2)
@@ -241,3 +241,13 @@ def test_gauge_read_stops_on_a_broken_gate_file_before_reading(tmp_path, monkeyp
     finally:
         load_trust.cache_clear()
     assert rc == 2 and "not a reliability gate" in err and out == ""
+
+
+def test_which_gate_scores_which_reading():
+    vp = "virtual_points"
+    assert gate_key("auto", vp) == gate_key(vp, vp) == vp
+    assert gate_key("auto", "raw") == vp  # no layout, the virtual points' aspect ratio too large
+    assert gate_key("virtual_points_sweep", "virtual_points_sweep") == "virtual_points_sweep"
+    assert gate_key("virtual_points_sweep", "raw") == "virtual_points_sweep"
+    assert gate_key("auto", "layout") is None and gate_key("layout", "layout") is None  # a registered layout
+    assert gate_key("raw", "raw") is None and gate_key(None, None) is None
