@@ -95,6 +95,8 @@ def test_the_wheel_holds_the_bundled_assets(installed):
     for asset in (
         "pipeline/static/models/gauge-pose.onnx",
         "pipeline/static/models/gauge-crop.onnx",
+        "pipeline/static/models/gauge-needle.onnx",
+        "pipeline/static/models/gauge-trust.json",  # without it the reliability gate is off
         "pipeline/static/demo/demo.json",
         "pipeline/static/samples/real-0.jpg",
     ):
