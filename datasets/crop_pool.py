@@ -230,13 +230,22 @@ def real_pool(
     return Pool(**{k: np.asarray(v) for k, v in out.items()})
 
 
+TIP_BY_EYE_REACH = 0.35
+"""A tip by eye replaces the sources' within this share of the needle's length of it
+(further off it is another needle's, or the counterweight's)."""
+
+
 def with_eye_labels(labels: list, lab, image_wh: tuple[int, int]) -> list:
     """``labels`` (pose labels of one photo's needles) with the by-eye ``lab``
     (:class:`datasets.eye_labels.EyeLabel`, or None: unchanged) on the needles that
     turn about its pivot (label centre within 25 % of the needle's length of it):
-    their centre moved to the pivot by eye (box recentred), the start and end marks
-    set and labelled where given and inside the photo, and the mid mark halfway
-    along the arc between them where the direction is known (:func:`_mid_on_arc`)."""
+    their centre moved to the pivot by eye (box recentred), the tip moved to the tip
+    by eye where one is given within ``TIP_BY_EYE_REACH`` of the sources' (the same
+    end of this needle: the sources' tips fall short of the visible tip on most of
+    their disagreements with the eye, ``docs/experiments/2026-12-22-reviewed-labels-strip-n2.md``),
+    the start and end marks set and labelled where given and inside the photo, and
+    the mid mark halfway along the arc between them where the direction is known
+    (:func:`_mid_on_arc`)."""
     from .real_needles import needle_box
 
     if lab is None or lab.centre is None or lab.quality == "unreadable":
@@ -250,6 +259,8 @@ def with_eye_labels(labels: list, lab, image_wh: tuple[int, int]) -> list:
             out.append(lb)
             continue
         kp[3], vis[3] = lab.centre, 2
+        if lab.tip is not None and np.linalg.norm(lab.tip - kp[4]) <= TIP_BY_EYE_REACH * length:
+            kp[4] = lab.tip
         for i, p in ((0, lab.start), (2, lab.end), (1, _mid_on_arc(lab))):
             if p is not None and 0 <= p[0] < w and 0 <= p[1] < h:
                 kp[i], vis[i] = p, 2

@@ -16,7 +16,7 @@ train copies).  Fields:
 - ``start`` / ``end``: on the tick arc (the outer ends of the tick marks) at the
   scale's minimum / maximum, the outermost scale where a dial has two;
 - ``centre``: the needle's pivot;
-- ``tip``: the main needle's tip (valid photos only);
+- ``tip``: the main needle's tip (valid photos; train photos from a later pass);
 - ``min``, ``max``, ``unit``, ``direction`` (``cw`` / ``ccw`` as the photo shows
   it), ``quality`` (``clear`` / ``unsure`` / ``unreadable``), ``note``;
 - ``value``: what the needle reads, by eye on that scale (valid photos; read in a

@@ -24,8 +24,9 @@ def test_the_bundled_labels_read_and_every_point_lies_in_its_photo():
             assert p is None or (0 <= p[0] <= 640 and 0 <= p[1] <= 640)
         assert lab.quality in ("clear", "unsure", "unreadable")
         assert lab.direction in ("cw", "ccw", None)
-    # Tips by eye on the valid photos only (the train photos' tips come from the sources).
-    assert all(lab.tip is None for k, lab in eye.items() if "/train/" in k)
+    # Tips by eye on the valid photos and (a later pass) on most train photos with a pivot.
+    train = [lab for k, lab in eye.items() if "/train/" in k and lab.centre is not None]
+    assert sum(lab.tip is not None for lab in train) >= 0.9 * len(train)
 
 
 @pytest.mark.parametrize(
@@ -101,3 +102,10 @@ def test_the_pool_labels_take_the_marks_and_the_pivot_on_the_needle_about_it():
     assert undirected.visibility.tolist() == [2, 0, 2, 2, 2]  # no direction: the mid stays masked
     assert out_far is far  # another needle: not this dial's pivot
     assert with_eye_labels([near], None, (416, 416))[0] is near
+    # A tip by eye on this needle's end replaces the sources'; one on the far side does not.
+    longer = kp[4] + [10.0, -7.0]  # 17 % of the 72 px needle further out
+    moved = with_eye_labels([near], dataclasses.replace(lab, tip=longer), (416, 416))[0]
+    assert np.allclose(moved.keypoints[4], longer) and moved.visibility[4] == 2
+    tail = 2 * kp[3] - kp[4]  # the counterweight's end
+    kept = with_eye_labels([near], dataclasses.replace(lab, tip=tail), (416, 416))[0]
+    assert np.allclose(kept.keypoints[4], kp[4])
