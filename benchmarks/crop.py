@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.eye import evaluate_eye, print_eye
-from benchmarks.gate import Gated, fitted_max_risk, print_gate_calibration, reading_rates
+from benchmarks.gate import MEASURING, Gated, fitted_max_risk, passes, print_gate_calibration, reading_rates
 from benchmarks.model import direction_err_deg as _direction_err_deg
 from benchmarks.real_at_rest import AT_REST, needle_key
 from datasets.crop_pool import box_holding
@@ -104,7 +104,6 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     the needle length and direction errors, over every labelled needle."""
     from pipeline.images import load_image
     from pipeline.inference import read_detection
-    from pipeline.reader import ValidityParams
     from pipeline.schema import GaugeSpec, Method
 
     # The same model with the tip left where the keypoint head puts it (its row).
@@ -126,8 +125,7 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     spread_vs_err: list[tuple[float, float]] = []
     gate_vs_err: list[tuple[float, float, float]] = []  # spread_fs, risk, direction error
     at_rest: list[float | None] = []  # the reading (0-1, no gate) of each needle at rest found
-    at_rest_spread: list[tuple[float, float]] = []  # spread_fs, risk
-    measure = ValidityParams(max_spread_fs=None, max_spread_ungated_fs=None, max_risk=None)
+    at_rest_gates: list[tuple[float, float]] = []  # spread_fs, risk
     n = 0
     for smp in samples:
         img = load_image(smp.image_path)
@@ -148,14 +146,14 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
                 spread_vs_err.append((_direction_spread_deg(perturbed), _direction_err_deg(k[3], k[4], c, t)))
                 # The reader's own gate on this gauge, with a nominal 0-1 scale and no
                 # layout (the sources give no scale): its spread against the direction error.
-                r = read_detection(img, rd, GaugeSpec(), Method.AUTO, measure, True, None)
+                r = read_detection(img, rd, GaugeSpec(), Method.AUTO, MEASURING, True, None)
                 spread = float("inf") if r.spread_fs is None else r.spread_fs
                 risk = np.inf if r.risk is None else r.risk
                 err = _direction_err_deg(rd.keypoints_xy[3], rd.keypoints_xy[4], c, t)
                 gate_vs_err.append((spread, risk, err))
                 if needle_key(smp.image_path, j) in AT_REST:
                     at_rest.append(r.value if r.ok else None)
-                    at_rest_spread.append((spread, risk))
+                    at_rest_gates.append((spread, risk))
                 med = rd.keypoints_xy
                 cands += [("detector", d.keypoints_xy[3], d.keypoints_xy[4]), ("crop", k[3], k[4])]
                 cands.append(("crop_median", med[3], med[4]))
@@ -174,7 +172,7 @@ def evaluate_real(detector: PoseModel, crop: CropKeypointModel, samples: list, *
     out = {name: _summary(r, n) for name, r in rows.items()}
     out["spread_vs_error"] = spread_vs_err
     out["gate_vs_error"] = gate_vs_err
-    out["at_rest"] = (at_rest, at_rest_spread)
+    out["at_rest"] = (at_rest, at_rest_gates)
     return out
 
 
@@ -200,10 +198,8 @@ def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: lis
     the reader's own path from the crop model's (:func:`pipeline.inference.read_detection`,
     the gate measuring but not refusing) with each reading's ``spread_fs``."""
     from pipeline.inference import read_detection
-    from pipeline.reader import ValidityParams
     from pipeline.schema import Method
 
-    measure = ValidityParams(max_spread_fs=None, max_spread_ungated_fs=None, max_risk=None)
     errs: dict[str, list] = {"detector": [], "crop_true_box": [], "crop": [], "crop_median": []}
     readings: dict[str, list] = {"detector": [], "crop": []}
     gated: Gated = []  # (error % FS or None, spread_fs, risk) of the reader's path
@@ -230,7 +226,7 @@ def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: lis
             errs["crop_median"].append(np.linalg.norm(d.keypoints_xy - kp, axis=1) / radius * 100)
             readings["detector"].append(_read_without_layout(d.detector_keypoints_xy, g, sc.image))
             spec = g.spec.model_copy(update={"layout": None})
-            r = read_detection(sc.image, d, spec, Method.AUTO, measure, True, None)
+            r = read_detection(sc.image, d, spec, Method.AUTO, MEASURING, True, None)
             err = abs(r.value - g.value) / (spec.max_value - spec.min_value) * 100 if r.ok else None
             readings["crop"].append(err)
             gated.append((err, float("inf") if r.spread_fs is None else r.spread_fs, r.risk))
@@ -247,12 +243,6 @@ def evaluate_synthetic(detector: PoseModel, crop: CropKeypointModel, scenes: lis
     return out
 
 
-def _passes(spread: float, risk: float, tau: float | None, max_risk: float | None) -> bool:
-    """Whether a reading with ``spread`` and ``risk`` passes a spread threshold ``tau``
-    and the reliability gate at ``max_risk`` (None: not applied)."""
-    return (tau is None or spread <= tau) and (max_risk is None or risk <= max_risk)
-
-
 def print_real_gate(rows: list[tuple[float, float, float]], params) -> None:
     """The reader's gates on the real development set: read with a nominal scale and
     no layout, kept by a threshold on the perturbed readings' spread (``spread_fs``)
@@ -267,13 +257,11 @@ def print_real_gate(rows: list[tuple[float, float, float]], params) -> None:
     )
     print("| keep | kept | kept direction ≤ 3° | kept > 10° (wrong) |")
     print("|---|---|---|---|")
-    cap, top = params.max_spread_fs, fitted_max_risk()
+    cap, top = params.max_spread_fs, fitted_max_risk(params)
     ways = [(f"spread ≤ {t:g} %", t, None) for t in (0.5, 1.0, 1.5, 2.0, 3.0, 5.0)]
     ways += [(f"the reader's: spread ≤ {cap} %, risk ≤ {top}", cap, top), ("all", None, None)]
     for label, tau, max_risk in ways:
-        keep = read & np.array(
-            [_passes(s, r, tau, max_risk) for s, r in zip(spread, risk, strict=True)], bool
-        )
+        keep = read & np.array([passes(s, r, tau, max_risk) for s, r in zip(spread, risk, strict=True)], bool)
         kept = err[keep]
         if not kept.size:
             print(f"| {label} | 0 % | – | – |")
@@ -295,7 +283,7 @@ def print_at_rest(values: list[float | None], gates: list[tuple[float, float]], 
     )
     print("| gate | read | right (≤ 3 %) | wrong (> 5 %) |")
     print("|---|---|---|---|")
-    cap, top = params.max_spread_fs, fitted_max_risk()
+    cap, top = params.max_spread_fs, fitted_max_risk(params)
     for label, tau, max_risk in (
         (f"the reader's (spread ≤ {cap} %, risk ≤ {top})", cap, top),
         ("spread ≤ 1.5 % alone (the gate before the reliability gate)", 1.5, None),
@@ -304,7 +292,7 @@ def print_at_rest(values: list[float | None], gates: list[tuple[float, float]], 
         kept = [
             v
             for v, (s, r) in zip(values, gates, strict=True)
-            if v is not None and _passes(s, r, tau, max_risk)
+            if v is not None and passes(s, r, tau, max_risk)
         ]
         a = np.array(kept, float)
         print(f"| {label} | {len(a)} | {int(np.sum(a <= 0.03))} | {int(np.sum(a > 0.05))} |")

@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from benchmarks.gate import MEASURING
 from benchmarks.model import direction_err_deg
 from datasets.crop_pool import box_holding
 from datasets.eye_labels import EyeLabel, eye_key
 from pipeline.detector import CropKeypointModel, PoseModel
-from pipeline.reader import DEFAULT_PARAMS, ValidityParams
+from pipeline.reader import DEFAULT_PARAMS
 from pipeline.schema import Direction, GaugeSpec, Method
 
 
@@ -47,8 +48,7 @@ def evaluate_eye(
         rows["reader"].append(_errors(lab, rd.keypoints_xy))
         spec = _spec(lab)
         if spec is not None and lab.value is not None:
-            ungated = ValidityParams(max_spread_fs=None, max_spread_ungated_fs=None, max_risk=None)
-            for gate, params in (("gate", DEFAULT_PARAMS), ("no gate", ungated)):
+            for gate, params in (("gate", DEFAULT_PARAMS), ("no gate", MEASURING)):
                 r = read_detection(img, rd, spec, Method.AUTO, params, True, None)
                 span = spec.max_value - spec.min_value
                 readings[gate].append(

@@ -9,6 +9,10 @@ from __future__ import annotations
 import numpy as np
 
 from datasets.trust_fit import WRONG_FS
+from pipeline.reader import DEFAULT_PARAMS, ValidityParams
+
+MEASURING = ValidityParams(max_spread_fs=None, max_spread_ungated_fs=None, max_risk=None)
+"""The reader's checks with its gates measuring (``spread_fs``, ``risk``), not refusing."""
 
 
 def reading_rates(errors: list[float | None]) -> dict:
@@ -28,17 +32,21 @@ Gated = list[tuple[float | None, float, float | None]]
 ``spread_fs`` (inf where none) and its ``risk`` (None without a gate file)."""
 
 
-def fitted_max_risk(method: str = "virtual_points") -> float | None:
-    """The threshold the reader refuses above for ``method``'s readings (the bundled
-    gate's fitted one unless ``ValidityParams.max_risk`` sets one; None: no gate)."""
-    from pipeline.reader import DEFAULT_PARAMS
+def fitted_max_risk(params: ValidityParams = DEFAULT_PARAMS, method: str = "virtual_points") -> float | None:
+    """The threshold ``params`` refuse above for ``method``'s readings (None: no gate)."""
     from pipeline.trust import load_trust
 
-    if DEFAULT_PARAMS.max_risk != "fitted":
-        return DEFAULT_PARAMS.max_risk
     gates = load_trust()
     model = None if gates is None else gates.for_method(method)
-    return None if model is None else model.max_risk
+    return None if model is None else model.threshold(params.max_risk)
+
+
+def passes(spread: float, risk: float | None, max_spread: float | None, max_risk: float | None) -> bool:
+    """Whether a reading with ``spread`` (% of the sweep) and ``risk`` (None: not
+    scored) is kept by a spread threshold ``max_spread`` and a risk threshold
+    ``max_risk`` (either None: not applied)."""
+    spread_ok = max_spread is None or spread <= max_spread
+    return spread_ok and (max_risk is None or (risk is not None and risk <= max_risk))
 
 
 def print_gate_calibration(gated: Gated, default: float | None) -> None:
@@ -65,7 +73,6 @@ def print_risk_calibration(gated: Gated) -> None:
     """The reliability gate over thresholds of its risk (with the reader's spread cap,
     ``ValidityParams.max_spread_fs``), and its reliability curve: the estimated risk
     against the share of readings off by more than the gate's ``wrong_fs``."""
-    from pipeline.reader import DEFAULT_PARAMS
     from pipeline.trust import load_trust
 
     gates, cap = load_trust(), DEFAULT_PARAMS.max_spread_fs
@@ -81,13 +88,7 @@ def print_risk_calibration(gated: Gated) -> None:
     default = fitted_max_risk()
     taus = sorted({0.05, 0.1, 0.15, 0.2, 0.3, 0.5} | ({default} if default is not None else set()))
     for tau in (*taus, None):
-
-        def kept(e, s, r, tau=tau):
-            return (
-                e is not None and (cap is None or s <= cap) and (tau is None or (r is not None and r <= tau))
-            )
-
-        rates = reading_rates([e if kept(e, s, r) else None for e, s, r in gated])
+        rates = reading_rates([e if e is not None and passes(s, r, cap, tau) else None for e, s, r in gated])
         label = "no gate" if tau is None else f"**{tau:g} (default)**" if tau == default else f"{tau:g}"
         print(
             f"| {label} | {rates['unavailable']:.1f} % | {rates['median']:.2f} | {rates['p90']:.2f} "

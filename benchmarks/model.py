@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.gate import WRONG_FS, print_gate_calibration
+from benchmarks.gate import MEASURING, WRONG_FS, print_gate_calibration
 from benchmarks.speed import bare_ms
 from datasets.training import KPT_OKS_SIGMAS
 from pipeline.compat import require_our_datasets
@@ -108,8 +108,6 @@ def _match_rows(matches: list, refine: bool, refine_seed: str) -> tuple[list[dic
     from pipeline.reader import DEFAULT_PARAMS
 
     rows, gated = [], []
-    ungated = {"max_spread_fs": None, "max_spread_ungated_fs": None, "max_risk": None}
-    measure = DEFAULT_PARAMS.model_copy(update=ungated)
     for m in matches:
         r = m.reading
         if r is None:
@@ -118,7 +116,7 @@ def _match_rows(matches: list, refine: bool, refine_seed: str) -> tuple[list[dic
             )
         if m.det.keypoints_perturbed_xy is not None:
             spec = m.gt.spec.model_copy(update={"layout": None})
-            rn = read_detection(m.image, m.det, spec, "auto", measure, refine, None)
+            rn = read_detection(m.image, m.det, spec, "auto", MEASURING, refine, None)
             err = abs(rn.value - m.gt.value) / (spec.max_value - spec.min_value) * 100 if rn.ok else None
             gated.append((err, float("inf") if rn.spread_fs is None else rn.spread_fs, rn.risk))
         fs = m.gt.spec.max_value - m.gt.spec.min_value

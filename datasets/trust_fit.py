@@ -17,6 +17,7 @@ measures the gate on them.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
@@ -105,6 +106,11 @@ def fit_logistic(
     return mean, scale, w[1:], float(w[0])
 
 
+def risks(model: TrustModel, x: np.ndarray, err: np.ndarray) -> np.ndarray:
+    """Each reading's risk under ``model`` (NaN where ``err`` is: no reading to score)."""
+    return np.array([model.risk(v) if np.isfinite(e) else np.nan for v, e in zip(x, err, strict=True)])
+
+
 def gate_rates(risk: np.ndarray, err: np.ndarray, max_risk: float | None) -> tuple[float, float]:
     """(unavailable %, confidently wrong %) of all ``err``'s gauges when refusing risk
     above ``max_risk`` (NaN errors: unavailable anyway)."""
@@ -137,6 +143,4 @@ def fit_trust(
     mean, scale, weights, bias = fit_logistic(x[keep], (err[keep] > wrong_fs).astype(np.float64), l2)
     model = TrustModel(mean, scale, weights, bias, wrong_fs, 1.0, dict(meta or {}))
     cx, cerr = calibration
-    risk = np.array([model.risk(v) if np.isfinite(e) else np.nan for v, e in zip(cx, cerr, strict=True)])
-    max_risk = choose_max_risk(risk, cerr, target_wrong)
-    return TrustModel(mean, scale, weights, bias, wrong_fs, max_risk, dict(meta or {}))
+    return replace(model, max_risk=choose_max_risk(risks(model, cx, cerr), cerr, target_wrong))

@@ -131,10 +131,10 @@ def _print_trust(method: str, model, err, calibration, wrong_fs: float) -> None:
     """The fitted gate of ``method`` on its threshold half (``calibration``: features, errors)."""
     import numpy as np
 
-    from datasets.trust_fit import gate_rates
+    from datasets.trust_fit import gate_rates, risks
 
     cx, cerr = calibration
-    risk = np.array([model.risk(v) if np.isfinite(e) else np.nan for v, e in zip(cx, cerr, strict=True)])
+    risk = risks(model, cx, cerr)
     n_read, n_off = int(np.isfinite(err).sum()), int(np.sum(err > wrong_fs))
     print(
         f"\n{method}: fitted on {n_read} readings ({n_off} off by > {wrong_fs:g} %); "

@@ -257,7 +257,7 @@ def consistency_gate(
         flags = (*reading.flags, "no_reliability_gate") if params.trust_gate else reading.flags
         return reading.model_copy(update={"spread_fs": spread, "flags": flags})
     risk = gate.risk(features(det, spec, spread))
-    limit = gate.max_risk if params.max_risk == "fitted" else params.max_risk
+    limit = gate.threshold(params.max_risk)
     if not np.isfinite(risk):
         msg = "the reliability gate cannot score this reading (its features are not finite)"
         return _refused(reading, msg, spread, reason=Reason.LOW_TRUST)

@@ -125,6 +125,11 @@ class TrustModel:
     is ``"fitted"``, the default)."""
     meta: dict
 
+    def threshold(self, max_risk: float | str | None) -> float | None:
+        """The risk above which the reader refuses, for ``ValidityParams.max_risk``:
+        ``"fitted"`` is this gate's own :attr:`max_risk`; a number or None as given."""
+        return self.max_risk if max_risk == "fitted" else max_risk
+
     def risk(self, x: np.ndarray) -> float:
         z = self.bias + float(np.dot(self.weights, (np.asarray(x) - self.mean) / self.scale))
         return float(1.0 / (1.0 + np.exp(-np.clip(z, -50.0, 50.0))))
