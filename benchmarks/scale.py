@@ -175,13 +175,21 @@ def _print_reasons(found: list[dict]) -> None:
 
 
 def main(
-    *, detector_path: Path, crop_path: Path, n: int, seed: int, tilt: float = 15.0, real: Path | None = None
+    *,
+    detector_path: Path,
+    crop_path: Path,
+    n: int,
+    seed: int,
+    tilt: float = 15.0,
+    real: Path | None = None,
+    numeral_ring: bool = True,
 ) -> int:
     from pipeline.detector import CropKeypointModel, PoseModel
     from pipeline.numerals import DialOcr
 
-    detector, crop, ocr = PoseModel(detector_path), CropKeypointModel(crop_path), DialOcr()
-    print(f"stage 1: {detector_path}; stage 2: {crop_path}; OCR: rapidocr's bundled PP-OCR models")
+    detector, crop, ocr = PoseModel(detector_path), CropKeypointModel(crop_path), DialOcr(ring=numeral_ring)
+    ring = "" if numeral_ring else ", not round the ring"
+    print(f"stage 1: {detector_path}; stage 2: {crop_path}; OCR: rapidocr's bundled PP-OCR models{ring}")
     if n > 0:
         res = evaluate_synthetic(n, seed, tilt, detector, crop, ocr)
         _print_synthetic(res, n, seed, tilt)

@@ -163,7 +163,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
         detector, crop = _bench_model_files(args)
         real = Path(args.real) if args.real else None
-        return bench_scale(detector_path=detector, crop_path=crop, n=args.n, seed=args.seed, real=real)
+        return bench_scale(
+            detector_path=detector,
+            crop_path=crop,
+            n=args.n,
+            seed=args.seed,
+            real=real,
+            numeral_ring=not args.no_numeral_ring,
+        )
     if args.what == "crop":
         from benchmarks.crop import main as bench_crop
 
@@ -539,6 +546,11 @@ def _add_bench(sub) -> None:
         "--no-needle-strip",
         action="store_true",
         help="'crop': read without the needle strip, the third stage (pipeline/strip.py)",
+    )
+    bn.add_argument(
+        "--no-numeral-ring",
+        action="store_true",
+        help="'scale': read the numerals as the dial is photographed and upright only, not round the ring",
     )
     bn.add_argument("--weights", help="'clone': .pt weights to fine-tune (default: the bundled ones)")
     bn.add_argument("--types", type=int, default=3, help="'clone': new gauge types")

@@ -28,33 +28,32 @@ import cv2
 import numpy as np
 
 from .errors import ModelFileError
-from .geometry import circular_distance_deg, cw_delta_deg, dial_angle_deg, signed_delta_deg
+from .geometry import circular_distance_deg, cw_delta_deg, dial_angle_deg, dial_point, signed_delta_deg
 from .schema import DialLayout, Direction, GaugeSpec
 
 _NUMBER = re.compile(r"^[+-]?(\d+([.,]\d+)?|[.,]\d+)$")
 _THOUSANDS = re.compile(r"^[+-]?[1-9]\d{0,2}(,\d{3})+$")
 
-UNITS = {
-    "bar": "bar",
-    "mbar": "mbar",
-    "psi": "psi",
-    "kpa": "kPa",
-    "mpa": "MPa",
-    "pa": "Pa",
-    "°c": "°C",
+_UNIT_NAMES = (
+    "bar",
+    "mbar",
+    "psi",
+    "kPa",
+    "MPa",
+    "Pa",
+    "°C",
+    "°F",
+    "kg/cm²",
+    "kgf/cm²",
+    "inHg",
+    "mmHg",
+    "mH2O",
+)
+UNITS = {u.lower(): u for u in (*_UNIT_NAMES, "A", "V", "%")} | {
     "℃": "°C",
-    "°f": "°F",
     "℉": "°F",
     "kg/cm2": "kg/cm²",
-    "kg/cm²": "kg/cm²",
     "kgf/cm2": "kgf/cm²",
-    "kgf/cm²": "kgf/cm²",
-    "inhg": "inHg",
-    "mmhg": "mmHg",
-    "mh2o": "mH2O",
-    "a": "A",
-    "v": "V",
-    "%": "%",
 }
 """Unit words as OCR reads them (lower case) → the unit a gauge type registers."""
 
@@ -154,12 +153,11 @@ def _line(t: np.ndarray, v: np.ndarray, i: int, j: int) -> tuple[float, float] |
 def fit_scale(
     values: np.ndarray, angles_deg: np.ndarray, radii: np.ndarray, *, tol_deg: float = TOL_DEG
 ) -> ScaleFit | None:
-    """The straight scale the most numerals (``values`` at dial ``angles_deg`` and
-    ``radii`` about the centre) lie on, or None when none holds :data:`MIN_NUMERALS`
-    numerals over :data:`MIN_SPAN_DEG`.  Every gap between neighbouring numerals is
-    tried as the place the scale does not cover (the unwrap's cut), every pair of
-    numerals as the line; the best line (most numerals within ``tol_deg``, then the
-    smallest residual) is refitted by least squares on its numerals."""
+    """The straight scale the most numerals (``values`` at dial ``angles_deg`` and ``radii`` about the
+    centre) lie on, or None when none holds :data:`MIN_NUMERALS` numerals over :data:`MIN_SPAN_DEG`. Every
+    gap between neighbouring numerals is tried as the place the scale does not cover (the unwrap's cut),
+    every pair of numerals as the line; the best line (most numerals within ``tol_deg``, then the smallest
+    residual) is refitted by least squares on its numerals."""
     v = np.asarray(values, float)
     a = np.asarray(angles_deg, float) % 360.0
     r = np.asarray(radii, float)
@@ -285,10 +283,9 @@ class ScaleProposal:
 
 
 def _settle_centre(values: np.ndarray, xy: np.ndarray, centre: np.ndarray, fit: ScaleFit) -> np.ndarray:
-    """The centre about which the fit's numerals lie closest to one straight scale
-    (Gauss-Newton on the centre and the line, numeric Jacobian): a linear scale's
-    numerals are evenly spread in angle about the true centre only.  The given
-    centre is a prior (:data:`CENTRE_PRIOR`): numerals on an arc fit a far centre
+    """The centre about which the fit's numerals lie closest to one straight scale (Gauss-Newton on the
+    centre and the line, numeric Jacobian): a linear scale's numerals are evenly spread in angle about the
+    true centre only. The given centre is a prior (:data:`CENTRE_PRIOR`): numerals on an arc fit a far centre
     and a small sweep nearly as well, and nothing else holds the centre there."""
     inl = fit.inliers
     v, p = values[inl], xy[inl]
@@ -318,11 +315,10 @@ def _settle_centre(values: np.ndarray, xy: np.ndarray, centre: np.ndarray, fit: 
 def _ends_refusal(
     values: np.ndarray, used: np.ndarray, rest: np.ndarray, ends, centre: np.ndarray
 ) -> str | None:
-    """Why the fitted scale's ends are not trusted, or None: ``ends`` gives, for start
-    and end, the mark (keypoint, or None), the fit's angle and the value there; the
-    extreme numerals must lie at the marks (:data:`END_TOL_DEG`), and no numeral left
-    out (``rest``) may continue the scale's steps (then the fit cannot tell where it
-    ends)."""
+    """Why the fitted scale's ends are not trusted, or None: ``ends`` gives, for start and end, the mark
+    (keypoint, or None), the fit's angle and the value there; the extreme numerals must lie at the marks
+    (:data:`END_TOL_DEG`), and no numeral left out (``rest``) may continue the scale's steps (then the fit
+    cannot tell where it ends)."""
     for name, (mark, angle, value) in zip(("start", "end"), ends, strict=True):
         if mark is None:
             continue
@@ -427,10 +423,9 @@ def propose_scale(
 def _carried_to_zero(
     fit: ScaleFit, used_values: np.ndarray, lo: float, start_xy, centre: np.ndarray
 ) -> tuple[float, bool]:
-    """The scale's minimum: ``lo`` (the lowest numeral on the line), or 0 where the
-    line reaches 0 at the ``start_xy`` mark one step on (:data:`EXTEND_STEPS`,
-    :data:`EXTEND_TOL`); and whether it was carried.  ``lo`` itself where the
-    numeral lies at the mark or the mark is not known."""
+    """The scale's minimum: ``lo`` (the lowest numeral on the line), or 0 where the line reaches 0 at the
+    ``start_xy`` mark one step on (:data:`EXTEND_STEPS`, :data:`EXTEND_TOL`); and whether it was carried.
+    ``lo`` itself where the numeral lies at the mark or the mark is not known."""
     if start_xy is None:
         return lo, False
     mark_deg = float(dial_angle_deg(np.asarray(start_xy, float)[None], centre)[0])
@@ -452,6 +447,10 @@ UPRIGHT_TOL_DEG = 10.0
 CROP_MARGIN = 0.08
 """The crop round a gauge's box, a fraction of its side each way (numerals printed
 outside the tick arc stay in)."""
+RING_RADII = (1.45, 0.6)
+"""The numeral ring's outer and inner radius (its top and bottom row unwrapped), in the marks' radius."""
+RING_PIECES, RING_OVERLAP_DEG = 3, 15.0
+"""The ring is read in this many arcs from the scale's gap, each this much longer at both ends, stacked."""
 
 
 class DialOcr:
@@ -459,9 +458,11 @@ class DialOcr:
     on dial crops.  Raises ModelFileError when rapidocr or its bundled models are
     missing; never downloads."""
 
-    def __init__(self) -> None:
+    def __init__(self, *, ring: bool = True) -> None:
         import logging
 
+        self.ring = ring
+        """Also read the numerals round the ring (:meth:`read_ring`)."""
         try:
             from rapidocr import RapidOCR
         except ImportError as e:
@@ -492,10 +493,9 @@ class DialOcr:
                 )
 
     def read(self, image_bgr: np.ndarray, box_xyxy: np.ndarray, rotation_deg: float = 0.0) -> list[Token]:
-        """Tokens in the square crop about ``box_xyxy`` (its longer side plus
-        :data:`CROP_MARGIN`), turned by ``rotation_deg`` counter-clockwise first (so that
-        numerals printed upright on a dial photographed turned read upright);
-        their centres in image pixels."""
+        """Tokens in the square crop about ``box_xyxy`` (its longer side plus :data:`CROP_MARGIN`), turned by
+        ``rotation_deg`` counter-clockwise first (so that numerals printed upright on a dial photographed
+        turned read upright); their centres in image pixels."""
         x0, y0, x1, y1 = (float(v) for v in box_xyxy)
         side = max(x1 - x0, y1 - y0) * (1 + 2 * CROP_MARGIN)
         if not np.isfinite(side) or side < 8:
@@ -523,10 +523,9 @@ class DialOcr:
     def read_dial(
         self, image_bgr: np.ndarray, box_xyxy: np.ndarray, centre_xy: np.ndarray, up_xy: np.ndarray | None
     ) -> list[Token]:
-        """Tokens of one dial: read with the dial turned upright (``up_xy``, the scale's
-        mid mark, straight above ``centre_xy``) and, when that turn exceeds
-        :data:`UPRIGHT_TOL_DEG`, also as photographed; tokens of the same text
-        within a tenth of the box of each other counted once."""
+        """Tokens of one dial: read with the dial turned upright (``up_xy``, the scale's mid mark, straight
+        above ``centre_xy``) and, when that turn exceeds :data:`UPRIGHT_TOL_DEG`, also as photographed;
+        tokens of the same text within a tenth of the box of each other counted once."""
         turns = [0.0]
         if up_xy is not None:
             up = dial_angle_deg(np.asarray(up_xy, float)[None], np.asarray(centre_xy, float))[0]
@@ -538,15 +537,63 @@ class DialOcr:
         for turn in turns:
             # cv2's angle turns the image counter-clockwise: a roll of +r (mid mark r degrees
             # clockwise of up) is undone by turning the crop r counter-clockwise.
-            for t in self.read(image_bgr, box_xyxy, rotation_deg=turn):
-                if not any(u.text == t.text and np.linalg.norm(u.xy - t.xy) < near for u in tokens):
-                    tokens.append(t)
+            _merge(tokens, self.read(image_bgr, box_xyxy, rotation_deg=turn), near)
+        return tokens
+
+    def read_ring(self, image_bgr: np.ndarray, centre_xy: np.ndarray, radius_px: float, gap_deg: float):
+        """Tokens of numerals printed round the dial (along the ring, tops outward): the ring
+        :data:`RING_RADII` × ``radius_px`` about ``centre_xy`` unwrapped from the dial angle ``gap_deg``
+        clockwise, so such numerals stand upright, in :data:`RING_PIECES` arcs stacked into one image; their
+        centres in image pixels."""
+        c = np.asarray(centre_xy, float)
+        if not (np.isfinite(radius_px) and radius_px >= 8 and np.all(np.isfinite(c))):
+            return []
+        (r_out, r_in), w, sep = RING_RADII, OCR_SIDE, 8
+        span = 360.0 / RING_PIECES + 2 * RING_OVERLAP_DEG
+        h = int(round((r_out - r_in) * w / ((r_out + r_in) / 2 * np.radians(span))))  # rows as columns
+
+        def at(u, v, piece):  # ring pixels -> image pixels
+            a = gap_deg - RING_OVERLAP_DEG + piece * 360.0 / RING_PIECES + span * (u + 0.5) / w
+            return dial_point(a.ravel(), radius_px * (r_out - (r_out - r_in) * (v.ravel() + 0.5) / h), c)
+
+        k = min(1.0, 1.5 * w / (np.radians(span) * radius_px))  # shrink a large dial first: no aliasing
+        small = cv2.resize(image_bgr, None, fx=k, fy=k, interpolation=cv2.INTER_AREA) if k < 1 else image_bgr
+        kxy = np.array([small.shape[1] / image_bgr.shape[1], small.shape[0] / image_bgr.shape[0]])
+        v, u = np.mgrid[:h, :w].astype(np.float64)
+        pieces = []
+        for p in range(RING_PIECES):
+            m = (at(u, v, p) * kxy + 0.5 * (kxy - 1)).reshape(h, w, 2).astype(np.float32)
+            pieces.append(
+                cv2.remap(small, m[..., 0], m[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            )
+            pieces.append(np.full((sep, w, 3), 255, np.uint8))
+        out = self.engine(np.vstack(pieces[:-1]))
+        if out.boxes is None or out.txts is None:
+            return []
+        tokens = []
+        for b, t, sc in zip(out.boxes, out.txts, out.scores, strict=True):
+            x, y = np.asarray(b, float).mean(0)
+            p = min(int(y // (h + sep)), RING_PIECES - 1)
+            xy = at(np.array([x]), np.array([min(y - p * (h + sep), h - 1.0)]), p)[0]
+            tokens.append(Token(text=str(t), xy=xy, score=float(sc)))
         return tokens
 
     def propose(self, image_bgr: np.ndarray, box_xyxy: np.ndarray, keypoints_xy: np.ndarray) -> ScaleProposal:
         """The scale proposal of one gauge from its box and its five keypoints
-        (:data:`~pipeline.schema.KEYPOINT_NAMES` order): read upright by the mid mark,
-        fitted about the centre, the ends checked at the start and end marks."""
+        (:data:`~pipeline.schema.KEYPOINT_NAMES` order): read upright by the mid mark and round the ring
+        (:meth:`read_ring`), fitted about the centre, the ends checked at the start and end marks."""
         start, mid, end, centre, _ = np.asarray(keypoints_xy, float)
         tokens = self.read_dial(image_bgr, box_xyxy, centre, mid)
+        if self.ring:
+            radius = float(np.mean(np.linalg.norm(np.stack([start, mid, end]) - centre, axis=1)))
+            gap = float(dial_angle_deg(mid[None], centre)[0]) + 180.0
+            near = 0.1 * float(max(box_xyxy[2] - box_xyxy[0], box_xyxy[3] - box_xyxy[1]))
+            _merge(tokens, self.read_ring(image_bgr, centre, radius, gap), near)
         return propose_scale(tokens, centre, start_xy=start, end_xy=end)
+
+
+def _merge(tokens: list[Token], new: list[Token], near: float) -> None:
+    """Append to ``tokens`` those of ``new`` not already read (the same text within ``near`` px)."""
+    for t in new:
+        if not any(u.text == t.text and np.linalg.norm(u.xy - t.xy) < near for u in tokens):
+            tokens.append(t)

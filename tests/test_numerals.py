@@ -226,3 +226,62 @@ def test_gauge_read_scale_auto_reads_with_the_numerals_scale_and_says_so(tmp_pat
             assert "no_scale" in rec["flags"] and "auto_scale" not in rec["flags"]
     rc, _, err = gauge_main("read", str(tmp_path), "--store", "--scale", "auto")
     assert rc == 2 and "--scale auto" in err
+
+
+def test_numerals_round_the_ring_are_placed_back_where_they_are_printed():
+    """read_ring's geometry, with the OCR engine replaced by one that reports a box at a
+    known place on the unwrapped ring: the token comes back at that dial angle and radius."""
+    from types import SimpleNamespace
+
+    from pipeline.numerals import RING_OVERLAP_DEG, RING_PIECES, RING_RADII, DialOcr
+
+    ocr = DialOcr.__new__(DialOcr)  # no rapidocr session: the engine below stands in
+    seen = {}
+
+    def engine(img):
+        seen["shape"] = img.shape
+        h = (img.shape[0] - 8 * (RING_PIECES - 1)) // RING_PIECES
+        # a box centred a quarter along the second arc, half way down it
+        x, y = img.shape[1] / 4, (h + 8) + (h - 1) / 2
+        box = [[x - 5, y - 5], [x + 5, y - 5], [x + 5, y + 5], [x - 5, y + 5]]
+        return SimpleNamespace(boxes=[box], txts=["40"], scores=[0.9])
+
+    ocr.engine = engine
+    centre, radius, gap = np.array([300.0, 240.0]), 100.0, 200.0
+    (tok,) = ocr.read_ring(np.zeros((480, 640, 3), np.uint8), centre, radius, gap)
+    span = 360.0 / RING_PIECES + 2 * RING_OVERLAP_DEG
+    h = (seen["shape"][0] - 8 * (RING_PIECES - 1)) // RING_PIECES
+    angle = (
+        gap - RING_OVERLAP_DEG + 360.0 / RING_PIECES + span * (seen["shape"][1] / 4 + 0.5) / seen["shape"][1]
+    )
+    r = radius * (RING_RADII[0] - (RING_RADII[0] - RING_RADII[1]) * ((h - 1) / 2 + 0.5) / h)
+    np.testing.assert_allclose(tok.xy, dial_point(angle, r, centre)[0], atol=1e-6)
+    assert tok.text == "40" and ocr.read_ring(np.zeros((50, 50, 3), np.uint8), centre, 3.0, gap) == []
+
+
+def test_a_dial_whose_numerals_are_printed_round_it_reads_them_on_the_ring():
+    """A held-out-style synthetic dial prints its numerals along the ring: read round the
+    ring (rapidocr itself), they come back at their own dial angles."""
+    from benchmarks.scale import legible_scene
+    from pipeline.geometry import dial_angle_deg
+    from pipeline.numerals import DialOcr
+
+    scene = legible_scene(30002)  # a 0-60 scale, numerals every 10, printed round the dial
+    g = scene.gauges[0]
+    kp = g.keypoints
+    radius = float(np.mean(np.linalg.norm(kp[:3] - kp[3], axis=1)))
+    gap = float(dial_angle_deg(kp[1][None], kp[3])[0]) + 180.0
+    tokens = [
+        t for t in DialOcr().read_ring(scene.image, kp[3], radius, gap) if parse_number(t.text) is not None
+    ]
+    values = {parse_number(t.text) for t in tokens}
+    assert len(values & {10, 20, 30, 40, 50}) >= 3, values
+    # each numeral at the dial angle its value has on the scale (the marks' angles, linear)
+    a0, a1 = dial_angle_deg(kp[[0, 2]], kp[3])
+    sweep = (a1 - a0) % 360 if g.spec.direction.value == "clockwise" else -((a0 - a1) % 360)
+    for t in tokens:
+        v = parse_number(t.text)
+        if v in (10, 20, 30, 40, 50):
+            want = (a0 + sweep * (v - g.spec.min_value) / (g.spec.max_value - g.spec.min_value)) % 360
+            got = dial_angle_deg(t.xy[None], kp[3])[0]
+            assert abs((got - want + 180) % 360 - 180) < 8, (t.text, got, want)
