@@ -1,21 +1,17 @@
 """A gauge's scale from the numerals printed on its dial (``gauge scale``).
 
-Steps: OCR on the dial's crop (:class:`DialOcr`, rapidocr's bundled PP-OCR
-detection and recognition models on onnxruntime; nothing is downloaded), each
-token parsed as a number or a unit word (:func:`parse_number`,
-:func:`parse_unit`), each number placed at its dial angle about the centre, and
-value against angle fitted robustly (:func:`fit_scale`): a straight line by
-RANSAC over every pair of numerals and every place the scale may start (the
-gaps between numerals), the numerals off the line (a serial number, a year, the
-brand, a second scale in another unit) left out.  From the fit: min and max
-(the extreme numerals on it), the dial angles of min, mid and max (the
-registered layout) and the direction.  A fit with too few numerals, too small a
-span or numerals at scattered radii gives no proposal: a wrong scale is a wrong
-reading.
+Steps: OCR on the dial's crop and round its ring (:class:`DialOcr`, rapidocr's bundled PP-OCR models on
+onnxruntime; nothing is downloaded), each token parsed as a number or a unit word (:func:`parse_number`,
+:func:`parse_unit`), each number placed at its dial angle about the centre, and value against angle fitted
+robustly (:func:`fit_scale`): a straight line by RANSAC over every pair of numerals and every place the
+scale may start (the gaps between numerals), the numerals off the line (a serial number, a year, the brand,
+a second scale in another unit) left out. From the fit: min and max (the extreme numerals on it), the dial
+angles of min, mid and max (the registered layout) and the direction. A fit with too few numerals, too small
+a span or numerals at scattered radii gives no proposal: a wrong scale is a wrong reading.
 
-Limits (today): one linear scale (a non-linear scale's numerals do not fit one
-line and give no proposal); angles are measured in the photo, not on a rectified
-face, so an oblique view bends them (a few degrees at 30° of tilt).
+Limits (today): one linear scale (a non-linear scale's numerals do not fit one line and give no proposal);
+angles are measured in the photo, not on a rectified face, so an oblique view bends them (a few degrees at
+30° of tilt).
 """
 
 from __future__ import annotations
@@ -454,9 +450,8 @@ RING_PIECES, RING_OVERLAP_DEG = 3, 15.0
 
 
 class DialOcr:
-    """rapidocr (PP-OCR detection and recognition, bundled ONNX models, onnxruntime)
-    on dial crops.  Raises ModelFileError when rapidocr or its bundled models are
-    missing; never downloads."""
+    """rapidocr (PP-OCR detection and recognition, bundled ONNX models, onnxruntime) on dial crops. Raises
+    ModelFileError when rapidocr or its bundled models are missing; never downloads."""
 
     def __init__(self, *, ring: bool = True) -> None:
         import logging
@@ -533,11 +528,10 @@ class DialOcr:
             if abs(roll) > UPRIGHT_TOL_DEG:
                 turns = [roll, 0.0]
         tokens: list[Token] = []
-        near = 0.1 * float(max(box_xyxy[2] - box_xyxy[0], box_xyxy[3] - box_xyxy[1]))
         for turn in turns:
             # cv2's angle turns the image counter-clockwise: a roll of +r (mid mark r degrees
             # clockwise of up) is undone by turning the crop r counter-clockwise.
-            _merge(tokens, self.read(image_bgr, box_xyxy, rotation_deg=turn), near)
+            _merge(tokens, self.read(image_bgr, box_xyxy, rotation_deg=turn), box_xyxy)
         return tokens
 
     def read_ring(self, image_bgr: np.ndarray, centre_xy: np.ndarray, radius_px: float, gap_deg: float):
@@ -556,13 +550,17 @@ class DialOcr:
             a = gap_deg - RING_OVERLAP_DEG + piece * 360.0 / RING_PIECES + span * (u + 0.5) / w
             return dial_point(a.ravel(), radius_px * (r_out - (r_out - r_in) * (v.ravel() + 0.5) / h), c)
 
-        k = min(1.0, 1.5 * w / (np.radians(span) * radius_px))  # shrink a large dial first: no aliasing
-        small = cv2.resize(image_bgr, None, fx=k, fy=k, interpolation=cv2.INTER_AREA) if k < 1 else image_bgr
-        kxy = np.array([small.shape[1] / image_bgr.shape[1], small.shape[0] / image_bgr.shape[0]])
-        v, u = np.mgrid[:h, :w].astype(np.float64)
-        pieces = []
+        half, (ih, iw) = r_out * radius_px + 2, image_bgr.shape[:2]
+        x0, y0 = max(int(c[0] - half), 0), max(int(c[1] - half), 0)
+        x1, y1 = min(int(c[0] + half) + 2, iw), min(int(c[1] + half) + 2, ih)
+        if x1 <= x0 or y1 <= y0:
+            return []
+        k = min(1.0, 1.5 * w / (np.radians(span) * radius_px * r_out))  # outer columns skip no pixel
+        region = image_bgr[y0:y1, x0:x1]
+        small = cv2.resize(region, None, fx=k, fy=k, interpolation=cv2.INTER_AREA) if k < 1 else region
+        (v, u), pieces = np.mgrid[:h, :w].astype(np.float64), []
         for p in range(RING_PIECES):
-            m = (at(u, v, p) * kxy + 0.5 * (kxy - 1)).reshape(h, w, 2).astype(np.float32)
+            m = ((at(u, v, p) - [x0, y0]) * k + 0.5 * (k - 1)).reshape(h, w, 2).astype(np.float32)
             pieces.append(
                 cv2.remap(small, m[..., 0], m[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             )
@@ -570,9 +568,11 @@ class DialOcr:
         out = self.engine(np.vstack(pieces[:-1]))
         if out.boxes is None or out.txts is None:
             return []
-        tokens = []
+        tokens, edge = [], RING_OVERLAP_DEG / span * w
         for b, t, sc in zip(out.boxes, out.txts, out.scores, strict=True):
             x, y = np.asarray(b, float).mean(0)
+            if not edge <= x + 0.5 < w - edge:  # in an overlap: read whole (or cut) in the next arc
+                continue
             p = min(int(y // (h + sep)), RING_PIECES - 1)
             xy = at(np.array([x]), np.array([min(y - p * (h + sep), h - 1.0)]), p)[0]
             tokens.append(Token(text=str(t), xy=xy, score=float(sc)))
@@ -587,13 +587,13 @@ class DialOcr:
         if self.ring:
             radius = float(np.mean(np.linalg.norm(np.stack([start, mid, end]) - centre, axis=1)))
             gap = float(dial_angle_deg(mid[None], centre)[0]) + 180.0
-            near = 0.1 * float(max(box_xyxy[2] - box_xyxy[0], box_xyxy[3] - box_xyxy[1]))
-            _merge(tokens, self.read_ring(image_bgr, centre, radius, gap), near)
+            _merge(tokens, self.read_ring(image_bgr, centre, radius, gap), box_xyxy)
         return propose_scale(tokens, centre, start_xy=start, end_xy=end)
 
 
-def _merge(tokens: list[Token], new: list[Token], near: float) -> None:
-    """Append to ``tokens`` those of ``new`` not already read (the same text within ``near`` px)."""
+def _merge(tokens: list[Token], new: list[Token], box_xyxy: np.ndarray) -> None:
+    """Append to ``tokens`` those of ``new`` not already read (the same text within a tenth of the box)."""
+    near = 0.1 * float(max(box_xyxy[2] - box_xyxy[0], box_xyxy[3] - box_xyxy[1]))
     for t in new:
         if not any(u.text == t.text and np.linalg.norm(u.xy - t.xy) < near for u in tokens):
             tokens.append(t)

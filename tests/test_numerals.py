@@ -228,45 +228,54 @@ def test_gauge_read_scale_auto_reads_with_the_numerals_scale_and_says_so(tmp_pat
     assert rc == 2 and "--scale auto" in err
 
 
-def test_numerals_round_the_ring_are_placed_back_where_they_are_printed():
-    """read_ring's geometry, with the OCR engine replaced by one that reports a box at a
-    known place on the unwrapped ring: the token comes back at that dial angle and radius."""
+def test_what_is_read_on_the_ring_is_placed_back_where_it_is_on_the_dial():
+    """read_ring's geometry, with the OCR engine replaced by one that finds the one dark
+    dot in the image it is given: the token comes back where the dot is in the photo, on
+    a dial small enough to be read as it is and on one large enough to be shrunk first."""
     from types import SimpleNamespace
 
-    from pipeline.numerals import RING_OVERLAP_DEG, RING_PIECES, RING_RADII, DialOcr
+    import cv2
 
-    ocr = DialOcr.__new__(DialOcr)  # no rapidocr session: the engine below stands in
-    seen = {}
+    from pipeline.numerals import DialOcr
 
-    def engine(img):
-        seen["shape"] = img.shape
-        h = (img.shape[0] - 8 * (RING_PIECES - 1)) // RING_PIECES
-        # a box centred a quarter along the second arc, half way down it
-        x, y = img.shape[1] / 4, (h + 8) + (h - 1) / 2
-        box = [[x - 5, y - 5], [x + 5, y - 5], [x + 5, y + 5], [x - 5, y + 5]]
+    def engine(img):  # the centroid of the dark pixels about the darkest one
+        dark = img.sum(axis=2) < 300
+        y0, x0 = np.unravel_index(np.argmin(img.sum(axis=2)), img.shape[:2])
+        ys, xs = np.nonzero(dark[max(y0 - 30, 0) : y0 + 30, max(x0 - 30, 0) : x0 + 30])
+        y, x = ys.mean() + max(y0 - 30, 0), xs.mean() + max(x0 - 30, 0)
+        box = [[x - 4, y - 4], [x + 4, y - 4], [x + 4, y + 4], [x - 4, y + 4]]
         return SimpleNamespace(boxes=[box], txts=["40"], scores=[0.9])
 
+    ocr = DialOcr.__new__(DialOcr)  # no rapidocr session: the engine above stands in
     ocr.engine = engine
-    centre, radius, gap = np.array([300.0, 240.0]), 100.0, 200.0
-    (tok,) = ocr.read_ring(np.zeros((480, 640, 3), np.uint8), centre, radius, gap)
-    span = 360.0 / RING_PIECES + 2 * RING_OVERLAP_DEG
-    h = (seen["shape"][0] - 8 * (RING_PIECES - 1)) // RING_PIECES
-    angle = (
-        gap - RING_OVERLAP_DEG + 360.0 / RING_PIECES + span * (seen["shape"][1] / 4 + 0.5) / seen["shape"][1]
-    )
-    r = radius * (RING_RADII[0] - (RING_RADII[0] - RING_RADII[1]) * ((h - 1) / 2 + 0.5) / h)
-    np.testing.assert_allclose(tok.xy, dial_point(angle, r, centre)[0], atol=1e-6)
-    assert tok.text == "40" and ocr.read_ring(np.zeros((50, 50, 3), np.uint8), centre, 3.0, gap) == []
+    for radius, size in ((100.0, (480, 640)), (900.0, (3000, 4000))):
+        centre = np.array([size[1] / 2 + 3.3, size[0] / 2 - 7.6])
+        for angle in (40.0, 200.0, 301.0):
+            img = np.full((*size, 3), 230, np.uint8)
+            dot = dial_point(angle, 0.9 * radius, centre)[0]
+            cv2.circle(
+                img,
+                tuple(int(v) for v in (dot * 16).round()),
+                int(radius * 0.05 * 16),
+                (0, 0, 0),
+                -1,
+                cv2.LINE_AA,
+                4,
+            )
+            (tok,) = ocr.read_ring(img, centre, radius, 190.0)
+            assert np.linalg.norm(tok.xy - dot) < 0.0015 * radius + 0.3, (radius, angle, tok.xy, dot)
+    assert ocr.read_ring(np.zeros((50, 50, 3), np.uint8), centre, 3.0, 190.0) == []
 
 
 def test_a_dial_whose_numerals_are_printed_round_it_reads_them_on_the_ring():
-    """A held-out-style synthetic dial prints its numerals along the ring: read round the
-    ring (rapidocr itself), they come back at their own dial angles."""
+    """A legible synthetic dial of the scale benchmark (numerals upright on its face, the
+    face turned in the view, so they stand up to some 40° askew on the ring) read round
+    the ring by rapidocr itself: the numerals come back at their own dial angles."""
     from benchmarks.scale import legible_scene
     from pipeline.geometry import dial_angle_deg
     from pipeline.numerals import DialOcr
 
-    scene = legible_scene(30002)  # a 0-60 scale, numerals every 10, printed round the dial
+    scene = legible_scene(30002)  # a 0-60 scale, numerals every 10
     g = scene.gauges[0]
     kp = g.keypoints
     radius = float(np.mean(np.linalg.norm(kp[:3] - kp[3], axis=1)))
